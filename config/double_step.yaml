@@ -1,0 +1,57 @@
+# Paper scenario: double-step steer, perturbed true plant, paper controller (HOSM) at 1 kHz.
+# Values marked "paper" are from Acosta Lua et al. (2024); "assumption" marks defaults chosen
+# where the paper gives none (see MODEL.md). Units are in the parameter names.
+# The '/**' section is shared by every node and by the offline simulator; sections named
+# after a node hold that node's own runtime options.
+/**:
+  ros__parameters:
+    vehicle:
+      m_t_kg: 8639.7          # paper
+      m_i_kg: 1956.8          # paper
+      j_t_kgm2: 3392.4        # paper (far below m*l_f*l_r: kept as published)
+      j_i_kgm2: 6018.9        # paper
+      l_f_t_m: 1.7            # paper
+      l_r_t_m: 1.2            # paper
+      l_p_m: 2.1              # paper
+      l_f_i_m: 3.62           # paper
+      l_r_i_m: 0.1            # paper
+      front_tire: {b: 16.0, c: 1.4, d_n: 55275.38}     # paper (D_f > D_r: kept as published)
+      rear_tire: {b: 16.0, c: 1.5, d_n: 36850.28}      # paper
+      implement_tire: {b: 16.0, c: 1.5, d_n: 18680.0}  # assumption: mu=1 x static axle load
+    plant:
+      model: perturbed        # paper: true parameters varied 7-10 % (set of MODEL.md section 8)
+      form: angle             # assumption: AFS takes a steer angle (steer-by-wire)
+      max_step_s: 0.001       # assumption: RK4 substep <= 1 ms (MODEL.md section 4)
+    reference:
+      front_tire: {b: 16.0, c: 1.4, d_n: 60000.0}      # paper
+      rear_tire: {b: 16.0, c: 1.5, d_n: 40000.0}       # paper
+    maneuver:
+      kind: double_step       # paper
+      amplitude_deg: 50.0     # paper ("50" read as steering-wheel degrees)
+      steering_ratio: 16.0    # assumption
+      rate_limit_deg_s: 400.0 # assumption (steering wheel)
+      t_start_s: 1.0          # paper
+      t_reverse_s: 12.5       # paper
+      t_end_s: 25.0           # paper
+    controller:
+      mode: hosm              # paper law with super-twisting estimator
+      period_s: 0.001         # assumption: 1 kHz (the paper law needs it, MODEL.md section 7)
+      k_p_y: 10.0             # paper
+      k_p_z: 10.0             # paper
+      k_i_y: 8.0              # paper
+      k_i_z: 5.0              # paper
+      newton_steps: 2.0       # sampled law only
+      limits:
+        afs_angle_max_deg: 10.0          # assumption
+        afs_rate_max_deg_s: 60.0         # assumption
+        yaw_moment_max_nm: 30000.0       # assumption
+        yaw_moment_rate_max_nm_s: 300000.0  # assumption
+    estimator:
+      discretisation: implicit  # Acary-Brogliato implicit update (MODEL.md section 7)
+      lambda1_y: 2.0          # assumption, see README "Choice of lambda"
+      lambda2_y: 2.0          # assumption
+      lambda1_z: 2.0          # assumption
+      lambda2_z: 2.0          # assumption
+    scenario:
+      v_x_kmh: 7.0            # paper
+      duration_s: 35.0        # paper

@@ -1,0 +1,40 @@
+"""ament_python package tractor_hosm_ros (also pip-installable; see README)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'tractor_hosm_ros'
+NODES: tuple[str, ...] = ()
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    description='HOSM-estimator-based AFS/RTV control of a tractor with towed implement, '
+                'as ROS 2 Jazzy nodes',
+    license='Apache-2.0',
+    python_requires='>=3.11',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', sorted(glob('config/*.yaml')) + sorted(glob('config/*.csv'))),
+    ],
+    # ROS itself comes from apt (colcon build) or from the 'ros' extra (pip workflow); it is
+    # never a hard requirement, so a colcon build next to apt's rclpy does not pull wheels.
+    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml'],
+    extras_require={
+        'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
+        'bag': ['rosbags>=0.10.9', 'mcap', 'mcap-ros2-support'],
+        'plot': ['matplotlib'],
+        'test': ['pytest', 'pytest-timeout', 'mypy', 'types-PyYAML',
+                 'colcon-common-extensions', 'hypothesis'],
+    },
+    zip_safe=True,
+    entry_points={
+        'console_scripts': [
+            'tractor-hosm = tractor_hosm_ros.cli:main',
+            *(f'{node} = {PACKAGE}.{node}:main' for node in NODES),
+        ],
+    },
+)

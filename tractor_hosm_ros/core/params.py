@@ -1,0 +1,488 @@
+"""Parameter records of the tractor–implement model, its controller and the test scenario.
+
+Every record is a frozen dataclass validated once at construction. Each numeric field carries
+its allowed range, unit, description and source (``paper`` or ``assumption``, as labelled in
+MODEL.md) in its metadata; the same metadata feeds the YAML loader here and the ROS parameter
+descriptors of the nodes, so the files, the code and the nodes cannot drift apart.
+
+Configuration files use the ROS 2 parameter-file form::
+
+    /**:
+      ros__parameters:
+        vehicle:
+          m_t_kg: 8639.7
+          front_tire: {b: 16.0, c: 1.4, d_n: 55275.38}
+        ...
+
+Nested mappings become dotted ROS parameter names (``vehicle.front_tire.b``). The core reads
+only the ``/**`` section (the configuration shared by every node); sections named after a node
+hold that node's runtime options and are ignored here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+from dataclasses import dataclass, field
+from typing import Any, Mapping, TypeVar
+
+import yaml
+
+from .errors import ConfigError
+
+T = TypeVar('T')
+
+SHARED_SECTION = '/**'
+
+
+def _num(default: float, *, unit: str, doc: str, lo: float | None = None,
+         hi: float | None = None, lo_open: bool = False, source: str = 'paper') -> Any:
+    """Declare a validated float field (``lo < x`` when ``lo_open`` else ``lo <= x``)."""
+    return field(default=default, metadata={
+        'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi, 'lo_open': lo_open, 'source': source})
+
+
+def _choice(default: str, choices: tuple[str, ...], *, doc: str, source: str = 'assumption') -> Any:
+    """Declare a string field restricted to ``choices``."""
+    return field(default=default, metadata={'choices': choices, 'doc': doc, 'source': source,
+                                            'unit': ''})
+
+
+def _text(default: str, *, doc: str) -> Any:
+    return field(default=default, metadata={'doc': doc, 'unit': '', 'source': 'assumption'})
+
+
+def _record(factory: Any, *, doc: str) -> Any:
+    return field(default_factory=factory, metadata={'doc': doc})
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    lo, hi = meta.get('lo'), meta.get('hi')
+    left = '(' if meta.get('lo_open') else '['
+    lo_s = '-inf' if lo is None else f'{lo:g}'
+    hi_s = 'inf' if hi is None else f'{hi:g}'
+    return f'{left}{lo_s}, {hi_s}]'
+
+
+class _Validated:
+    """Mixin: range-check every field from its metadata in ``__post_init__``."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            meta = f.metadata
+            if 'choices' in meta:
+                if value not in meta['choices']:
+                    raise ConfigError(
+                        f'{type(self).__name__}.{f.name} = {value!r} is not one of '
+                        f'{", ".join(meta["choices"])}')
+            elif 'lo' in meta:
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ConfigError(
+                        f'{type(self).__name__}.{f.name} = {value!r} is not a number '
+                        f'(allowed range {_range_text(meta)} {meta["unit"]})')
+                value = float(value)
+                object.__setattr__(self, f.name, value)
+                lo, hi = meta['lo'], meta['hi']
+                bad = not math.isfinite(value)
+                bad = bad or (lo is not None and (value <= lo if meta['lo_open'] else value < lo))
+                bad = bad or (hi is not None and value > hi)
+                if bad:
+                    raise ConfigError(
+                        f'{type(self).__name__}.{f.name} = {value!r} is outside the allowed '
+                        f'range {_range_text(meta)} {meta["unit"]}'.rstrip())
+        self._check()
+
+    def _check(self) -> None:
+        """Cross-field checks; override where needed."""
+
+
+@dataclass(frozen=True)
+class TireParams(_Validated):
+    """Simplified Pacejka tire ``F(α) = D sin(C arctan(B α))`` (MODEL §3)."""
+
+    b: float = _num(16.0, unit='1/rad', doc='stiffness factor B', lo=0.0, lo_open=True)
+    c: float = _num(1.4, unit='', doc='shape factor C (1 < C < 2: the force has a peak)',
+                    lo=1.0, hi=1.999, lo_open=True)
+    d_n: float = _num(55275.38, unit='N', doc='peak lateral force D', lo=0.0, lo_open=True)
+
+    @property
+    def alpha_max_rad(self) -> float:
+        """Slip angle of the force peak, end of the monotone (invertible) branch."""
+        return math.tan(math.pi / (2.0 * self.c)) / self.b
+
+    def scaled(self, d_factor: float) -> 'TireParams':
+        return TireParams(b=self.b, c=self.c, d_n=self.d_n * d_factor)
+
+
+def _front_tire() -> TireParams:
+    return TireParams(16.0, 1.4, 55275.38)
+
+
+def _rear_tire() -> TireParams:
+    return TireParams(16.0, 1.5, 36850.28)
+
+
+def _implement_tire() -> TireParams:
+    return TireParams(16.0, 1.5, 18680.0)
+
+
+@dataclass(frozen=True)
+class VehicleParams(_Validated):
+    """Tractor and towed implement, single-track model (MODEL §2)."""
+
+    m_t_kg: float = _num(8639.7, unit='kg', doc='tractor mass', lo=0.0, lo_open=True)
+    m_i_kg: float = _num(1956.8, unit='kg', doc='implement mass', lo=0.0, lo_open=True)
+    j_t_kgm2: float = _num(3392.4, unit='kg m^2', doc='tractor yaw inertia about its CG',
+                           lo=0.0, lo_open=True)
+    j_i_kgm2: float = _num(6018.9, unit='kg m^2', doc='implement yaw inertia about its CG',
+                           lo=0.0, lo_open=True)
+    l_f_t_m: float = _num(1.7, unit='m', doc='tractor CG to front axle', lo=0.0, lo_open=True)
+    l_r_t_m: float = _num(1.2, unit='m', doc='tractor CG to rear axle', lo=0.0, lo_open=True)
+    l_p_m: float = _num(2.1, unit='m', doc='tractor CG to hitch point', lo=0.0, lo_open=True)
+    l_f_i_m: float = _num(3.62, unit='m', doc='hitch point to implement CG', lo=0.0,
+                          lo_open=True)
+    l_r_i_m: float = _num(0.1, unit='m', doc='implement CG to implement axle', lo=0.0)
+    front_tire: TireParams = _record(_front_tire, doc='tractor front axle tire (paper)')
+    rear_tire: TireParams = _record(_rear_tire, doc='tractor rear axle tire (paper)')
+    implement_tire: TireParams = _record(
+        _implement_tire, doc='implement axle tire (assumption: mu=1 x static axle load)')
+
+    def scaled(self, factors: 'PlantFactors') -> 'VehicleParams':
+        """Return the true plant obtained by multiplying the nominal values by ``factors``."""
+        return dataclasses.replace(
+            self,
+            m_t_kg=self.m_t_kg * factors.m_t, m_i_kg=self.m_i_kg * factors.m_i,
+            j_t_kgm2=self.j_t_kgm2 * factors.j_t, j_i_kgm2=self.j_i_kgm2 * factors.j_i,
+            front_tire=self.front_tire.scaled(factors.d_f_t),
+            rear_tire=self.rear_tire.scaled(factors.d_r_t),
+            implement_tire=self.implement_tire.scaled(factors.d_r_i))
+
+
+@dataclass(frozen=True)
+class PlantFactors(_Validated):
+    """Multiplicative factors from the nominal model to the true plant (MODEL §8)."""
+
+    m_t: float = _num(1.0, unit='', doc='tractor mass factor', lo=0.0, hi=10.0, lo_open=True)
+    m_i: float = _num(1.0, unit='', doc='implement mass factor', lo=0.0, hi=10.0, lo_open=True)
+    j_t: float = _num(1.0, unit='', doc='tractor inertia factor', lo=0.0, hi=10.0, lo_open=True)
+    j_i: float = _num(1.0, unit='', doc='implement inertia factor', lo=0.0, hi=10.0,
+                      lo_open=True)
+    d_f_t: float = _num(1.0, unit='', doc='front tire peak-force factor', lo=0.0, hi=10.0,
+                        lo_open=True)
+    d_r_t: float = _num(1.0, unit='', doc='rear tire peak-force factor', lo=0.0, hi=10.0,
+                        lo_open=True)
+    d_r_i: float = _num(1.0, unit='', doc='implement tire peak-force factor', lo=0.0, hi=10.0,
+                        lo_open=True)
+
+
+NOMINAL_FACTORS = PlantFactors()
+PERTURBED_FACTORS = PlantFactors(m_t=1.08, m_i=1.10, j_t=0.92, j_i=1.07, d_f_t=0.92,
+                                 d_r_t=0.90, d_r_i=0.90)
+
+
+@dataclass(frozen=True)
+class PlantParams(_Validated):
+    """The simulated (true) plant: which parameters and which actuator form."""
+
+    model: str = _choice('perturbed', ('nominal', 'perturbed', 'factors'),
+                         doc='true parameters: nominal, the perturbed set of MODEL §8, or '
+                             'the factors below')
+    form: str = _choice('angle', ('angle', 'force'),
+                        doc='AFS enters as a steer angle (angle, steer-by-wire) or as the '
+                            "paper's lateral-force increment (force)")
+    max_step_s: float = _num(0.001, unit='s', doc='largest internal RK4 step (MODEL §4: <= 1 ms)',
+                             lo=0.0, hi=0.001, lo_open=True, source='assumption')
+    factors: PlantFactors = _record(PlantFactors, doc="factors used when model is 'factors'")
+
+    @property
+    def true_factors(self) -> PlantFactors:
+        return {'nominal': NOMINAL_FACTORS, 'perturbed': PERTURBED_FACTORS,
+                'factors': self.factors}[self.model]
+
+
+def _ref_front() -> TireParams:
+    return TireParams(16.0, 1.4, 60000.0)
+
+
+def _ref_rear() -> TireParams:
+    return TireParams(16.0, 1.5, 40000.0)
+
+
+@dataclass(frozen=True)
+class ReferenceParams(_Validated):
+    """Ideal tractor (MODEL §5): nominal tractor, no implement, reference tires."""
+
+    front_tire: TireParams = _record(_ref_front, doc='reference front tire (paper)')
+    rear_tire: TireParams = _record(_ref_rear, doc='reference rear tire (paper)')
+
+
+@dataclass(frozen=True)
+class ManeuverParams(_Validated):
+    """Driver steering input, defined at the steering wheel and rate limited (MODEL §8)."""
+
+    kind: str = _choice('double_step', ('double_step', 'step', 'ramp', 'sine', 'chirp', 'csv'),
+                        doc='maneuver shape', source='paper')
+    amplitude_deg: float = _num(50.0, unit='deg', doc='steering-wheel amplitude', lo=-720.0,
+                                hi=720.0)
+    steering_ratio: float = _num(16.0, unit='', doc='steering-wheel to road-wheel ratio',
+                                 lo=1.0, hi=100.0, source='assumption')
+    rate_limit_deg_s: float = _num(400.0, unit='deg/s', doc='steering-wheel rate limit',
+                                   lo=0.0, hi=1.0e4, lo_open=True, source='assumption')
+    t_start_s: float = _num(1.0, unit='s', doc='start of the maneuver', lo=0.0)
+    t_reverse_s: float = _num(12.5, unit='s', doc='double step: time of the opposite step',
+                              lo=0.0)
+    t_end_s: float = _num(25.0, unit='s', doc='double step/sine/chirp: back to zero', lo=0.0)
+    ramp_rate_deg_s: float = _num(10.0, unit='deg/s', doc='ramp: steering-wheel rate',
+                                  lo=-1.0e4, hi=1.0e4, source='assumption')
+    frequency_hz: float = _num(0.2, unit='Hz', doc='sine frequency / chirp start frequency',
+                               lo=0.0, hi=50.0, lo_open=True, source='assumption')
+    frequency_end_hz: float = _num(1.0, unit='Hz', doc='chirp end frequency', lo=0.0, hi=50.0,
+                                   lo_open=True, source='assumption')
+    csv_path: str = _text('', doc='csv: file with columns t_s and steer_wheel_deg or '
+                                  'steer_wheel_rad (relative paths: to the config file)')
+
+    def _check(self) -> None:
+        if self.kind == 'double_step' and not (self.t_start_s <= self.t_reverse_s <= self.t_end_s):
+            raise ConfigError(
+                f'ManeuverParams: double step needs t_start_s <= t_reverse_s <= t_end_s, got '
+                f'{self.t_start_s:g}, {self.t_reverse_s:g}, {self.t_end_s:g} s')
+        if self.kind == 'csv' and not self.csv_path:
+            raise ConfigError("ManeuverParams.csv_path must name a file when kind is 'csv'")
+
+
+@dataclass(frozen=True)
+class LimitParams(_Validated):
+    """Actuator limits applied after the control law (assumptions: the paper gives none)."""
+
+    afs_angle_max_deg: float = _num(10.0, unit='deg', doc='AFS corrective angle magnitude',
+                                    lo=0.0, hi=45.0, lo_open=True, source='assumption')
+    afs_rate_max_deg_s: float = _num(60.0, unit='deg/s', doc='AFS corrective angle rate',
+                                     lo=0.0, hi=1.0e4, lo_open=True, source='assumption')
+    yaw_moment_max_nm: float = _num(30000.0, unit='N m', doc='RTV yaw moment magnitude',
+                                    lo=0.0, hi=1.0e6, lo_open=True, source='assumption')
+    yaw_moment_rate_max_nm_s: float = _num(3.0e5, unit='N m/s', doc='RTV yaw moment rate',
+                                           lo=0.0, hi=1.0e9, lo_open=True, source='assumption')
+
+
+@dataclass(frozen=True)
+class ControllerParams(_Validated):
+    """Tracking control law (MODEL §6, §7)."""
+
+    mode: str = _choice('hosm', ('none', 'pi', 'hosm', 'sampled'),
+                        doc='none: open loop; pi: paper law without estimator; hosm: paper '
+                            'law with super-twisting estimator; sampled: sampled-data law')
+    period_s: float = _num(0.001, unit='s', doc='control period h', lo=0.0, hi=0.1,
+                           lo_open=True, source='assumption')
+    k_p_y: float = _num(10.0, unit='1/s', doc='proportional gain, lateral velocity', lo=0.0,
+                        lo_open=True)
+    k_p_z: float = _num(10.0, unit='1/s', doc='proportional gain, yaw rate', lo=0.0,
+                        lo_open=True)
+    k_i_y: float = _num(8.0, unit='1/s^2', doc='integral gain, lateral velocity', lo=0.0,
+                        lo_open=True)
+    k_i_z: float = _num(5.0, unit='1/s^2', doc='integral gain, yaw rate', lo=0.0, lo_open=True)
+    newton_steps: float = _num(2.0, unit='', doc='sampled law: Newton iterations per tick',
+                               lo=1.0, hi=10.0, source='assumption')
+    limits: LimitParams = _record(LimitParams, doc='actuator limits')
+
+
+@dataclass(frozen=True)
+class EstimatorParams(_Validated):
+    """Super-twisting estimator per channel (MODEL §6, §7)."""
+
+    discretisation: str = _choice('implicit', ('implicit', 'explicit'),
+                                  doc='implicit (Acary-Brogliato) or explicit Euler update')
+    lambda1_y: float = _num(2.0, unit='(m/s)^0.5/s^0.5', doc='lambda_1, lateral channel',
+                            lo=0.0, lo_open=True, source='assumption')
+    lambda2_y: float = _num(2.0, unit='m/s^3', doc='lambda_2, lateral channel', lo=0.0,
+                            lo_open=True, source='assumption')
+    lambda1_z: float = _num(2.0, unit='(rad/s)^0.5/s^0.5', doc='lambda_1, yaw channel',
+                            lo=0.0, lo_open=True, source='assumption')
+    lambda2_z: float = _num(2.0, unit='rad/s^3', doc='lambda_2, yaw channel', lo=0.0,
+                            lo_open=True, source='assumption')
+
+
+@dataclass(frozen=True)
+class ScenarioParams(_Validated):
+    """Operating point and duration of a run (MODEL §8)."""
+
+    v_x_kmh: float = _num(7.0, unit='km/h', doc='constant longitudinal speed', lo=1.0,
+                          hi=60.0)
+    duration_s: float = _num(35.0, unit='s', doc='simulated duration', lo=0.0, hi=3600.0,
+                             lo_open=True)
+
+    @property
+    def v_x_mps(self) -> float:
+        return self.v_x_kmh / 3.6
+
+
+@dataclass(frozen=True)
+class Config(_Validated):
+    """Everything a closed-loop run needs."""
+
+    vehicle: VehicleParams = _record(VehicleParams, doc='nominal tractor and implement')
+    plant: PlantParams = _record(PlantParams, doc='true (simulated) plant')
+    reference: ReferenceParams = _record(ReferenceParams, doc='ideal tractor reference model')
+    maneuver: ManeuverParams = _record(ManeuverParams, doc='driver steering')
+    controller: ControllerParams = _record(ControllerParams, doc='control law')
+    estimator: EstimatorParams = _record(EstimatorParams, doc='super-twisting estimator')
+    scenario: ScenarioParams = _record(ScenarioParams, doc='operating point and duration')
+
+    @property
+    def true_vehicle(self) -> VehicleParams:
+        """Parameters of the simulated plant (nominal values times the true factors)."""
+        return self.vehicle.scaled(self.plant.true_factors)
+
+
+# --- mapping <-> records ------------------------------------------------------------------
+
+
+def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
+    """Build record ``cls`` from a nested mapping, refusing unknown keys.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown key, a wrong type or an out-of-range value; the message names the
+        dotted parameter path.
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f'{path or "configuration"} must be a mapping, got {data!r}')
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        names = ', '.join(f'{path}{k}' for k in unknown)
+        raise ConfigError(f'unknown parameter(s) {names}; known: '
+                          f'{", ".join(path + k for k in fields)}')
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        f = fields[name]
+        if f.default_factory is not dataclasses.MISSING:  # a nested record
+            if not isinstance(value, Mapping):
+                raise ConfigError(f'{path}{name} must be a mapping, got {value!r}')
+            base = f.default_factory()
+            merged = {**to_mapping(base), **value}
+            kwargs[name] = from_mapping(type(base), merged, f'{path}{name}.')
+        else:
+            if 'lo' not in f.metadata and not isinstance(value, str):
+                raise ConfigError(f'{path}{name} = {value!r} must be a string')
+            kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except ConfigError as err:
+        msg = f'{path}: {err}' if path else str(err)
+        raise ConfigError(msg) from err
+
+
+def to_mapping(record: Any) -> dict[str, Any]:
+    """Nested plain-dict form of a record (inverse of :func:`from_mapping`)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(record):
+        value = getattr(record, f.name)
+        out[f.name] = to_mapping(value) if dataclasses.is_dataclass(value) else value
+    return out
+
+
+def flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Dotted-name form of a nested mapping (the ROS parameter names)."""
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        if isinstance(value, Mapping):
+            out.update(flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """Nested form of a dotted-name mapping."""
+    out: dict[str, Any] = {}
+    for dotted, value in flat.items():
+        node = out
+        *parents, leaf = dotted.split('.')
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return out
+
+
+def parameter_specs(cls: type = Config, prefix: str = '') -> list[tuple[str, Any, dict[str, Any]]]:
+    """Flat list of ``(dotted_name, default, metadata)`` for every leaf field of ``cls``.
+
+    The ROS nodes turn this into declared parameters with descriptors.
+    """
+    specs: list[tuple[str, Any, dict[str, Any]]] = []
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if f.default_factory is not dataclasses.MISSING:
+            sub = f.default_factory()
+            if dataclasses.is_dataclass(sub):
+                defaults = to_mapping(sub)
+                for name, default, meta in parameter_specs(type(sub), f'{prefix}{f.name}.'):
+                    rel = name[len(prefix) + len(f.name) + 1:]
+                    specs.append((name, flatten(defaults).get(rel, default), meta))
+                continue
+        specs.append((f'{prefix}{f.name}', f.default, dict(f.metadata)))
+    return specs
+
+
+def read_parameter_file(path: str | pathlib.Path) -> dict[str, Any]:
+    """Return the shared ``ros__parameters`` mapping of a ROS 2 parameter file.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, is not YAML, or has no ``/**: ros__parameters:`` section.
+    """
+    p = pathlib.Path(path)
+    try:
+        text = p.read_text(encoding='utf-8')
+    except OSError as err:
+        raise ConfigError(f'cannot read configuration file {p}: {err.strerror}') from err
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f'{p} is not valid YAML: {err}') from err
+    if not isinstance(doc, Mapping) or not isinstance(doc.get(SHARED_SECTION), Mapping) \
+            or not isinstance(doc[SHARED_SECTION].get('ros__parameters'), Mapping):
+        raise ConfigError(f"{p} has no '/**: ros__parameters:' section")
+    params = dict(doc[SHARED_SECTION]['ros__parameters'])
+    params.pop('use_sim_time', None)
+    return params
+
+
+def node_parameters(path: str | pathlib.Path, node_name: str) -> dict[str, Any]:
+    """Return the node-specific ``ros__parameters`` of ``node_name`` (empty if absent)."""
+    doc = yaml.safe_load(pathlib.Path(path).read_text(encoding='utf-8')) or {}
+    section = doc.get(node_name) or doc.get('/' + node_name) or {}
+    return dict(section.get('ros__parameters') or {})
+
+
+def load_config(path: str | pathlib.Path, overrides: Mapping[str, Any] | None = None) -> Config:
+    """Load and validate a configuration file, then apply dotted-name ``overrides``.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the offending parameter.
+    """
+    params = read_parameter_file(path)
+    if overrides:
+        params = unflatten({**flatten(params), **overrides})
+    try:
+        cfg = from_mapping(Config, params)
+    except ConfigError as err:
+        raise ConfigError(f'{path}: {err}') from err
+    if cfg.maneuver.kind == 'csv':
+        csv_path = pathlib.Path(cfg.maneuver.csv_path)
+        if not csv_path.is_absolute():
+            csv_path = pathlib.Path(path).resolve().parent / csv_path
+        cfg = dataclasses.replace(cfg, maneuver=dataclasses.replace(
+            cfg.maneuver, csv_path=str(csv_path)))
+    return cfg
+
+
+def with_overrides(cfg: Config, overrides: Mapping[str, Any]) -> Config:
+    """Return ``cfg`` with dotted-name overrides applied and validated."""
+    flat = {**flatten(to_mapping(cfg)), **overrides}
+    return from_mapping(Config, unflatten(flat))

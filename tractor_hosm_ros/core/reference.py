@@ -1,0 +1,74 @@
+"""The "ideal tractor" reference model (MODEL §5, paper eq. 33–35).
+
+Same single-track tractor as the plant, without implement and without control inputs, with the
+nominal ``m_t``, ``J_t`` and the reference tires. It turns the driver's road-wheel angle into the
+lateral velocity and yaw rate the controlled tractor should have.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .params import ReferenceParams, VehicleParams
+
+RefState = tuple[float, float]
+
+
+class ReferenceModel:
+    """Right-hand side and fixed-step RK4 integration of the reference model.
+
+    Parameters
+    ----------
+    vehicle
+        Nominal vehicle (only ``m_t``, ``J_t``, ``l_f,t``, ``l_r,t`` are used).
+    reference
+        Reference tires.
+    v_x_mps
+        Longitudinal speed, > 0.
+    """
+
+    def __init__(self, vehicle: VehicleParams, reference: ReferenceParams,
+                 v_x_mps: float) -> None:
+        if not v_x_mps > 0.0:
+            raise ValueError(f'v_x_mps must be > 0, got {v_x_mps!r}')
+        self.vehicle = vehicle
+        self.reference = reference
+        self.v_x_mps = v_x_mps
+
+    def derivative(self, r: RefState, delta_d_rad: float) -> RefState:
+        """``ṙ = (v̇_y,ref, ω̇_ref)`` at state ``r`` and road-wheel angle ``δ_d``."""
+        v = self.vehicle
+        vx = self.v_x_mps
+        v_y, w = r
+        a_f = delta_d_rad - (v_y + v.l_f_t_m * w) / vx
+        a_r = -(v_y - v.l_r_t_m * w) / vx
+        ft, rt = self.reference.front_tire, self.reference.rear_tire
+        f_f = ft.d_n * math.sin(ft.c * math.atan(ft.b * a_f))
+        f_r = rt.d_n * math.sin(rt.c * math.atan(rt.b * a_r))
+        return (-vx * w + (f_f + f_r) / v.m_t_kg,
+                (v.l_f_t_m * f_f - v.l_r_t_m * f_r) / v.j_t_kgm2)
+
+    def step(self, r: RefState, h_s: float, delta_d_rad: float,
+             max_step_s: float = 0.001) -> RefState:
+        """Advance ``r`` by ``h_s`` with ``δ_d`` held, RK4 substeps ``<= max_step_s``."""
+        n_sub = max(1, math.ceil(h_s / max_step_s - 1e-9))
+        dt = h_s / n_sub
+        f = self.derivative
+        y0, y1 = r
+        for _ in range(n_sub):
+            a0, a1 = f((y0, y1), delta_d_rad)
+            b0, b1 = f((y0 + 0.5 * dt * a0, y1 + 0.5 * dt * a1), delta_d_rad)
+            c0, c1 = f((y0 + 0.5 * dt * b0, y1 + 0.5 * dt * b1), delta_d_rad)
+            d0, d1 = f((y0 + dt * c0, y1 + dt * c1), delta_d_rad)
+            y0 += dt / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+            y1 += dt / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+        return (y0, y1)
+
+    def steady_state(self, delta_d_rad: float) -> RefState:
+        """Algebraic steady state ``ṙ = 0`` for a constant ``δ_d`` (Newton iteration)."""
+        import numpy as np
+        from scipy.optimize import fsolve
+
+        sol = fsolve(lambda y: np.array(self.derivative((y[0], y[1]), delta_d_rad)),
+                     np.zeros(2), xtol=1e-14)
+        return float(sol[0]), float(sol[1])

@@ -1,0 +1,198 @@
+"""Offline closed-loop simulation: :class:`ClosedLoop` ticked over a scenario.
+
+The result is a record of named columns (one row per control tick, SI units), a success flag
+and message, and the summary metrics; CSV/JSON writers live here too. Plotting is elsewhere.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import pathlib
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from .errors import DivergenceError
+from .params import Config, to_mapping
+from .tick import ClosedLoop, TickRecord
+
+COLUMNS: tuple[str, ...] = (
+    't_s', 'steer_wheel_rad', 'delta_d_rad', 'delta_c_rad', 'v_y_mps', 'yaw_rate_rps',
+    'implement_yaw_rate_rps', 'hitch_angle_rad', 'v_y_ref_mps', 'yaw_rate_ref_rps',
+    'afs_force_n', 'yaw_moment_nm', 'chi1_y', 'chi2_y', 'chi1_z', 'chi2_z', 'delta_y_true',
+    'delta_z_true', 'x_m', 'y_m', 'heading_rad')
+
+# Beyond these the single-track, small-angle model is meaningless: the run has diverged.
+MAX_ABS_V_Y_MPS = 50.0
+MAX_ABS_YAW_RATE_RPS = 20.0
+MAX_ABS_HITCH_RAD = math.pi / 2.0
+
+
+def row_of(rec: TickRecord) -> tuple[float, ...]:
+    """The CSV row of one tick, in :data:`COLUMNS` order."""
+    x, e, c = rec.x, rec.estimate, rec.command
+    return (rec.t_s, rec.steer.steer_wheel_rad, rec.steer.road_wheel_rad, c.delta_c_rad,
+            x[0], x[1], x[2], x[3], rec.r[0], rec.r[1], c.afs_force_n, c.yaw_moment_nm,
+            e.chi1_y, e.chi2_y, e.chi1_z, e.chi2_z, rec.truth.delta_y, rec.truth.delta_z,
+            x[5], x[6], x[4])
+
+
+def check_state(rec: TickRecord) -> None:
+    """Raise :class:`DivergenceError` if the tick's state is non-finite or absurd."""
+    x = rec.x
+    values = row_of(rec)
+    if not all(math.isfinite(v) for v in values):
+        bad = [n for n, v in zip(COLUMNS, values) if not math.isfinite(v)]
+        raise DivergenceError(rec.t_s, f'non-finite {", ".join(bad)}')
+    if abs(x[0]) > MAX_ABS_V_Y_MPS:
+        raise DivergenceError(rec.t_s, f'|v_y| = {abs(x[0]):.3g} m/s > {MAX_ABS_V_Y_MPS:g}')
+    if abs(x[1]) > MAX_ABS_YAW_RATE_RPS or abs(x[2]) > MAX_ABS_YAW_RATE_RPS:
+        raise DivergenceError(rec.t_s, f'yaw rate beyond {MAX_ABS_YAW_RATE_RPS:g} rad/s')
+    if abs(x[3]) > MAX_ABS_HITCH_RAD:
+        raise DivergenceError(rec.t_s, f'hitch angle {math.degrees(x[3]):.1f} deg '
+                                       'beyond 90 deg (jackknife)')
+
+
+@dataclass
+class SimResult:
+    """Columns (one row per tick), outcome and metrics of one closed-loop run."""
+
+    columns: dict[str, np.ndarray]
+    success: bool
+    message: str
+    config: Config
+    wall_time_s: float
+    saturated_ticks: int
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+
+def n_ticks(cfg: Config) -> int:
+    """Number of control ticks in the scenario: ticks at ``t_k = k h < duration``."""
+    return int(round(cfg.scenario.duration_s / cfg.controller.period_s))
+
+
+def simulate(cfg: Config, progress: Callable[[float], None] | None = None) -> SimResult:
+    """Run the closed loop of ``cfg`` over its scenario.
+
+    Divergence does not raise: the run stops, ``success`` is ``False`` and ``message`` says
+    when and why; the columns hold every tick up to that point.
+    """
+    loop = ClosedLoop(cfg)
+    total = n_ticks(cfg)
+    rows: list[tuple[float, ...]] = []
+    saturated = 0
+    success, message = True, 'completed'
+    every = max(1, total // 20)
+    start = time.perf_counter()
+    try:
+        for k in range(total):
+            rec = loop.tick()
+            check_state(rec)
+            rows.append(row_of(rec))
+            saturated += rec.command.saturated
+            if progress is not None and k % every == 0:
+                progress(k / total)
+    except DivergenceError as err:
+        success, message = False, str(err)
+    wall = time.perf_counter() - start
+    data = np.array(rows, dtype=float).reshape(-1, len(COLUMNS))
+    columns = {name: data[:, j] for j, name in enumerate(COLUMNS)}
+    result = SimResult(columns, success, message, cfg, wall, saturated)
+    result.metrics = metrics(result)
+    return result
+
+
+def _rms(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(a * a))) if a.size else float('nan')
+
+
+def _max_abs(a: np.ndarray) -> float:
+    return float(np.max(np.abs(a))) if a.size else float('nan')
+
+
+def metrics_of_columns(cols: dict[str, np.ndarray], estimator: bool,
+                       t_settle_s: float = 1.0) -> dict[str, Any]:
+    """Tracking, actuator and estimator metrics of a run's columns (SI units)."""
+    e_y = cols['v_y_mps'] - cols['v_y_ref_mps']
+    e_z = cols['yaw_rate_rps'] - cols['yaw_rate_ref_rps']
+    late = cols['t_s'] >= t_settle_s
+    out: dict[str, Any] = {
+        'rms_e_y_mps': _rms(e_y), 'max_abs_e_y_mps': _max_abs(e_y),
+        'rms_e_z_rps': _rms(e_z), 'max_abs_e_z_rps': _max_abs(e_z),
+        'peak_afs_angle_rad': _max_abs(cols['delta_c_rad']),
+        'peak_afs_force_n': _max_abs(cols['afs_force_n']),
+        'peak_yaw_moment_nm': _max_abs(cols['yaw_moment_nm']),
+        'rms_delta_y_true_after_1s': _rms(cols['delta_y_true'][late]),
+        'rms_delta_z_true_after_1s': _rms(cols['delta_z_true'][late]),
+    }
+    if estimator:
+        out['rms_chi2_minus_delta_y_after_1s'] = _rms(
+            (cols['chi2_y'] - cols['delta_y_true'])[late])
+        out['rms_chi2_minus_delta_z_after_1s'] = _rms(
+            (cols['chi2_z'] - cols['delta_z_true'])[late])
+    else:
+        out['rms_chi2_minus_delta_y_after_1s'] = None
+        out['rms_chi2_minus_delta_z_after_1s'] = None
+    return out
+
+
+def metrics(result: SimResult) -> dict[str, Any]:
+    """Summary of a run: the JSON written by ``tractor-hosm simulate --json``."""
+    cfg = result.config
+    out = metrics_of_columns(result.columns, cfg.controller.mode == 'hosm')
+    out.update({
+        'controller': cfg.controller.mode, 'plant': cfg.plant.model,
+        'plant_form': cfg.plant.form, 'period_s': cfg.controller.period_s,
+        'duration_s': cfg.scenario.duration_s, 'ticks': int(result.columns['t_s'].size),
+        'success': result.success, 'message': result.message,
+        'any_limit_saturated': result.saturated_ticks > 0,
+        'saturated_ticks': result.saturated_ticks,
+        'wall_time_s': result.wall_time_s,
+        'real_time_factor': (float(result.columns['t_s'].size * cfg.controller.period_s
+                                   / result.wall_time_s) if result.wall_time_s > 0 else None),
+    })
+    return out
+
+
+def write_csv(path: str | pathlib.Path, columns: dict[str, np.ndarray],
+              names: Iterable[str] = COLUMNS) -> pathlib.Path:
+    """Write ``columns`` as CSV with a header row; full float precision (``repr``)."""
+    p = pathlib.Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    names = list(names)
+    data = np.column_stack([columns[n] for n in names]) if names else np.empty((0, 0))
+    with p.open('w', newline='', encoding='utf-8') as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        for row in data:
+            w.writerow([repr(float(v)) for v in row])
+    return p
+
+
+def read_csv(path: str | pathlib.Path) -> dict[str, np.ndarray]:
+    """Read a CSV written by :func:`write_csv` back into named columns."""
+    p = pathlib.Path(path)
+    with p.open(newline='', encoding='utf-8') as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        rows = [[float(v) for v in row] for row in reader]
+    data = np.array(rows, dtype=float).reshape(-1, len(header))
+    return {n: data[:, j] for j, n in enumerate(header)}
+
+
+def write_json(path: str | pathlib.Path, summary: dict[str, Any],
+               cfg: Config | None = None) -> pathlib.Path:
+    p = pathlib.Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    doc = dict(summary)
+    if cfg is not None:
+        doc['config'] = to_mapping(cfg)
+    p.write_text(json.dumps(doc, indent=2, sort_keys=False) + '\n', encoding='utf-8')
+    return p

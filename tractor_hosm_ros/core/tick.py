@@ -1,0 +1,156 @@
+"""The control tick: the one definition shared by the offline simulator and the node graph.
+
+A tick at ``t_k = k h`` runs five stages, each owned by one node in the ROS graph:
+
+1. driver (``steer_node``): ``δ_d,k = SteerGenerator.sample(t_k)``;
+2. reference (``reference_node``): ``r_k`` (its state) and ``ṙ_k = f_ref(r_k, δ_d,k)``;
+3. estimator (``estimator_node``, ``hosm`` mode): update with ``e_k = x_k − r_k`` and the
+   nominal error rate ``ν_{k−1}`` of the input applied at the previous tick;
+4. controller (``controller_node``): ``u_k`` from ``x_k, δ_d,k, r_k, ṙ_k, χ₂,k``; publishes
+   ``ν_k`` for the estimator's next update;
+5. plant (``sim_node``): ground truth ``δ_k``, then ``x_{k+1}`` by RK4 over ``h`` with
+   ``δ_d,k`` and ``u_k`` held; the reference advances ``r_{k+1}`` alike.
+
+Each stage is a small class here; :class:`ClosedLoop` chains them in that order.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from .control import Command, Controller, Measurement
+from .estimator import Estimate, HosmEstimator
+from .maneuvers import SteerGenerator, SteerSample
+from .params import Config
+from .plant import ZERO_STATE, PlantModel, State
+from .reference import ReferenceModel, RefState
+
+
+class ReferenceStage:
+    """Reference model with its state; output at ``δ_d,k`` then advance."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.model = ReferenceModel(cfg.vehicle, cfg.reference, cfg.scenario.v_x_mps)
+        self.max_step_s = cfg.plant.max_step_s
+        self.r: RefState = (0.0, 0.0)
+
+    def output(self, delta_d_rad: float) -> tuple[RefState, RefState]:
+        return self.r, self.model.derivative(self.r, delta_d_rad)
+
+    def advance(self, h_s: float, delta_d_rad: float) -> None:
+        self.r = self.model.step(self.r, h_s, delta_d_rad, self.max_step_s)
+
+
+class EstimatorStage:
+    """Super-twisting estimator fed with ``e_k`` and the previous tick's ``ν``."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.estimator = HosmEstimator(cfg.estimator)
+        self.nu: tuple[float, float] = (0.0, 0.0)
+
+    def update(self, e_y: float, e_z: float, h_s: float) -> Estimate:
+        return self.estimator.update(e_y, e_z, self.nu[0], self.nu[1], h_s)
+
+    def set_input(self, nu_y: float, nu_z: float) -> None:
+        self.nu = (nu_y, nu_z)
+
+
+class GroundTruth(NamedTuple):
+    """Lumped uncertainty ``δ = ė_true − ν`` per channel (m/s², rad/s²)."""
+
+    delta_y: float
+    delta_z: float
+
+
+class PlantStage:
+    """The true tractor–implement, integrated with the commands of the tick held."""
+
+    def __init__(self, cfg: Config) -> None:
+        v_x = cfg.scenario.v_x_mps
+        self.true = PlantModel(cfg.true_vehicle, v_x)
+        self.nominal = PlantModel(cfg.vehicle, v_x)
+        self.form = cfg.plant.form
+        self.max_step_s = cfg.plant.max_step_s
+        self.x: State = ZERO_STATE
+
+    def measurement(self) -> Measurement:
+        x = self.x
+        return Measurement(x[0], x[1], x[2], x[3])
+
+    def _inputs(self, delta_d_rad: float, delta_c_rad: float,
+                afs_force_n: float) -> tuple[float, float]:
+        if self.form == 'angle':
+            return delta_d_rad + delta_c_rad, 0.0
+        return delta_d_rad, afs_force_n
+
+    def ground_truth(self, delta_d_rad: float, delta_c_rad: float, afs_force_n: float,
+                     yaw_moment_nm: float) -> GroundTruth:
+        """``δ`` at ``x_k``: true ``(v̇_y, ω̇_t)`` minus the nominal ``φ(x) + G u``.
+
+        ``afs_force_n`` is the applied ``Δ_f`` as the nominal tire sees it (the ``u`` that
+        entered ``ν``); in angle form the true plant feels ``δ_c`` through its own tire.
+        """
+        x = self.x
+        delta_f, force = self._inputs(delta_d_rad, delta_c_rad, afs_force_n)
+        a = self.true.accelerations(x[0], x[1], x[2], x[3], delta_f, force, yaw_moment_nm)
+        phi = self.nominal.drift(x[0], x[1], x[2], x[3], delta_d_rad)
+        gu = self.nominal.input_effect(afs_force_n, yaw_moment_nm)
+        return GroundTruth(a[0] - phi[0] - gu[0], a[1] - phi[1] - gu[1])
+
+    def advance(self, h_s: float, delta_d_rad: float, delta_c_rad: float, afs_force_n: float,
+                yaw_moment_nm: float) -> None:
+        delta_f, force = self._inputs(delta_d_rad, delta_c_rad, afs_force_n)
+        self.x = self.true.step(self.x, h_s, delta_f, force, yaw_moment_nm, self.max_step_s)
+
+
+class TickRecord(NamedTuple):
+    """Everything one tick produced (SI units)."""
+
+    t_s: float
+    steer: SteerSample
+    x: State
+    r: RefState
+    r_dot: RefState
+    estimate: Estimate
+    command: Command
+    truth: GroundTruth
+
+
+ZERO_ESTIMATE = Estimate(0.0, 0.0, 0.0, 0.0)
+
+
+class ClosedLoop:
+    """The five stages chained in tick order: the executable specification of a tick."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.h_s = cfg.controller.period_s
+        self.steer = SteerGenerator(cfg.maneuver)
+        self.reference = ReferenceStage(cfg)
+        self.estimator = EstimatorStage(cfg)
+        self.plant = PlantStage(cfg)
+        self.controller = Controller(cfg.controller, self.plant.nominal,
+                                     self.reference.model, cfg.plant.form,
+                                     cfg.plant.max_step_s)
+        self.k = 0
+
+    def tick(self) -> TickRecord:
+        h = self.h_s
+        t = self.k * h
+        steer = self.steer.sample(t)
+        delta_d = steer.road_wheel_rad
+        r, r_dot = self.reference.output(delta_d)
+        m = self.plant.measurement()
+        if self.cfg.controller.mode == 'hosm':
+            est = self.estimator.update(m.v_y_mps - r[0], m.yaw_rate_rps - r[1], h)
+        else:
+            est = ZERO_ESTIMATE
+        cmd = self.controller.compute(m, delta_d, r, r_dot, (est.chi2_y, est.chi2_z))
+        self.estimator.set_input(cmd.nu_y, cmd.nu_z)
+        truth = self.plant.ground_truth(delta_d, cmd.delta_c_rad, cmd.afs_force_n,
+                                        cmd.yaw_moment_nm)
+        record = TickRecord(t, steer, self.plant.x, r, r_dot, est, cmd, truth)
+        self.plant.advance(h, delta_d, cmd.delta_c_rad, cmd.afs_force_n, cmd.yaw_moment_nm)
+        self.reference.advance(h, delta_d)
+        self.k += 1
+        return record
