@@ -21,6 +21,7 @@
     plant:
       model: perturbed        # paper: true parameters varied 7-10 % (set of MODEL.md section 8)
       form: angle             # assumption: AFS takes a steer angle (steer-by-wire)
+      steer_hold: first_order # assumption: the steering wheel moves continuously between ticks
       max_step_s: 0.001       # assumption: RK4 substep <= 1 ms (MODEL.md section 4)
     reference:
       front_tire: {b: 16.0, c: 1.4, d_n: 60000.0}      # paper
@@ -48,10 +49,10 @@
         yaw_moment_rate_max_nm_s: 300000.0  # assumption
     estimator:
       discretisation: implicit  # Acary-Brogliato implicit update (MODEL.md section 7)
-      lambda1_y: 2.0          # assumption, see README "Choice of lambda"
-      lambda2_y: 2.0          # assumption
-      lambda1_z: 2.0          # assumption
-      lambda2_z: 2.0          # assumption
+      lambda1_y: 3.97         # assumption: 1.5 sqrt(L_y), L_y = 7 m/s^3 >= measured sup|d delta_y/dt| = 6.1 (README "Choice of lambda")
+      lambda2_y: 7.7          # assumption: 1.1 L_y
+      lambda1_z: 3.0          # assumption: 1.5 sqrt(L_z), L_z = 4 rad/s^3 >= measured sup|d delta_z/dt| = 3.5
+      lambda2_z: 4.4          # assumption: 1.1 L_z
     scenario:
       v_x_kmh: 7.0            # paper
       duration_s: 35.0        # paper

@@ -86,10 +86,15 @@ class Controller:
         Euler prediction ``r_k + h ṙ_k`` overshoots the reference's fast mode, −816 s⁻¹).
     max_step_s
         Largest RK4 step of the sampled law's internal predictions.
+    extrapolate_steer
+        Sampled law: assume the driver's angle keeps moving at its last rate over the coming
+        period (``True``, a continuously moving wheel) or stays held (``False``).
     """
 
     def __init__(self, p: ControllerParams, nominal: PlantModel, reference: ReferenceModel,
-                 form: str = 'angle', max_step_s: float = 0.001) -> None:
+                 form: str = 'angle', max_step_s: float = 0.001,
+                 extrapolate_steer: bool = True) -> None:
+        self.extrapolate_steer = extrapolate_steer
         self.p = p
         self.nominal = nominal
         self.reference = reference
@@ -109,7 +114,8 @@ class Controller:
         self.delta_c_rad = 0.0
         self.yaw_moment_nm = 0.0
         self.afs_cmd = 0.0  # δ_c (angle form) or Δ_f (force form) of the last tick
-        self._prediction: tuple[float, float] | None = None
+        # Last tick's measurement, driver angle and applied commands (sampled law).
+        self._last: tuple[Measurement, float, float, float] | None = None
         self.mismatch = (0.0, 0.0)
 
     # --- the tick -------------------------------------------------------------------------
@@ -131,7 +137,12 @@ class Controller:
         if mode == 'none':
             force_des, mz_des = 0.0, 0.0
         elif mode == 'sampled':
-            force_des, mz_des = self._sampled_request(m, delta_d_rad, r, e_y, e_z)
+            # The driver's angle over the coming period, extrapolated from the last two
+            # samples (the plant sees it move continuously, not held).
+            last = delta_d_rad if self._last is None or not self.extrapolate_steer \
+                else self._last[1]
+            delta_d_next = 2.0 * delta_d_rad - last
+            force_des, mz_des = self._sampled_request(m, delta_d_rad, delta_d_next, r, e_y, e_z)
         else:
             chi_y, chi_z = chi2 if mode == 'hosm' else ZERO_ESTIMATE
             a_y = -p.k_p_y * e_y - p.k_i_y * self.i_y + r_dot[0] - chi_y - phi_y
@@ -146,7 +157,7 @@ class Controller:
             self.i_y += h * e_y
             self.i_z += h * e_z
         if mode == 'sampled':
-            self._prediction = self._predict(m, delta_d_rad, self.afs_cmd, mz)
+            self._last = (m, delta_d_rad, self.afs_cmd, mz)
         gu_y, gu_z = self.nominal.input_effect(force, mz)
         return Command(delta_c, force, mz, e_y, e_z, phi_y + gu_y - r_dot[0],
                        phi_z + gu_z - r_dot[1], saturated)
@@ -191,29 +202,36 @@ class Controller:
     def _actuator(self, delta_c: float, force: float) -> float:
         return delta_c if self.form == 'angle' else force
 
-    def _predict(self, m: Measurement, delta_d_rad: float, afs_cmd: float,
-                 mz: float) -> tuple[float, float]:
-        """Nominal ``(v_y, ω_t)`` one period ahead with ``(afs_cmd, M_z)`` held."""
+    def _predict(self, m: Measurement, delta_d_rad: float, delta_d_next_rad: float,
+                 afs_cmd: float, mz: float) -> tuple[float, float]:
+        """Nominal ``(v_y, ω_t)`` one period ahead with ``(afs_cmd, M_z)`` held and the
+        driver's angle ramping to ``delta_d_next_rad``."""
         x: State = (m.v_y_mps, m.yaw_rate_rps, m.implement_yaw_rate_rps, m.hitch_angle_rad,
                     0.0, 0.0, 0.0)
+        ramp = delta_d_next_rad - delta_d_rad
         if self.form == 'angle':
             x1 = self.nominal.step(x, self.p.period_s, delta_d_rad + afs_cmd, 0.0, mz,
-                                   self.max_step_s)
+                                   self.max_step_s, delta_d_rad + afs_cmd + ramp)
         else:
             x1 = self.nominal.step(x, self.p.period_s, delta_d_rad, afs_cmd, mz,
-                                   self.max_step_s)
+                                   self.max_step_s, delta_d_next_rad)
         return x1[0], x1[1]
 
-    def _sampled_request(self, m: Measurement, delta_d_rad: float, r: tuple[float, float],
-                         e_y: float, e_z: float) -> tuple[float, float]:
+    def _sampled_request(self, m: Measurement, delta_d_rad: float, delta_d_next_rad: float,
+                         r: tuple[float, float], e_y: float,
+                         e_z: float) -> tuple[float, float]:
         p = self.p
         h = p.period_s
-        if self._prediction is not None:
-            self.mismatch = (m.v_y_mps - self._prediction[0],
-                             m.yaw_rate_rps - self._prediction[1])
+        if self._last is not None:
+            # One-step prediction error of the nominal model over the last period, with the
+            # driver's angle as it actually moved: what remains is model mismatch.
+            m_last, dd_last, afs_last, mz_last = self._last
+            dd_end = delta_d_rad if self.extrapolate_steer else dd_last
+            pred = self._predict(m_last, dd_last, dd_end, afs_last, mz_last)
+            self.mismatch = (m.v_y_mps - pred[0], m.yaw_rate_rps - pred[1])
         d_y, d_z = self.mismatch
         # Desired next state: the reference one period ahead plus the desired next error.
-        r_next = self.reference.step(r, h, delta_d_rad, self.max_step_s)
+        r_next = self.reference.step(r, h, delta_d_rad, self.max_step_s, delta_d_next_rad)
         want_y = r_next[0] + e_y + h * (-p.k_p_y * e_y - p.k_i_y * self.i_y) - d_y
         want_z = r_next[1] + e_z + h * (-p.k_p_z * e_z - p.k_i_z * self.i_z) - d_z
         u0 = self.afs_cmd
@@ -221,9 +239,9 @@ class Controller:
         eps0 = 1e-5 if self.form == 'angle' else 10.0
         eps1 = 10.0
         for _ in range(int(p.newton_steps)):
-            f0 = self._predict(m, delta_d_rad, u0, u1)
-            fa = self._predict(m, delta_d_rad, u0 + eps0, u1)
-            fb = self._predict(m, delta_d_rad, u0, u1 + eps1)
+            f0 = self._predict(m, delta_d_rad, delta_d_next_rad, u0, u1)
+            fa = self._predict(m, delta_d_rad, delta_d_next_rad, u0 + eps0, u1)
+            fb = self._predict(m, delta_d_rad, delta_d_next_rad, u0, u1 + eps1)
             j00, j10 = (fa[0] - f0[0]) / eps0, (fa[1] - f0[1]) / eps0
             j01, j11 = (fb[0] - f0[0]) / eps1, (fb[1] - f0[1]) / eps1
             det = j00 * j11 - j01 * j10

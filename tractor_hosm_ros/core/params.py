@@ -192,6 +192,10 @@ class PlantParams(_Validated):
     form: str = _choice('angle', ('angle', 'force'),
                         doc='AFS enters as a steer angle (angle, steer-by-wire) or as the '
                             "paper's lateral-force increment (force)")
+    steer_hold: str = _choice('first_order', ('first_order', 'zero_order'),
+                              doc="how the driver's angle moves between control ticks: "
+                                  'first_order (continuous steering wheel, default) or '
+                                  'zero_order (held, as a Simulink zero-order hold)')
     max_step_s: float = _num(0.001, unit='s', doc='largest internal RK4 step (MODEL §4: <= 1 ms)',
                              lo=0.0, hi=0.001, lo_open=True, source='assumption')
     factors: PlantFactors = _record(PlantFactors, doc="factors used when model is 'factors'")

@@ -126,19 +126,31 @@ class PlantModel:
         return (dv, dwt, dwi, w_t - w_i, w_t, vx * c - v_y * s, vx * s + v_y * c)
 
     def step(self, x: State, h_s: float, delta_f_rad: float, afs_force_n: float,
-             yaw_moment_nm: float, max_step_s: float = 0.001) -> State:
-        """Advance ``x`` by ``h_s`` with inputs held, fixed RK4 substeps ``<= max_step_s``."""
+             yaw_moment_nm: float, max_step_s: float = 0.001,
+             delta_f_end_rad: float | None = None) -> State:
+        """Advance ``x`` by ``h_s`` with fixed RK4 substeps ``<= max_step_s``.
+
+        ``afs_force_n`` and ``yaw_moment_nm`` are held (zero-order hold: actuator commands).
+        The front angle goes linearly from ``delta_f_rad`` to ``delta_f_end_rad`` over the
+        step (first-order hold of the driver's continuous steering; held if ``None``).
+        """
         n_sub = max(1, math.ceil(h_s / max_step_s - 1e-9))
         dt = h_s / n_sub
+        d0 = delta_f_rad
+        slope = 0.0 if delta_f_end_rad is None else (delta_f_end_rad - d0) / h_s
         f = self.derivative
-        for _ in range(n_sub):
-            k1 = f(x, delta_f_rad, afs_force_n, yaw_moment_nm)
+        fz, mz = afs_force_n, yaw_moment_nm
+        for i in range(n_sub):
+            da = d0 + slope * (i * dt)
+            db = da + slope * (0.5 * dt)
+            dc = da + slope * dt
+            k1 = f(x, da, fz, mz)
             x2 = tuple(xi + 0.5 * dt * ki for xi, ki in zip(x, k1))
-            k2 = f(x2, delta_f_rad, afs_force_n, yaw_moment_nm)  # type: ignore[arg-type]
+            k2 = f(x2, db, fz, mz)  # type: ignore[arg-type]
             x3 = tuple(xi + 0.5 * dt * ki for xi, ki in zip(x, k2))
-            k3 = f(x3, delta_f_rad, afs_force_n, yaw_moment_nm)  # type: ignore[arg-type]
+            k3 = f(x3, db, fz, mz)  # type: ignore[arg-type]
             x4 = tuple(xi + dt * ki for xi, ki in zip(x, k3))
-            k4 = f(x4, delta_f_rad, afs_force_n, yaw_moment_nm)  # type: ignore[arg-type]
+            k4 = f(x4, dc, fz, mz)  # type: ignore[arg-type]
             x = tuple(xi + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d)  # type: ignore[assignment]
                       for xi, a, b, c, d in zip(x, k1, k2, k3, k4))
         return x

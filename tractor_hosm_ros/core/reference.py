@@ -48,18 +48,26 @@ class ReferenceModel:
         return (-vx * w + (f_f + f_r) / v.m_t_kg,
                 (v.l_f_t_m * f_f - v.l_r_t_m * f_r) / v.j_t_kgm2)
 
-    def step(self, r: RefState, h_s: float, delta_d_rad: float,
-             max_step_s: float = 0.001) -> RefState:
-        """Advance ``r`` by ``h_s`` with ``δ_d`` held, RK4 substeps ``<= max_step_s``."""
+    def step(self, r: RefState, h_s: float, delta_d_rad: float, max_step_s: float = 0.001,
+             delta_d_end_rad: float | None = None) -> RefState:
+        """Advance ``r`` by ``h_s`` with RK4 substeps ``<= max_step_s``.
+
+        ``δ_d`` goes linearly from ``delta_d_rad`` to ``delta_d_end_rad`` (first-order hold;
+        held if ``None``), as the plant sees it.
+        """
         n_sub = max(1, math.ceil(h_s / max_step_s - 1e-9))
         dt = h_s / n_sub
+        slope = 0.0 if delta_d_end_rad is None else (delta_d_end_rad - delta_d_rad) / h_s
         f = self.derivative
         y0, y1 = r
-        for _ in range(n_sub):
-            a0, a1 = f((y0, y1), delta_d_rad)
-            b0, b1 = f((y0 + 0.5 * dt * a0, y1 + 0.5 * dt * a1), delta_d_rad)
-            c0, c1 = f((y0 + 0.5 * dt * b0, y1 + 0.5 * dt * b1), delta_d_rad)
-            d0, d1 = f((y0 + dt * c0, y1 + dt * c1), delta_d_rad)
+        for i in range(n_sub):
+            da = delta_d_rad + slope * (i * dt)
+            db = da + slope * (0.5 * dt)
+            dc = da + slope * dt
+            a0, a1 = f((y0, y1), da)
+            b0, b1 = f((y0 + 0.5 * dt * a0, y1 + 0.5 * dt * a1), db)
+            c0, c1 = f((y0 + 0.5 * dt * b0, y1 + 0.5 * dt * b1), db)
+            d0, d1 = f((y0 + dt * c0, y1 + dt * c1), dc)
             y0 += dt / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
             y1 += dt / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
         return (y0, y1)

@@ -9,7 +9,9 @@ A tick at ``t_k = k h`` runs five stages, each owned by one node in the ROS grap
 4. controller (``controller_node``): ``u_k`` from ``x_k, δ_d,k, r_k, ṙ_k, χ₂,k``; publishes
    ``ν_k`` for the estimator's next update;
 5. plant (``sim_node``): ground truth ``δ_k``, then ``x_{k+1}`` by RK4 over ``h`` with
-   ``δ_d,k`` and ``u_k`` held; the reference advances ``r_{k+1}`` alike.
+   ``u_k`` held and the driver's angle ramping from ``δ_d,k`` to ``δ_d,k+1`` (the steering
+   wheel moves continuously; the driver model is sampled one tick ahead); the reference
+   advances to ``r_{k+1}`` alike.
 
 Each stage is a small class here; :class:`ClosedLoop` chains them in that order.
 """
@@ -37,8 +39,9 @@ class ReferenceStage:
     def output(self, delta_d_rad: float) -> tuple[RefState, RefState]:
         return self.r, self.model.derivative(self.r, delta_d_rad)
 
-    def advance(self, h_s: float, delta_d_rad: float) -> None:
-        self.r = self.model.step(self.r, h_s, delta_d_rad, self.max_step_s)
+    def advance(self, h_s: float, delta_d_rad: float, delta_d_next_rad: float | None) -> None:
+        """Advance to the next tick; ``δ_d`` ramps to ``delta_d_next_rad`` (held if None)."""
+        self.r = self.model.step(self.r, h_s, delta_d_rad, self.max_step_s, delta_d_next_rad)
 
 
 class EstimatorStage:
@@ -97,10 +100,14 @@ class PlantStage:
         gu = self.nominal.input_effect(afs_force_n, yaw_moment_nm)
         return GroundTruth(a[0] - phi[0] - gu[0], a[1] - phi[1] - gu[1])
 
-    def advance(self, h_s: float, delta_d_rad: float, delta_c_rad: float, afs_force_n: float,
-                yaw_moment_nm: float) -> None:
+    def advance(self, h_s: float, delta_d_rad: float, delta_d_next_rad: float,
+                delta_c_rad: float, afs_force_n: float, yaw_moment_nm: float) -> None:
+        """Integrate over one tick: commands held, the driver's angle ramping to the next
+        sample (the steering wheel moves continuously; only the controller samples it)."""
         delta_f, force = self._inputs(delta_d_rad, delta_c_rad, afs_force_n)
-        self.x = self.true.step(self.x, h_s, delta_f, force, yaw_moment_nm, self.max_step_s)
+        delta_f_end = delta_f + (delta_d_next_rad - delta_d_rad)
+        self.x = self.true.step(self.x, h_s, delta_f, force, yaw_moment_nm, self.max_step_s,
+                                delta_f_end)
 
 
 class TickRecord(NamedTuple):
@@ -129,16 +136,22 @@ class ClosedLoop:
         self.reference = ReferenceStage(cfg)
         self.estimator = EstimatorStage(cfg)
         self.plant = PlantStage(cfg)
+        self.first_order_steer = cfg.plant.steer_hold == 'first_order'
         self.controller = Controller(cfg.controller, self.plant.nominal,
                                      self.reference.model, cfg.plant.form,
-                                     cfg.plant.max_step_s)
+                                     cfg.plant.max_step_s, self.first_order_steer)
         self.k = 0
+        self._steer_next = self.steer.sample(0.0)
 
     def tick(self) -> TickRecord:
         h = self.h_s
         t = self.k * h
-        steer = self.steer.sample(t)
+        # The driver's steering is sampled one tick ahead: the plant and the reference see
+        # it move linearly between samples (first-order hold).
+        steer = self._steer_next
+        self._steer_next = self.steer.sample((self.k + 1) * h)
         delta_d = steer.road_wheel_rad
+        delta_d_next = self._steer_next.road_wheel_rad if self.first_order_steer else delta_d
         r, r_dot = self.reference.output(delta_d)
         m = self.plant.measurement()
         if self.cfg.controller.mode == 'hosm':
@@ -150,7 +163,8 @@ class ClosedLoop:
         truth = self.plant.ground_truth(delta_d, cmd.delta_c_rad, cmd.afs_force_n,
                                         cmd.yaw_moment_nm)
         record = TickRecord(t, steer, self.plant.x, r, r_dot, est, cmd, truth)
-        self.plant.advance(h, delta_d, cmd.delta_c_rad, cmd.afs_force_n, cmd.yaw_moment_nm)
-        self.reference.advance(h, delta_d)
+        self.plant.advance(h, delta_d, delta_d_next, cmd.delta_c_rad, cmd.afs_force_n,
+                           cmd.yaw_moment_nm)
+        self.reference.advance(h, delta_d, delta_d_next)
         self.k += 1
         return record
