@@ -29,8 +29,14 @@ def _override(text: str) -> tuple[str, Any]:
         raise argparse.ArgumentTypeError(f'{text!r} is not of the form name=value')
     import yaml
 
-    name, _, value = text.partition('=')
-    return name.strip(), yaml.safe_load(value)
+    name, _, raw = text.partition('=')
+    value = yaml.safe_load(raw)
+    if isinstance(value, str):
+        try:  # YAML 1.1 reads '1e6' as a string
+            value = float(value)
+        except ValueError:
+            pass
+    return name.strip(), value
 
 
 def format_metrics(m: dict[str, Any]) -> str:

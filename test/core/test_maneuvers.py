@@ -31,7 +31,9 @@ def test_rate_limiter_at_1ms_never_exceeds_rate_and_reaches_target() -> None:
     rate = 400.0 * DEG
     lim = RateLimiter(rate)
     targets = [(0.0, 0.0), (0.1, 50.0 * DEG), (0.5, -50.0 * DEG), (1.0, 0.2), (1.5, 0.2)]
-    times, values, reached = [], [], {}
+    times: list[float] = []
+    values: list[float] = []
+    reached: dict[float, float] = {}
     for k in range(2001):
         t = k * H
         target = [v for t0, v in targets if t >= t0][-1]
@@ -55,7 +57,8 @@ def test_rate_limiter_at_irregular_times() -> None:
     rng = random.Random(7)
     rate = 2.5
     lim = RateLimiter(rate, initial=0.3, t0_s=1.0)
-    t, times, values, targets = 1.0, [1.0], [0.3], []
+    t, times, values = 1.0, [1.0], [0.3]
+    targets: list[float] = []
     for _ in range(3000):
         t += rng.choice([1e-5, rng.uniform(1e-4, 1e-2), rng.uniform(0.01, 0.3)])
         target = rng.choice([targets[-1] if targets else 0.0, rng.uniform(-2.0, 2.0)])

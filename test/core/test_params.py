@@ -231,7 +231,8 @@ def test_csv_maneuver_needs_a_path() -> None:
 
 def test_missing_file(tmp_path: pathlib.Path) -> None:
     path = tmp_path / 'nowhere.yaml'
-    with pytest.raises(ConfigError, match=rf'cannot read configuration file {re.escape(str(path))}'):
+    with pytest.raises(ConfigError,
+                       match=rf'cannot read configuration file {re.escape(str(path))}'):
         load_config(path)
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 from tractor_hosm_ros.core.params import ReferenceParams, TireParams, VehicleParams
@@ -144,6 +145,33 @@ def test_steady_state_method_matches_algebraic(v_kmh: float, delta_deg: float) -
     v_y, w = model.steady_state(delta)
     assert w == pytest.approx(w_ref, rel=1e-9)
     assert v_y == pytest.approx(v_y_ref, rel=1e-9)
+
+
+def test_first_order_hold_step_follows_a_steering_ramp() -> None:
+    # δ_d(t) = 25 deg/s · t for 0.5 s, fed tick by tick as (δ_k, δ_k+1) pairs, against a
+    # tight stiff integration of MODEL §5 with the same continuous ramp.
+    v_x = 7.0 / 3.6
+    rate = math.radians(25.0)
+    lf, lr, m, j = VEHICLE.l_f_t_m, VEHICLE.l_r_t_m, VEHICLE.m_t_kg, VEHICLE.j_t_kgm2
+
+    def rhs(t: float, y: list[float]) -> list[float]:
+        a_f = rate * t - (y[0] + lf * y[1]) / v_x
+        a_r = -(y[0] - lr * y[1]) / v_x
+        f_f, f_r = _force(a_f, REFERENCE.front_tire), _force(a_r, REFERENCE.rear_tire)
+        return [-v_x * y[1] + (f_f + f_r) / m, (lf * f_f - lr * f_r) / j]
+
+    exact = solve_ivp(rhs, (0.0, 0.5), [0.0, 0.0], method='Radau', rtol=1e-12,
+                      atol=1e-15).y[:, -1]
+    model = ReferenceModel(VEHICLE, REFERENCE, v_x)
+    h = 0.01
+    r_foh = r_zoh = (0.0, 0.0)
+    for k in range(50):
+        r_foh = model.step(r_foh, h, rate * k * h, 0.001, rate * (k + 1) * h)
+        r_zoh = model.step(r_zoh, h, rate * k * h, 0.001)
+    assert r_foh == pytest.approx(tuple(exact), rel=1e-9)
+    # The zero-order hold lags the ramp by half a tick: a percent-level difference here.
+    assert r_zoh[1] == pytest.approx(exact[1], rel=0.05)
+    assert abs(r_zoh[1] / exact[1] - 1.0) > 1e-3
 
 
 @pytest.mark.parametrize('v_x', [0.0, -1.0, math.nan])
