@@ -95,7 +95,8 @@ def load_profile(path: str | pathlib.Path) -> tuple[list[float], list[float]]:
             scale = DEG if col == 'steer_wheel_deg' else 1.0
             times: list[float] = []
             angles: list[float] = []
-            for line, row in enumerate(reader, start=2):
+            for row in reader:
+                line = reader.line_num
                 try:
                     t, a = float(row['t_s']), float(row[col]) * scale
                 except (TypeError, ValueError) as err:

@@ -53,8 +53,9 @@ def _text(default: str, *, doc: str) -> Any:
     return field(default=default, metadata={'doc': doc, 'unit': '', 'source': 'assumption'})
 
 
-def _record(factory: Any, *, doc: str) -> Any:
-    return field(default_factory=factory, metadata={'doc': doc})
+def _record(factory: Any, *, doc: str, source: str | None = None) -> Any:
+    """Nested record; ``source`` overrides the label of all its fields (paper/assumption)."""
+    return field(default_factory=factory, metadata={'doc': doc, 'source': source})
 
 
 def _range_text(meta: Mapping[str, Any]) -> str:
@@ -65,23 +66,31 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     return f'{left}{lo_s}, {hi_s}]'
 
 
+class FieldError(ConfigError):
+    """A single field is invalid; ``field`` names it so loaders can prefix its path."""
+
+    def __init__(self, record: str, field_name: str, detail: str) -> None:
+        self.field = field_name
+        self.detail = detail
+        super().__init__(f'{record}.{field_name} {detail}')
+
+
 class _Validated:
     """Mixin: range-check every field from its metadata in ``__post_init__``."""
 
     def __post_init__(self) -> None:
+        name = type(self).__name__
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
             meta = f.metadata
             if 'choices' in meta:
                 if value not in meta['choices']:
-                    raise ConfigError(
-                        f'{type(self).__name__}.{f.name} = {value!r} is not one of '
-                        f'{", ".join(meta["choices"])}')
+                    raise FieldError(name, f.name, f'= {value!r} is not one of '
+                                                   f'{", ".join(meta["choices"])}')
             elif 'lo' in meta:
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise ConfigError(
-                        f'{type(self).__name__}.{f.name} = {value!r} is not a number '
-                        f'(allowed range {_range_text(meta)} {meta["unit"]})')
+                    raise FieldError(name, f.name, f'= {value!r} is not a number (allowed '
+                                                   f'range {_range_text(meta)} {meta["unit"]})')
                 value = float(value)
                 object.__setattr__(self, f.name, value)
                 lo, hi = meta['lo'], meta['hi']
@@ -89,9 +98,8 @@ class _Validated:
                 bad = bad or (lo is not None and (value <= lo if meta['lo_open'] else value < lo))
                 bad = bad or (hi is not None and value > hi)
                 if bad:
-                    raise ConfigError(
-                        f'{type(self).__name__}.{f.name} = {value!r} is outside the allowed '
-                        f'range {_range_text(meta)} {meta["unit"]}'.rstrip())
+                    raise FieldError(name, f.name, f'= {value!r} is outside the allowed range '
+                                                   f'{_range_text(meta)} {meta["unit"]}'.rstrip())
         self._check()
 
     def _check(self) -> None:
@@ -147,7 +155,8 @@ class VehicleParams(_Validated):
     front_tire: TireParams = _record(_front_tire, doc='tractor front axle tire (paper)')
     rear_tire: TireParams = _record(_rear_tire, doc='tractor rear axle tire (paper)')
     implement_tire: TireParams = _record(
-        _implement_tire, doc='implement axle tire (assumption: mu=1 x static axle load)')
+        _implement_tire, doc='implement axle tire (mu=1 x static axle load)',
+        source='assumption')
 
     def scaled(self, factors: 'PlantFactors') -> 'VehicleParams':
         """Return the true plant obtained by multiplying the nominal values by ``factors``."""
@@ -374,9 +383,10 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
             kwargs[name] = value
     try:
         return cls(**kwargs)
+    except FieldError as err:
+        raise ConfigError(f'{path}{err.field} {err.detail}') from err
     except ConfigError as err:
-        msg = f'{path}: {err}' if path else str(err)
-        raise ConfigError(msg) from err
+        raise ConfigError(f'{path.rstrip(".")}: {err}' if path else str(err)) from err
 
 
 def to_mapping(record: Any) -> dict[str, Any]:
@@ -424,6 +434,8 @@ def parameter_specs(cls: type = Config, prefix: str = '') -> list[tuple[str, Any
                 defaults = to_mapping(sub)
                 for name, default, meta in parameter_specs(type(sub), f'{prefix}{f.name}.'):
                     rel = name[len(prefix) + len(f.name) + 1:]
+                    if f.metadata.get('source'):
+                        meta = {**meta, 'source': f.metadata['source']}
                     specs.append((name, flatten(defaults).get(rel, default), meta))
                 continue
         specs.append((f'{prefix}{f.name}', f.default, dict(f.metadata)))

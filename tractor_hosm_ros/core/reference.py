@@ -73,10 +73,33 @@ class ReferenceModel:
         return (y0, y1)
 
     def steady_state(self, delta_d_rad: float) -> RefState:
-        """Algebraic steady state ``ṙ = 0`` for a constant ``δ_d`` (Newton iteration)."""
-        import numpy as np
-        from scipy.optimize import fsolve
+        """Algebraic steady state ``ṙ = 0`` for a constant ``δ_d``.
 
-        sol = fsolve(lambda y: np.array(self.derivative((y[0], y[1]), delta_d_rad)),
-                     np.zeros(2), xtol=1e-14)
-        return float(sol[0]), float(sol[1])
+        Newton-type root finding started from the linear-tire (cornering stiffness ``BCD``)
+        solution.
+
+        Raises
+        ------
+        ArithmeticError
+            If no equilibrium is found (the residual is checked, never assumed).
+        """
+        import numpy as np
+        from scipy.optimize import root
+
+        v, ref, vx = self.vehicle, self.reference, self.v_x_mps
+        cf = ref.front_tire.b * ref.front_tire.c * ref.front_tire.d_n
+        cr = ref.rear_tire.b * ref.rear_tire.c * ref.rear_tire.d_n
+        lf, lr = v.l_f_t_m, v.l_r_t_m
+        # Linear single-track equilibrium: A [v_y, ω] = b.
+        a = np.array([[-(cf + cr) / vx, -v.m_t_kg * vx - (cf * lf - cr * lr) / vx],
+                      [-(cf * lf - cr * lr) / vx, -(cf * lf * lf + cr * lr * lr) / vx]])
+        b = np.array([-cf * delta_d_rad, -lf * cf * delta_d_rad])
+        guess = np.linalg.solve(a, b)
+        scale = np.array([v.m_t_kg, v.j_t_kgm2])
+        sol = root(lambda y: np.array(self.derivative((y[0], y[1]), delta_d_rad)) * scale,
+                   guess, method='hybr', options={'xtol': 1e-13})
+        residual = np.abs(self.derivative((sol.x[0], sol.x[1]), delta_d_rad))
+        if not np.all(residual < 1e-9):  # judged by the residual, not the solver's flag
+            raise ArithmeticError(f'no reference equilibrium found for delta_d = '
+                                  f'{delta_d_rad:g} rad: {sol.message}')
+        return float(sol.x[0]), float(sol.x[1])
