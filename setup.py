@@ -5,7 +5,7 @@ from glob import glob
 from setuptools import find_packages, setup
 
 PACKAGE = 'tractor_hosm_ros'
-NODES: tuple[str, ...] = ()
+NODES = ('sim_node', 'steer_node', 'reference_node', 'estimator_node', 'controller_node')
 
 setup(
     name=PACKAGE,

@@ -139,6 +139,16 @@ def build_parser() -> argparse.ArgumentParser:
                           '--set estimator.lambda2_z=5 (repeatable)')
     sim.add_argument('--quiet', action='store_true', help='no progress output')
     sim.set_defaults(func=cmd_simulate)
+
+    from .launch import add_arguments, cmd_launch
+
+    launch = sub.add_parser(
+        'launch', help='run the ROS 2 node graph (sim, steer, reference, estimator, controller)',
+        description='Start the node graph as separate processes (or one, --single-process) on '
+                    'the simulated clock, show progress, stop it cleanly at the end of the '
+                    'scenario and print the metrics. Exit status 1 if a node fails.')
+    add_arguments(launch)
+    launch.set_defaults(func=cmd_launch)
     return parser
 
 

@@ -109,9 +109,11 @@ def test_non_finite_state_is_reported():
 
     loop = ClosedLoop(load_config(config_path('double_step.yaml')))
     rec = loop.tick()
-    rec = rec._replace(x=(float('nan'),) + rec.x[1:])
+    x = (float('nan'),) + rec.x[1:]
     with pytest.raises(DivergenceError, match=r'non-finite v_y_mps'):
-        check_state(rec)
+        check_state(rec.t_s, x)
+    with pytest.raises(DivergenceError, match=r'hitch angle 114.6 deg'):
+        check_state(rec.t_s, rec.x[:3] + (2.0,) + rec.x[4:])
 
 
 def test_limits_are_respected(paper):

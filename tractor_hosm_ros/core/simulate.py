@@ -18,6 +18,7 @@ import numpy as np
 
 from .errors import DivergenceError
 from .params import Config, to_mapping
+from .plant import State
 from .tick import ClosedLoop, TickRecord
 
 COLUMNS: tuple[str, ...] = (
@@ -25,6 +26,9 @@ COLUMNS: tuple[str, ...] = (
     'implement_yaw_rate_rps', 'hitch_angle_rad', 'v_y_ref_mps', 'yaw_rate_ref_rps',
     'afs_force_n', 'yaw_moment_nm', 'chi1_y', 'chi2_y', 'chi1_z', 'chi2_z', 'delta_y_true',
     'delta_z_true', 'x_m', 'y_m', 'heading_rad')
+
+STATE_NAMES = ('v_y_mps', 'yaw_rate_rps', 'implement_yaw_rate_rps', 'hitch_angle_rad',
+               'heading_rad', 'x_m', 'y_m')
 
 # Beyond these the single-track, small-angle model is meaningless: the run has diverged.
 MAX_ABS_V_Y_MPS = 50.0
@@ -41,20 +45,20 @@ def row_of(rec: TickRecord) -> tuple[float, ...]:
             x[5], x[6], x[4])
 
 
-def check_state(rec: TickRecord) -> None:
-    """Raise :class:`DivergenceError` if the tick's state is non-finite or absurd."""
-    x = rec.x
-    values = row_of(rec)
+def check_state(t_s: float, x: State, row: tuple[float, ...] | None = None) -> None:
+    """Raise :class:`DivergenceError` if the state (or a tick's row) is non-finite or absurd."""
+    values = row if row is not None else x
+    names = COLUMNS if row is not None else STATE_NAMES
     if not all(math.isfinite(v) for v in values):
-        bad = [n for n, v in zip(COLUMNS, values) if not math.isfinite(v)]
-        raise DivergenceError(rec.t_s, f'non-finite {", ".join(bad)}')
+        bad = [n for n, v in zip(names, values) if not math.isfinite(v)]
+        raise DivergenceError(t_s, f'non-finite {", ".join(bad)}')
     if abs(x[0]) > MAX_ABS_V_Y_MPS:
-        raise DivergenceError(rec.t_s, f'|v_y| = {abs(x[0]):.3g} m/s > {MAX_ABS_V_Y_MPS:g}')
+        raise DivergenceError(t_s, f'|v_y| = {abs(x[0]):.3g} m/s > {MAX_ABS_V_Y_MPS:g}')
     if abs(x[1]) > MAX_ABS_YAW_RATE_RPS or abs(x[2]) > MAX_ABS_YAW_RATE_RPS:
-        raise DivergenceError(rec.t_s, f'yaw rate beyond {MAX_ABS_YAW_RATE_RPS:g} rad/s')
+        raise DivergenceError(t_s, f'yaw rate beyond {MAX_ABS_YAW_RATE_RPS:g} rad/s')
     if abs(x[3]) > MAX_ABS_HITCH_RAD:
-        raise DivergenceError(rec.t_s, f'hitch angle {math.degrees(x[3]):.1f} deg '
-                                       'beyond 90 deg (jackknife)')
+        raise DivergenceError(t_s, f'hitch angle {math.degrees(x[3]):.1f} deg '
+                                   'beyond 90 deg (jackknife)')
 
 
 @dataclass
@@ -94,8 +98,9 @@ def simulate(cfg: Config, progress: Callable[[float], None] | None = None) -> Si
     try:
         for k in range(total):
             rec = loop.tick()
-            check_state(rec)
-            rows.append(row_of(rec))
+            row = row_of(rec)
+            check_state(rec.t_s, rec.x, row)
+            rows.append(row)
             saturated += rec.command.saturated
             if progress is not None and k % every == 0:
                 progress(k / total)

@@ -1,0 +1,97 @@
+"""controller_node: the control law (none, pi, hosm, sampled) and the actuator limits.
+
+Tick k needs tractor/twist, implement/twist, hitch_angle, driver/road_wheel_angle,
+reference/twist and reference/accel of tick k (and estimator/chi2 in hosm mode). It publishes
+the by-wire commands afs/steer_angle_cmd (rad) and rtv/yaw_moment_cmd (N m) and the applied AFS
+force afs/lateral_force (N) as std_msgs/Float64, the tracking error (TwistStamped) and the
+nominal error rate ν for the estimator (AccelStamped).
+"""
+
+from __future__ import annotations
+
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+from . import ros_common as rc
+from .core.control import Controller, Measurement
+from .core.plant import PlantModel
+from .core.reference import ReferenceModel
+from .core.tick import ZERO_ESTIMATE
+
+
+class ControllerNode(Node):
+    """Tracking controller: by-wire AFS steer angle and RTV yaw moment commands."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('controller_node', **kwargs)
+        cfg = self.cfg = rc.declare_config(self)
+        self.h = cfg.controller.period_s
+        v_x = cfg.scenario.v_x_mps
+        self.controller = Controller(
+            cfg.controller, PlantModel(cfg.vehicle, v_x),
+            ReferenceModel(cfg.vehicle, cfg.reference, v_x), cfg.plant.form,
+            cfg.plant.max_step_s, cfg.plant.steer_hold == 'first_order')
+        self.hosm = cfg.controller.mode == 'hosm'
+        self.stamped = (rc.TRACTOR_TWIST, rc.IMPLEMENT_TWIST, rc.REFERENCE_TWIST,
+                        rc.REFERENCE_ACCEL) + ((rc.ESTIMATE_CHI2,) if self.hosm else ())
+        ordered = (rc.HITCH_ANGLE, rc.ROAD_WHEEL)
+        self.inputs = rc.TickInputs(self.h, self.stamped, ordered)
+        self.k = 0
+        self.pub_afs = self.create_publisher(Float64, rc.AFS_ANGLE_CMD, rc.TICK_QOS)
+        self.pub_rtv = self.create_publisher(Float64, rc.RTV_MOMENT_CMD, rc.TICK_QOS)
+        self.pub_force = self.create_publisher(Float64, rc.AFS_FORCE, rc.TICK_QOS)
+        self.pub_error = self.create_publisher(rc.TwistStamped, rc.TRACKING_ERROR, rc.TICK_QOS)
+        self.pub_nu = self.create_publisher(rc.AccelStamped, rc.NOMINAL_RATE, rc.TICK_QOS)
+        kinds = {rc.TRACTOR_TWIST: rc.TwistStamped, rc.IMPLEMENT_TWIST: rc.TwistStamped,
+                 rc.REFERENCE_TWIST: rc.TwistStamped, rc.REFERENCE_ACCEL: rc.AccelStamped,
+                 rc.ESTIMATE_CHI2: rc.AccelStamped}
+        for topic in self.stamped:
+            self.create_subscription(kinds[topic], topic, self._stamped(topic), rc.TICK_QOS)
+        for topic in ordered:
+            self.create_subscription(Float64, topic, self._ordered(topic), rc.TICK_QOS)
+
+    def _stamped(self, topic: str):
+        def callback(msg) -> None:
+            self.inputs.put_stamped(topic, msg)
+            self._process()
+        return callback
+
+    def _ordered(self, topic: str):
+        def callback(msg: Float64) -> None:
+            self.inputs.put_ordered(topic, msg.data)
+            self._process()
+        return callback
+
+    def _process(self) -> None:
+        while self.inputs.has(self.k):
+            k = self.k
+            get = self.inputs.get
+            x = get(rc.TRACTOR_TWIST, k).twist
+            m = Measurement(x.linear.y, x.angular.z, get(rc.IMPLEMENT_TWIST, k).twist.angular.z,
+                            get(rc.HITCH_ANGLE, k))
+            r = get(rc.REFERENCE_TWIST, k).twist
+            r_dot = get(rc.REFERENCE_ACCEL, k).accel
+            if self.hosm:
+                chi2 = get(rc.ESTIMATE_CHI2, k).accel
+                chi = (chi2.linear.y, chi2.angular.z)
+            else:
+                chi = (ZERO_ESTIMATE.chi2_y, ZERO_ESTIMATE.chi2_z)
+            cmd = self.controller.compute(m, get(rc.ROAD_WHEEL, k),
+                                          (r.linear.y, r.angular.z),
+                                          (r_dot.linear.y, r_dot.angular.z), chi)
+            t = k * self.h
+            self.pub_nu.publish(rc.accel(t, cmd.nu_y, cmd.nu_z))
+            self.pub_force.publish(rc.float64(cmd.afs_force_n))
+            self.pub_afs.publish(rc.float64(cmd.delta_c_rad))
+            self.pub_rtv.publish(rc.float64(cmd.yaw_moment_nm))
+            self.pub_error.publish(rc.twist(t, 0.0, cmd.e_y_mps, cmd.e_z_rps))
+            self.inputs.drop_before(k + 1)
+            self.k += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    return rc.run(ControllerNode, 'controller_node', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

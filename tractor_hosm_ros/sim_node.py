@@ -1,0 +1,200 @@
+"""sim_node: the tractor–implement plant (true parameters), owner of simulated time.
+
+Publishes /clock, tractor/twist, implement/twist, hitch_angle, odom and ground_truth/delta;
+consumes driver/road_wheel_angle, afs/steer_angle_cmd, rtv/yaw_moment_cmd and
+afs/lateral_force (all std_msgs/Float64). Modes (parameter ``mode``):
+
+lockstep  advance one control period only when the commands of the current tick have arrived
+          (deterministic); a command missing for ``command_timeout_s`` is an error naming the
+          topic and its publisher.
+realtime  advance with the wall clock times ``rate_factor``, holding the last commands.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock as RclClock
+from rclpy.clock_type import ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
+
+from . import ros_common as rc
+from .core.errors import TractorHosmError
+from .core.simulate import check_state, n_ticks
+from .core.tick import PlantStage
+
+INPUTS = (rc.ROAD_WHEEL, rc.AFS_ANGLE_CMD, rc.RTV_MOMENT_CMD, rc.AFS_FORCE)
+
+
+class SimNode(Node):
+    """Tractor-implement plant simulator; publishes /clock (lockstep or realtime)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('sim_node', **kwargs)
+        self.cfg = rc.declare_config(self)
+        opt = rc.declare_options(self, {
+            'mode': ('lockstep', 'lockstep (deterministic) or realtime (wall clock)'),
+            'rate_factor': (1.0, 'realtime: simulated seconds per wall second'),
+            'command_timeout_s': (10.0, 'lockstep: wall time to wait for a tick\'s commands'),
+            'start_timeout_s': (60.0, 'wall time to wait for the other nodes to appear'),
+            'settle_s': (0.5, 'wall time between discovery and the first tick'),
+        })
+        rc.require(opt['mode'] in ('lockstep', 'realtime'), 'mode',
+                   f"must be 'lockstep' or 'realtime', got {opt['mode']!r}")
+        rc.require(opt['rate_factor'] > 0.0, 'rate_factor', 'must be > 0')
+        rc.require(opt['command_timeout_s'] > 0.0, 'command_timeout_s', 'must be > 0')
+        self.opt = opt
+        self.h = self.cfg.controller.period_s
+        self.n = n_ticks(self.cfg)
+        self.stage = PlantStage(self.cfg)
+        self.k = 0
+        self.exit_code = rc.EXIT_OK
+        self.pub_clock = self.create_publisher(Clock, rc.CLOCK, rc.CLOCK_QOS)
+        self.pub_tractor = self.create_publisher(rc.TwistStamped, rc.TRACTOR_TWIST, rc.TICK_QOS)
+        self.pub_implement = self.create_publisher(rc.TwistStamped, rc.IMPLEMENT_TWIST,
+                                                   rc.TICK_QOS)
+        self.pub_hitch = self.create_publisher(Float64, rc.HITCH_ANGLE, rc.TICK_QOS)
+        self.pub_odom = self.create_publisher(Odometry, rc.ODOM, rc.TICK_QOS)
+        self.pub_truth = self.create_publisher(rc.AccelStamped, rc.DELTA_TRUE, rc.TICK_QOS)
+        # Driver angle: the sample of tick k+1 arrives during tick k (first-order hold).
+        self.inputs = rc.TickInputs(self.h, (), INPUTS)
+        self.latest = {name: 0.0 for name in INPUTS}
+        for name in INPUTS:
+            self.create_subscription(Float64, name, self._on_input(name), rc.TICK_QOS)
+        self.started = False
+        self.t_wait = time.monotonic()
+        self.t_start = 0.0
+        # Wall-clock timers: this node makes simulated time, it must not wait for it.
+        self.wall = RclClock(clock_type=ClockType.STEADY_TIME)
+        self.timer = self.create_timer(0.02, self._on_timer, clock=self.wall)
+
+    # --- inputs ---------------------------------------------------------------------------
+
+    def _on_input(self, name: str):
+        def callback(msg: Float64) -> None:
+            self.inputs.put_ordered(name, msg.data)
+            self.latest[name] = msg.data
+            if self.started and self.opt['mode'] == 'lockstep':
+                self._advance_ready()
+        return callback
+
+    def _graph_ready(self) -> bool:
+        return all(self.count_publishers(t) > 0 for t in INPUTS) and \
+            self.pub_tractor.get_subscription_count() > 0
+
+    # --- time -----------------------------------------------------------------------------
+
+    def _on_timer(self) -> None:
+        now = time.monotonic()
+        if not self.started:
+            if not self._graph_ready():
+                if now - self.t_wait > self.opt['start_timeout_s']:
+                    missing = [t for t in INPUTS if self.count_publishers(t) == 0]
+                    raise TractorHosmError(f'no publisher on {", ".join(missing) or "?"} '
+                                           f'after {self.opt["start_timeout_s"]:g} s')
+                self.t_wait_ready = now
+                return
+            if now - getattr(self, 't_wait_ready', now) < self.opt['settle_s']:
+                return
+            self.started = True
+            self.t_start = now
+            self.t_last_tick = now
+            self._publish_state()
+            if self.opt['mode'] == 'realtime':
+                self.timer.cancel()
+                self.timer = self.create_timer(self.h / self.opt['rate_factor'],
+                                               self._realtime_tick, clock=self.wall)
+            return
+        if self.opt['mode'] == 'lockstep':
+            self._advance_ready()
+            if now - self.t_last_tick > self.opt['command_timeout_s']:
+                self._missing_command()
+
+    def _missing_command(self) -> None:
+        k = self.k
+        need = [n for n in INPUTS if not self.inputs.has(k + (n == rc.ROAD_WHEEL), (n,))]
+        who = []
+        for topic in need:
+            nodes = {i.node_name for i in self.get_publishers_info_by_topic(
+                self.resolve_topic_name(topic))}
+            who.append(f'{topic} (from {", ".join(sorted(nodes)) or "no publisher"})')
+        raise TractorHosmError(f'lockstep: tick {k} (t = {k * self.h:.3f} s) got no '
+                               f'command within {self.opt["command_timeout_s"]:g} s on '
+                               f'{"; ".join(who)}')
+
+    def _advance_ready(self) -> None:
+        while self.k < self.n and self.inputs.has(self.k, INPUTS) and \
+                self.inputs.has(self.k + 1, (rc.ROAD_WHEEL,)):
+            k = self.k
+            get = self.inputs.get
+            self._step(get(rc.ROAD_WHEEL, k), get(rc.ROAD_WHEEL, k + 1),
+                       get(rc.AFS_ANGLE_CMD, k), get(rc.AFS_FORCE, k), get(rc.RTV_MOMENT_CMD, k))
+            self.inputs.drop_before(self.k)
+            self.t_last_tick = time.monotonic()
+
+    def _realtime_tick(self) -> None:
+        d = self.latest[rc.ROAD_WHEEL]
+        self._step(d, d, self.latest[rc.AFS_ANGLE_CMD], self.latest[rc.AFS_FORCE],
+                   self.latest[rc.RTV_MOMENT_CMD])
+
+    def _step(self, delta_d: float, delta_d_next: float, delta_c: float, force: float,
+              moment: float) -> None:
+        t = self.k * self.h
+        truth = self.stage.ground_truth(delta_d, delta_c, force, moment)
+        self.pub_truth.publish(rc.accel(t, truth.delta_y, truth.delta_z))
+        if self.cfg.plant.steer_hold == 'zero_order':
+            delta_d_next = delta_d
+        self.stage.advance(self.h, delta_d, delta_d_next, delta_c, force, moment)
+        self.k += 1
+        if self.k >= self.n:
+            wall = time.monotonic() - self.t_start
+            self.get_logger().info(f'scenario done: {self.n} ticks, {self.n * self.h:g} s '
+                                   f'simulated in {wall:.2f} s wall')
+            self._finish()
+            return
+        self._publish_state()
+
+    def _publish_state(self) -> None:
+        t = self.k * self.h
+        x = self.stage.x
+        self.pub_clock.publish(Clock(clock=rc.stamp_of(t)))
+        vx = self.cfg.scenario.v_x_mps
+        self.pub_tractor.publish(rc.twist(t, vx, x[0], x[1], 'base_link'))
+        # Implement CG velocity in its own frame (small-angle, MODEL §4).
+        v = self.cfg.true_vehicle
+        v_y_i = x[0] - v.l_p_m * x[1] - v.l_f_i_m * x[2] + vx * x[3]
+        self.pub_implement.publish(rc.twist(t, vx, v_y_i, x[2], 'implement'))
+        self.pub_hitch.publish(rc.float64(x[3]))
+        odom = Odometry()
+        odom.header.stamp = rc.stamp_of(t)
+        odom.header.frame_id = 'field'
+        odom.child_frame_id = 'base_link'
+        odom.pose.pose.position.x = x[5]
+        odom.pose.pose.position.y = x[6]
+        odom.pose.pose.orientation.z = math.sin(0.5 * x[4])
+        odom.pose.pose.orientation.w = math.cos(0.5 * x[4])
+        odom.twist.twist.linear.x = vx
+        odom.twist.twist.linear.y = x[0]
+        odom.twist.twist.angular.z = x[1]
+        self.pub_odom.publish(odom)
+        check_state(t, x)
+
+    def _finish(self) -> None:
+        # Let reliable writers deliver the last tick before the process goes away.
+        self.timer.cancel()
+        self.create_timer(0.5, self._exit, clock=self.wall)
+
+    def _exit(self) -> None:
+        raise rc.Finished(self.exit_code)
+
+
+def main(args: list[str] | None = None) -> int:
+    return rc.run(SimNode, 'sim_node', args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
