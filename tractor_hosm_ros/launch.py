@@ -131,11 +131,29 @@ class Launch:
             over = dict(base)
             if name == 'sim_node':
                 over.update(sim_opts)
+                over['min_tractor_subscribers'] = (
+                    ('controller_node' in self.nodes) + ('estimator_node' in self.nodes)
+                    + bool(self.args.record_rows))
             else:
                 over['use_sim_time'] = True
             out.append((name, py + [f'tractor_hosm_ros.{name}']
                         + ros_args(self.config, over, self.args.remap or [])))
         return out
+
+    def non_sim_topics(self) -> tuple[str, ...]:
+        """Logged topics published by the nodes other than sim_node."""
+        from . import ros_common as rc
+
+        topics = []
+        if 'steer_node' in self.nodes:
+            topics += [rc.STEER_WHEEL, rc.ROAD_WHEEL]
+        if 'reference_node' in self.nodes:
+            topics += [rc.REFERENCE_TWIST]
+        if 'estimator_node' in self.nodes:
+            topics += [rc.ESTIMATE_CHI1, rc.ESTIMATE_CHI2]
+        if 'controller_node' in self.nodes:
+            topics += [rc.AFS_ANGLE_CMD, rc.AFS_FORCE, rc.RTV_MOMENT_CMD]
+        return tuple(topics)
 
     def run(self) -> int:
         import rclpy
@@ -165,7 +183,18 @@ class Launch:
         t0 = time.monotonic()
         last_report = 0.0
         try:
-            for name, cmd in self.commands():
+            cmds = self.commands()
+            # sim_node last: the other nodes' first messages must not go out before the
+            # logger's subscriptions have matched them.
+            for name, cmd in [c for c in cmds if c[0] != 'sim_node']:
+                children.append(start(name, cmd, self.log_dir))
+            if logger is not None and len(cmds) > 1 and any(c[0] == 'sim_node' for c in cmds):
+                deadline = time.monotonic() + 60.0
+                while logger.unmatched(self.non_sim_topics()) and time.monotonic() < deadline:
+                    if any(c.proc.poll() is not None for c in children):
+                        break
+                    time.sleep(0.05)
+            for name, cmd in [c for c in cmds if c[0] == 'sim_node']:
                 children.append(start(name, cmd, self.log_dir))
             print(f'started {", ".join(c.name for c in children)} '
                   f'({"one process" if self.args.single_process else "one process each"}); '
@@ -230,7 +259,8 @@ class Launch:
             k = cols['t_s'].size
             missing = logger.inputs.missing(k)
             print(f'error: recorded {k} of {expected} ticks; tick {k} lacks '
-                  f'{", ".join(missing)}', file=sys.stderr)
+                  f'{", ".join(missing)}; first ticks seen: {logger.inputs.first_seen}',
+                  file=sys.stderr)
             return EXIT_FAILED
         m = metrics_of_columns(cols, self.cfg.controller.mode == 'hosm')
         m.update({'controller': self.cfg.controller.mode, 'plant': self.cfg.plant.model,

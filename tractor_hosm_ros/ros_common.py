@@ -213,9 +213,13 @@ class TickInputs:
         self.period_s = period_s
         self._data: dict[str, dict[int, Any]] = {n: {} for n in stamped + ordered}
         self._next: dict[str, int] = {n: (first_tick or {}).get(n, 0) for n in ordered}
+        self.first_seen = {}
+
+    first_seen: dict[str, int]
 
     def put_stamped(self, name: str, msg: Any) -> int:
         k = tick_index(msg.header.stamp, self.period_s)
+        self.first_seen.setdefault(name, k)
         self._data[name][k] = msg
         return k
 

@@ -38,13 +38,21 @@ class RunLogger(Node):
         stamped = tuple(t for t in STAMPED if estimator or not t.startswith('estimator/'))
         self.inputs = rc.TickInputs(self.h, stamped, ORDERED)
         self.rows: list[tuple[float, ...]] = []
+        self.subscriptions_by_topic: dict[str, object] = {}
         self.sim_time_s = 0.0
         self.t_first: float | None = None
         for topic in stamped:
-            self.create_subscription(STAMPED[topic], topic, self._stamped(topic), rc.TICK_QOS)
+            self.subscriptions_by_topic[topic] = self.create_subscription(
+                STAMPED[topic], topic, self._stamped(topic), rc.TICK_QOS)
         for topic in ORDERED:
-            self.create_subscription(Float64, topic, self._ordered(topic), rc.TICK_QOS)
+            self.subscriptions_by_topic[topic] = self.create_subscription(
+                Float64, topic, self._ordered(topic), rc.TICK_QOS)
         self.create_subscription(Clock, rc.CLOCK, self._on_clock, rc.CLOCK_QOS)
+
+    def unmatched(self, topics: tuple[str, ...]) -> list[str]:
+        """Those of ``topics`` whose subscription has no matched publisher yet."""
+        return [t for t in topics if t in self.subscriptions_by_topic
+                and self.subscriptions_by_topic[t].get_publisher_count() == 0]
 
     def _on_clock(self, msg: Clock) -> None:
         self.sim_time_s = rc.seconds_of(msg.clock)

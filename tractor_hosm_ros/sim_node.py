@@ -42,6 +42,8 @@ class SimNode(Node):
             'command_timeout_s': (10.0, 'lockstep: wall time to wait for a tick\'s commands'),
             'start_timeout_s': (60.0, 'wall time to wait for the other nodes to appear'),
             'settle_s': (0.5, 'wall time between discovery and the first tick'),
+            'min_tractor_subscribers': (1, 'lockstep: matched subscriptions on tractor/twist '
+                                           'before the first tick'),
         })
         rc.require(opt['mode'] in ('lockstep', 'realtime'), 'mode',
                    f"must be 'lockstep' or 'realtime', got {opt['mode']!r}")
@@ -83,8 +85,12 @@ class SimNode(Node):
         return callback
 
     def _graph_ready(self) -> bool:
+        # Publish tick 0 only once every reader has matched: a reliable writer delivers to
+        # matched readers only, and lockstep must not lose the first tick.
+        pubs = (self.pub_implement, self.pub_hitch, self.pub_odom, self.pub_truth)
         return all(self.count_publishers(t) > 0 for t in INPUTS) and \
-            self.pub_tractor.get_subscription_count() > 0
+            all(p.get_subscription_count() > 0 for p in pubs) and \
+            self.pub_tractor.get_subscription_count() >= self.opt['min_tractor_subscribers']
 
     # --- time -----------------------------------------------------------------------------
 
