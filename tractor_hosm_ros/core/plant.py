@@ -12,12 +12,9 @@ constant, so its inverse ``N`` is computed once; everything per step is plain fl
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
-
 import numpy as np
 
 from .params import VehicleParams
-from .tires import lateral_force
 
 State = tuple[float, float, float, float, float, float, float]
 ZERO_STATE: State = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -37,17 +34,6 @@ def mass_determinant(v: VehicleParams) -> float:
     """The paper's closed form ``D = J_i m_t (J_t + l_p² m_i) + J_t m_i (J_i + l_f,i² m_t)``."""
     return (v.j_i_kgm2 * v.m_t_kg * (v.j_t_kgm2 + v.l_p_m ** 2 * v.m_i_kg)
             + v.j_t_kgm2 * v.m_i_kg * (v.j_i_kgm2 + v.l_f_i_m ** 2 * v.m_t_kg))
-
-
-class TireForces(NamedTuple):
-    """Axle lateral forces (N) and slip angles (rad)."""
-
-    front_n: float
-    rear_n: float
-    implement_n: float
-    alpha_f_rad: float
-    alpha_r_rad: float
-    alpha_i_rad: float
 
 
 class PlantModel:
@@ -76,17 +62,6 @@ class PlantModel:
         self.g_inv = np.linalg.inv(self.g)
         self._g = tuple(tuple(float(a) for a in row) for row in self.g)
         self._g_inv = tuple(tuple(float(a) for a in row) for row in self.g_inv)
-
-    def tire_forces(self, v_y: float, w_t: float, w_i: float, theta: float,
-                    delta_f_rad: float) -> TireForces:
-        """Axle forces at front road-wheel angle ``delta_f_rad`` (MODEL §3)."""
-        v = self.vehicle
-        vx = self.v_x_mps
-        a_f = delta_f_rad - (v_y + v.l_f_t_m * w_t) / vx
-        a_r = -(v_y - v.l_r_t_m * w_t) / vx
-        a_i = -theta - (v_y - v.l_p_m * w_t - (v.l_f_i_m + v.l_r_i_m) * w_i) / vx
-        return TireForces(lateral_force(a_f, v.front_tire), lateral_force(a_r, v.rear_tire),
-                          lateral_force(a_i, v.implement_tire), a_f, a_r, a_i)
 
     def accelerations(self, v_y: float, w_t: float, w_i: float, theta: float,
                       delta_f_rad: float, afs_force_n: float,
