@@ -213,9 +213,7 @@ class TickInputs:
         self.period_s = period_s
         self._data: dict[str, dict[int, Any]] = {n: {} for n in stamped + ordered}
         self._next: dict[str, int] = {n: (first_tick or {}).get(n, 0) for n in ordered}
-        self.first_seen = {}
-
-    first_seen: dict[str, int]
+        self.first_seen: dict[str, int] = {}  # first tick seen per channel (diagnostics)
 
     def put_stamped(self, name: str, msg: Any) -> int:
         k = tick_index(msg.header.stamp, self.period_s)

@@ -61,14 +61,6 @@ class Command(NamedTuple):
 ZERO_ESTIMATE = (0.0, 0.0)
 
 
-def afs_force_of_angle(nominal: PlantModel, m: Measurement, delta_d_rad: float,
-                       delta_c_rad: float) -> float:
-    """``Δ_f = F_f(α_d + δ_c) − F_f(α_d)`` with the nominal front tire (paper eq. 10)."""
-    tire = nominal.vehicle.front_tire
-    alpha_d = delta_d_rad - (m.v_y_mps + nominal.vehicle.l_f_t_m * m.yaw_rate_rps) / nominal.v_x_mps
-    return lateral_force(alpha_d + delta_c_rad, tire) - lateral_force(alpha_d, tire)
-
-
 class Controller:
     """Stateful control law of one of the four modes.
 
