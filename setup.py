@@ -5,7 +5,8 @@ from glob import glob
 from setuptools import find_packages, setup
 
 PACKAGE = 'tractor_hosm_ros'
-NODES = ('sim_node', 'steer_node', 'reference_node', 'estimator_node', 'controller_node')
+NODES = ('sim_node', 'steer_node', 'reference_node', 'estimator_node', 'controller_node',
+         'recorder_node', 'replay_node')
 
 setup(
     name=PACKAGE,

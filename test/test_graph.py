@@ -22,40 +22,7 @@ from tractor_hosm_ros.resources import config_path
 
 pytest.importorskip('rclpy')
 
-_DOMAIN = [100 + (os.getpid() % 50)]
-
-
-def graph_env() -> dict[str, str]:
-    _DOMAIN[0] += 1
-    return {**os.environ, 'ROS_DOMAIN_ID': str(_DOMAIN[0] % 230),
-            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
-
-
-def our_processes(domain: str) -> list[tuple[int, str]]:
-    found = []
-    for pid_dir in pathlib.Path('/proc').iterdir():
-        if not pid_dir.name.isdigit() or int(pid_dir.name) == os.getpid():
-            continue
-        try:
-            cmd = (pid_dir / 'cmdline').read_bytes().replace(b'\0', b' ').decode()
-            env = (pid_dir / 'environ').read_bytes().split(b'\0')
-        except OSError:
-            continue
-        if 'tractor_hosm_ros' in cmd and f'ROS_DOMAIN_ID={domain}'.encode() in env:
-            found.append((int(pid_dir.name), cmd))
-    return found
-
-
-def launch(*args: str, env: dict[str, str], timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.launch', *args],
-                          env=env, capture_output=True, text=True, timeout=timeout)
-
-
-def assert_no_orphans(env: dict[str, str]) -> None:
-    deadline = time.monotonic() + 5.0
-    while our_processes(env['ROS_DOMAIN_ID']) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert our_processes(env['ROS_DOMAIN_ID']) == []
+from graph_tools import assert_no_orphans, graph_env, launch, our_processes  # noqa: E402
 
 
 DURATION = '1.6'  # covers the start of the double step at 1 s and its ramp

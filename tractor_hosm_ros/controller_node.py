@@ -9,7 +9,6 @@ nominal error rate ν for the estimator (AccelStamped).
 
 from __future__ import annotations
 
-from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from . import ros_common as rc
@@ -19,7 +18,7 @@ from .core.reference import ReferenceModel
 from .core.tick import ZERO_ESTIMATE
 
 
-class ControllerNode(Node):
+class ControllerNode(rc.GraphNode):
     """Tracking controller: by-wire AFS steer angle and RTV yaw moment commands."""
 
     def __init__(self, **kwargs) -> None:
@@ -49,6 +48,7 @@ class ControllerNode(Node):
             self.create_subscription(kinds[topic], topic, self._stamped(topic), rc.TICK_QOS)
         for topic in ordered:
             self.create_subscription(Float64, topic, self._ordered(topic), rc.TICK_QOS)
+        self.publish_config(cfg)
 
     def _stamped(self, topic: str):
         def callback(msg) -> None:

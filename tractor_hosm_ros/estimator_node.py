@@ -8,7 +8,6 @@ estimator/chi2 (AccelStamped: linear.y = χ₂,y ≈ δ_y, angular.z = χ₂,z �
 
 from __future__ import annotations
 
-from rclpy.node import Node
 
 from . import ros_common as rc
 from .core.tick import EstimatorStage
@@ -16,7 +15,7 @@ from .core.tick import EstimatorStage
 STAMPED = (rc.TRACTOR_TWIST, rc.REFERENCE_TWIST, rc.NOMINAL_RATE)
 
 
-class EstimatorNode(Node):
+class EstimatorNode(rc.GraphNode):
     """Super-twisting (HOSM) estimator of the lumped uncertainty, both channels."""
 
     def __init__(self, **kwargs) -> None:

@@ -59,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         code = rc.EXIT_FAILED
     finally:
         for node in nodes:
+            rc.report_published(node, node.get_name())
             node.destroy_node()
         rclpy.try_shutdown()
     return code

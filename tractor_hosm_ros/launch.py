@@ -25,6 +25,17 @@ from .core.errors import ConfigError, TractorHosmError
 from .resources import DEFAULT_CONFIG, config_path
 
 ALL_NODES = ('sim_node', 'steer_node', 'reference_node', 'estimator_node', 'controller_node')
+# What each node publishes (the recorder must have subscribed before the first tick).
+PUBLISHES = {
+    'sim_node': ('/clock', 'tractor/twist', 'implement/twist', 'hitch_angle', 'odom',
+                 'ground_truth/delta'),
+    'steer_node': ('driver/steering_wheel_angle', 'driver/road_wheel_angle'),
+    'reference_node': ('reference/twist', 'reference/accel'),
+    'estimator_node': ('estimator/chi1', 'estimator/chi2'),
+    'controller_node': ('afs/steer_angle_cmd', 'rtv/yaw_moment_cmd', 'afs/lateral_force',
+                        'controller/tracking_error', 'controller/nominal_error_rate',
+                        'controller/config'),
+}
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
@@ -114,31 +125,56 @@ class Launch:
         else:
             self.nodes = tuple(n for n in ALL_NODES
                                if n != 'estimator_node' or self.cfg.controller.mode == 'hosm')
+        if args.record is not None and args.record.exists():
+            raise ConfigError(f'--record {args.record}: exists already; refusing to overwrite '
+                              'a bag')
         self.log_dir = pathlib.Path(args.log_dir or tempfile.mkdtemp(prefix='tractor_hosm_'))
         self.log_dir.mkdir(parents=True, exist_ok=True)
 
+    def tractor_readers(self) -> int:
+        """Subscriptions on tractor/twist sim_node must see matched before its first tick."""
+        return (('controller_node' in self.nodes) + ('estimator_node' in self.nodes)
+                + bool(self.args.record_rows) + bool(self.args.record))
+
     def commands(self) -> list[tuple[str, list[str]]]:
         py = [sys.executable, '-m']
-        sim_opts = {'mode': self.args.mode, 'rate_factor': float(self.args.rate_factor)}
+        sim_opts = {'mode': self.args.mode, 'rate_factor': float(self.args.rate_factor),
+                    'min_tractor_subscribers': self.tractor_readers()}
         base = self.overrides
-        if self.args.single_process:
-            extra = {**base, **({k: v for k, v in sim_opts.items()}
-                                if 'sim_node' in self.nodes else {})}
-            return [('graph', py + ['tractor_hosm_ros.graph_process', *self.nodes]
-                     + ros_args(self.config, extra, self.args.remap or []))]
         out = []
+        if self.args.record:
+            over = {**base, 'use_sim_time': 'sim_node' in self.nodes,
+                    'bag_path': str(self.args.record),
+                    'flush_period_s': float(self.args.record_flush), 'status_period_s': 0.25}
+            if self.args.record_topics:
+                over['topics'] = ','.join(self.args.record_topics)
+            out.append(('recorder_node', py + ['tractor_hosm_ros.recorder_node']
+                        + ros_args(self.config, over, self.args.remap or [])))
+        if self.args.single_process:
+            extra = {**base, **(sim_opts if 'sim_node' in self.nodes else {})}
+            return out + [('graph', py + ['tractor_hosm_ros.graph_process', *self.nodes]
+                           + ros_args(self.config, extra, self.args.remap or []))]
         for name in self.nodes:
             over = dict(base)
             if name == 'sim_node':
                 over.update(sim_opts)
-                over['min_tractor_subscribers'] = (
-                    ('controller_node' in self.nodes) + ('estimator_node' in self.nodes)
-                    + bool(self.args.record_rows))
             else:
-                over['use_sim_time'] = True
+                over['use_sim_time'] = 'sim_node' in self.nodes
             out.append((name, py + [f'tractor_hosm_ros.{name}']
                         + ros_args(self.config, over, self.args.remap or [])))
         return out
+
+    def remapped(self, topic: str) -> str:
+        """Absolute name of ``topic`` after the launcher's remappings."""
+        for remap in self.args.remap or []:
+            src, _, dst = remap.partition(':=')
+            if src.lstrip('/') == topic.lstrip('/'):
+                topic = dst
+        return '/' + topic.lstrip('/')
+
+    def published_by_others(self) -> tuple[str, ...]:
+        """Every topic the started nodes other than sim_node publish."""
+        return tuple(t for n in self.nodes if n != 'sim_node' for t in PUBLISHES[n])
 
     def non_sim_topics(self) -> tuple[str, ...]:
         """Logged topics published by the nodes other than sim_node."""
@@ -159,7 +195,7 @@ class Launch:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
-        from .run_logger import RunLogger
+        from .run_logger import RecorderMonitor, RunLogger
 
         import threading
 
@@ -169,6 +205,9 @@ class Launch:
         executor = SingleThreadedExecutor()
         if logger is not None:
             executor.add_node(logger)
+        monitor = RecorderMonitor() if self.args.record else None
+        if monitor is not None:
+            executor.add_node(monitor)
         # The logger drains its subscriptions in its own thread, never behind the graph.
         spinner = threading.Thread(target=executor.spin, daemon=True)
         spinner.start()
@@ -188,6 +227,15 @@ class Launch:
             # logger's subscriptions have matched them.
             for name, cmd in [c for c in cmds if c[0] != 'sim_node']:
                 children.append(start(name, cmd, self.log_dir))
+            if monitor is not None and not self.args.single_process:
+                expected = {self.remapped(t) for t in self.published_by_others()}
+                if self.args.record_topics:
+                    expected &= {self.remapped(t) for t in self.args.record_topics}
+                deadline = time.monotonic() + 60.0
+                while not expected <= monitor.topics and time.monotonic() < deadline:
+                    if any(c.proc.poll() is not None for c in children):
+                        break
+                    time.sleep(0.05)
             if logger is not None and len(cmds) > 1 and any(c[0] == 'sim_node' for c in cmds):
                 deadline = time.monotonic() + 60.0
                 while logger.unmatched(self.non_sim_topics()) and time.monotonic() < deadline:
@@ -236,7 +284,16 @@ class Launch:
                 while len(logger.rows) < n_ticks(self.cfg) and time.monotonic() < deadline:
                     time.sleep(0.05)
         finally:
-            stop_all(children)
+            recorder = [c for c in children if c.name == 'recorder_node']
+            stop_all([c for c in children if c not in recorder])
+            if recorder and monitor is not None:
+                monitor.wait_quiet(timeout_s=30.0)
+            stop_all(recorder)
+            for c in recorder:
+                print(c.tail(60 if code == EXIT_OK else 15)
+                      if c.proc.returncode == 0 else _fail(c, 'failed'), flush=True)
+                if c.proc.returncode != 0:
+                    code = EXIT_FAILED
             for s, h in old.items():
                 signal.signal(s, h)
         if logger is not None and code == EXIT_OK:
@@ -244,6 +301,8 @@ class Launch:
         executor.shutdown()
         if logger is not None:
             logger.destroy_node()
+        if monitor is not None:
+            monitor.destroy_node()
         rclpy.try_shutdown()
         spinner.join(timeout=5.0)
         return code
@@ -257,9 +316,10 @@ class Launch:
         print('\r' + ' ' * 60 + '\r', end='', file=sys.stderr)
         if cols['t_s'].size != expected:
             k = cols['t_s'].size
-            missing = logger.inputs.missing(k)
+            missing = logger.missing()
             print(f'error: recorded {k} of {expected} ticks; tick {k} lacks '
-                  f'{", ".join(missing)}; first ticks seen: {logger.inputs.first_seen}',
+                  f'{", ".join(missing)}; first ticks seen: '
+                  f'{logger.assembler.inputs.first_seen}',
                   file=sys.stderr)
             return EXIT_FAILED
         m = metrics_of_columns(cols, self.cfg.controller.mode == 'hosm')
@@ -315,6 +375,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--log-dir', metavar='DIR', help='where node logs go (default: a temp dir)')
     p.add_argument('--no-rows', dest='record_rows', action='store_false',
                    help='do not assemble per-tick rows (no CSV, no metrics)')
+    p.add_argument('--record', metavar='DIR', type=pathlib.Path,
+                   help='also run recorder_node into this new bag directory (rosbag2, MCAP)')
+    p.add_argument('--record-topics', nargs='+', metavar='TOPIC',
+                   help='record only these topics (default: every topic of the graph)')
+    p.add_argument('--record-flush', type=_positive_float, default=1.0, metavar='SECONDS',
+                   help='recorder flush period: the most a killed recorder loses (default 1)')
     p.add_argument('--duration-wall', type=_positive_float, metavar='SECONDS',
                    help='without sim_node: stop after this much wall time')
 

@@ -7,14 +7,13 @@ angular.z = yaw rate ref) and ṙ_k = f_ref(r_k, δ_d,k) on reference/accel (Acc
 
 from __future__ import annotations
 
-from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from . import ros_common as rc
 from .core.tick import ReferenceStage
 
 
-class ReferenceNode(Node):
+class ReferenceNode(rc.GraphNode):
     """Ideal-tractor reference model: driver angle in, reference motion and its rate out."""
 
     def __init__(self, **kwargs) -> None:

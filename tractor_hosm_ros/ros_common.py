@@ -22,24 +22,12 @@ from std_msgs.msg import Float64
 from .core.errors import ConfigError, TractorHosmError
 from .core.params import Config, from_mapping, parameter_specs, unflatten
 
-# --- topics (relative names; remap with --ros-args -r old:=new) ---------------------------
-TRACTOR_TWIST = 'tractor/twist'                   # TwistStamped: v_x, v_y, yaw rate
-IMPLEMENT_TWIST = 'implement/twist'               # TwistStamped: implement v_x, v_y, yaw rate
-HITCH_ANGLE = 'hitch_angle'                       # Float64, rad
-ODOM = 'odom'                                     # nav_msgs/Odometry, field frame
-DELTA_TRUE = 'ground_truth/delta'                 # AccelStamped: δ_y (linear.y), δ_z (angular.z)
-STEER_WHEEL = 'driver/steering_wheel_angle'       # Float64, rad
-ROAD_WHEEL = 'driver/road_wheel_angle'            # Float64, rad (δ_d)
-REFERENCE_TWIST = 'reference/twist'               # TwistStamped: v_y,ref, yaw rate ref
-REFERENCE_ACCEL = 'reference/accel'               # AccelStamped: ṙ
-ESTIMATE_CHI1 = 'estimator/chi1'                  # TwistStamped: χ₁ (≈ e) per channel
-ESTIMATE_CHI2 = 'estimator/chi2'                  # AccelStamped: χ₂ (≈ δ) per channel
-AFS_ANGLE_CMD = 'afs/steer_angle_cmd'             # Float64, rad (δ_c)
-RTV_MOMENT_CMD = 'rtv/yaw_moment_cmd'             # Float64, N m (M_z)
-AFS_FORCE = 'afs/lateral_force'                   # Float64, N (applied Δ_f)
-TRACKING_ERROR = 'controller/tracking_error'      # TwistStamped: e_y (linear.y), e_z (angular.z)
-NOMINAL_RATE = 'controller/nominal_error_rate'    # AccelStamped: ν for the estimator
-CLOCK = '/clock'
+# Topic names, their types and the per-tick buffer are ROS-free (bag reader, run logger).
+from .rows import (  # noqa: E402,F401  (re-exported for the nodes)
+    AFS_ANGLE_CMD, AFS_FORCE, CLOCK, DELTA_TRUE, DIAGNOSTICS, ESTIMATE_CHI1, ESTIMATE_CHI2,
+    HITCH_ANGLE, IMPLEMENT_TWIST, NOMINAL_RATE, ODOM, REFERENCE_ACCEL, REFERENCE_TWIST,
+    ROAD_WHEEL, RTV_MOMENT_CMD, RUN_CONFIG, STEER_WHEEL, TOPIC_TYPES, TRACKING_ERROR,
+    TRACTOR_TWIST, TickInputs, seconds_of, tick_index)
 
 # Everything a tick needs is reliable and kept: a lost message would stall lockstep or, on a
 # vehicle, silently drop a command. Transient-local lets a subscriber that matches late still
@@ -64,10 +52,6 @@ def stamp_of(t_s: float) -> TimeMsg:
     """Stamp for simulated time ``t_s`` (nanosecond resolution, rounded)."""
     ns = int(round(t_s * 1e9))
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def seconds_of(stamp: TimeMsg) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def twist(t_s: float, v_x: float, v_y: float, yaw_rate: float,
@@ -153,6 +137,58 @@ def require(condition: bool, name: str, message: str) -> None:
         raise ConfigError(f'parameter {name}: {message}')
 
 
+# --- nodes ------------------------------------------------------------------------------
+
+# The run's configuration, latched: a recorder or a late reader always gets it once.
+CONFIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class GraphNode(Node):
+    """A node that counts what it publishes, per topic (reported when it exits).
+
+    The counts let a test compare what the graph published with what a bag holds.
+    """
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        self.published: dict[str, int] = {}
+        super().__init__(name, **kwargs)
+
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):  # type: ignore[override]
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        name = pub.topic_name
+        counts = self.published
+        counts[name] = 0
+        send = pub.publish
+
+        def publish(msg: Any) -> None:
+            send(msg)
+            counts[name] += 1
+        pub.publish = publish  # type: ignore[method-assign]
+        return pub
+
+    def publish_config(self, cfg: Config) -> None:
+        """Latch the run's configuration (YAML) on ``controller/config``."""
+        import yaml
+        from std_msgs.msg import String
+
+        from .core.params import to_mapping
+
+        pub = self.create_publisher(String, RUN_CONFIG, CONFIG_QOS)
+        pub.publish(String(data=yaml.safe_dump(to_mapping(cfg), sort_keys=False)))
+        self._config_pub = pub
+
+
+def report_published(node: Node | None, name: str) -> None:
+    """Print the node's per-topic publish counts as one JSON line (read by tests)."""
+    import json
+
+    counts = getattr(node, 'published', None)
+    if counts is not None:
+        print(f'[{name}] published {json.dumps(counts, sort_keys=True)}', flush=True)
+
+
 # --- main ---------------------------------------------------------------------------------
 
 
@@ -183,6 +219,7 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
         code = EXIT_FAILED
     finally:
         if node is not None:
+            report_published(node, name)
             node.destroy_node()
         rclpy.try_shutdown()
     return code
@@ -194,49 +231,3 @@ class Finished(Exception):
     def __init__(self, code: int = EXIT_OK) -> None:
         super().__init__(code)
         self.code = code
-
-
-def tick_index(stamp: TimeMsg, period_s: float) -> int:
-    """Tick number ``k`` of a message stamped ``t_k = k h``."""
-    return int(round(seconds_of(stamp) / period_s))
-
-
-class TickInputs:
-    """Per-tick input buffer: stamped channels keyed by tick, unstamped ones by arrival order.
-
-    Float64 topics carry no stamp; in a run every publisher sends exactly one message per
-    tick, in tick order, over a reliable channel, so the n-th message belongs to tick n.
-    """
-
-    def __init__(self, period_s: float, stamped: tuple[str, ...], ordered: tuple[str, ...],
-                 first_tick: dict[str, int] | None = None) -> None:
-        self.period_s = period_s
-        self._data: dict[str, dict[int, Any]] = {n: {} for n in stamped + ordered}
-        self._next: dict[str, int] = {n: (first_tick or {}).get(n, 0) for n in ordered}
-        self.first_seen: dict[str, int] = {}  # first tick seen per channel (diagnostics)
-
-    def put_stamped(self, name: str, msg: Any) -> int:
-        k = tick_index(msg.header.stamp, self.period_s)
-        self.first_seen.setdefault(name, k)
-        self._data[name][k] = msg
-        return k
-
-    def put_ordered(self, name: str, value: Any) -> int:
-        k = self._next[name]
-        self._data[name][k] = value
-        self._next[name] = k + 1
-        return k
-
-    def has(self, k: int, names: tuple[str, ...] | None = None) -> bool:
-        return all(k in self._data[n] for n in (names or tuple(self._data)))
-
-    def missing(self, k: int) -> list[str]:
-        return [n for n, d in self._data.items() if k not in d]
-
-    def get(self, name: str, k: int) -> Any:
-        return self._data[name][k]
-
-    def drop_before(self, k: int) -> None:
-        for d in self._data.values():
-            for old in [j for j in d if j < k]:
-                del d[old]

@@ -2,14 +2,15 @@
 
 The launcher runs it in its own process to show progress and to write the run's CSV, which has
 exactly the columns of ``tractor-hosm simulate`` so the two can be compared number for number.
+The row assembly itself is :class:`rows.RowAssembler`, shared with the bag reader.
 """
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -17,14 +18,12 @@ from std_msgs.msg import Float64
 
 from . import ros_common as rc
 from .core.params import Config
-from .core.simulate import COLUMNS
+from .rows import ROW_ORDERED, ROW_STAMPED, RowAssembler
 
-STAMPED = {rc.TRACTOR_TWIST: rc.TwistStamped, rc.IMPLEMENT_TWIST: rc.TwistStamped,
-           rc.REFERENCE_TWIST: rc.TwistStamped, rc.DELTA_TRUE: rc.AccelStamped,
-           rc.ODOM: Odometry, rc.ESTIMATE_CHI1: rc.TwistStamped,
-           rc.ESTIMATE_CHI2: rc.AccelStamped}
-ORDERED = (rc.STEER_WHEEL, rc.ROAD_WHEEL, rc.AFS_ANGLE_CMD, rc.HITCH_ANGLE, rc.AFS_FORCE,
-           rc.RTV_MOMENT_CMD)
+KINDS = {rc.TRACTOR_TWIST: rc.TwistStamped, rc.IMPLEMENT_TWIST: rc.TwistStamped,
+         rc.REFERENCE_TWIST: rc.TwistStamped, rc.DELTA_TRUE: rc.AccelStamped,
+         rc.ODOM: Odometry, rc.ESTIMATE_CHI1: rc.TwistStamped,
+         rc.ESTIMATE_CHI2: rc.AccelStamped, **{t: Float64 for t in ROW_ORDERED}}
 
 
 class RunLogger(Node):
@@ -33,21 +32,20 @@ class RunLogger(Node):
     def __init__(self, cfg: Config, estimator: bool) -> None:
         super().__init__('run_logger')
         self.cfg = cfg
-        self.h = cfg.controller.period_s
-        self.estimator = estimator
-        stamped = tuple(t for t in STAMPED if estimator or not t.startswith('estimator/'))
-        self.inputs = rc.TickInputs(self.h, stamped, ORDERED)
-        self.rows: list[tuple[float, ...]] = []
+        topics = tuple(t for t in ROW_STAMPED + ROW_ORDERED
+                       if estimator or not t.startswith('estimator/'))
+        self.assembler = RowAssembler(cfg.controller.period_s, topics)
         self.subscriptions_by_topic: dict[str, object] = {}
         self.sim_time_s = 0.0
         self.t_first: float | None = None
-        for topic in stamped:
+        for topic in topics:
             self.subscriptions_by_topic[topic] = self.create_subscription(
-                STAMPED[topic], topic, self._stamped(topic), rc.TICK_QOS)
-        for topic in ORDERED:
-            self.subscriptions_by_topic[topic] = self.create_subscription(
-                Float64, topic, self._ordered(topic), rc.TICK_QOS)
+                KINDS[topic], topic, self._on(topic), rc.TICK_QOS)
         self.create_subscription(Clock, rc.CLOCK, self._on_clock, rc.CLOCK_QOS)
+
+    @property
+    def rows(self) -> list[tuple[float, ...]]:
+        return self.assembler.rows
 
     def unmatched(self, topics: tuple[str, ...]) -> list[str]:
         """Those of ``topics`` whose subscription has no matched publisher yet."""
@@ -59,39 +57,44 @@ class RunLogger(Node):
         if self.t_first is None:
             self.t_first = time.monotonic()
 
-    def _stamped(self, topic: str):
+    def _on(self, topic: str):
+        put = self.assembler.put
+
         def callback(msg) -> None:
-            self.inputs.put_stamped(topic, msg)
-            self._collect()
+            put(topic, msg)
         return callback
 
-    def _ordered(self, topic: str):
-        def callback(msg: Float64) -> None:
-            self.inputs.put_ordered(topic, msg.data)
-            self._collect()
-        return callback
-
-    def _collect(self) -> None:
-        k = len(self.rows)
-        while self.inputs.has(k):
-            g = self.inputs.get
-            x, imp = g(rc.TRACTOR_TWIST, k).twist, g(rc.IMPLEMENT_TWIST, k).twist
-            ref, truth = g(rc.REFERENCE_TWIST, k).twist, g(rc.DELTA_TRUE, k).accel
-            pose = g(rc.ODOM, k).pose.pose
-            heading = 2.0 * math.atan2(pose.orientation.z, pose.orientation.w)
-            if self.estimator:
-                c1, c2 = g(rc.ESTIMATE_CHI1, k).twist, g(rc.ESTIMATE_CHI2, k).accel
-                chi = (c1.linear.y, c2.linear.y, c1.angular.z, c2.angular.z)
-            else:
-                chi = (0.0, 0.0, 0.0, 0.0)
-            self.rows.append((
-                k * self.h, g(rc.STEER_WHEEL, k), g(rc.ROAD_WHEEL, k), g(rc.AFS_ANGLE_CMD, k),
-                x.linear.y, x.angular.z, imp.angular.z, g(rc.HITCH_ANGLE, k), ref.linear.y,
-                ref.angular.z, g(rc.AFS_FORCE, k), g(rc.RTV_MOMENT_CMD, k), *chi,
-                truth.linear.y, truth.angular.z, pose.position.x, pose.position.y, heading))
-            self.inputs.drop_before(k + 1)
-            k += 1
+    def missing(self) -> list[str]:
+        return self.assembler.missing()
 
     def columns(self) -> dict[str, np.ndarray]:
-        data = np.array(self.rows, dtype=float).reshape(-1, len(COLUMNS))
-        return {name: data[:, j] for j, name in enumerate(COLUMNS)}
+        return self.assembler.columns()
+
+
+class RecorderMonitor(Node):
+    """Follows recorder_node's status on /diagnostics: which topics, how many messages."""
+
+    def __init__(self) -> None:
+        super().__init__('launch_monitor')
+        self.topics: set[str] = set()
+        self.messages = -1
+        self.t_change = time.monotonic()
+        self.create_subscription(DiagnosticArray, rc.DIAGNOSTICS, self._on_status, 50)
+
+    def _on_status(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if not st.name.startswith('recorder_node'):
+                continue
+            values = {kv.key: kv.value for kv in st.values}
+            self.topics = {k[len('count '):] for k in values if k.startswith('count ')}
+            # Its own status is recorded too; only the graph's topics tell it is still busy.
+            n = sum(int(v) for k, v in values.items()
+                    if k.startswith('count ') and k != f'count {rc.DIAGNOSTICS}')
+            if n != self.messages:
+                self.messages, self.t_change = n, time.monotonic()
+
+    def wait_quiet(self, timeout_s: float, quiet_s: float = 1.0) -> None:
+        """Return once the recorder's message count has not changed for ``quiet_s``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and time.monotonic() - self.t_change < quiet_s:
+            time.sleep(0.05)

@@ -18,7 +18,6 @@ import time
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock as RclClock
 from rclpy.clock_type import ClockType
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
@@ -30,7 +29,7 @@ from .core.tick import PlantStage
 INPUTS = (rc.ROAD_WHEEL, rc.AFS_ANGLE_CMD, rc.RTV_MOMENT_CMD, rc.AFS_FORCE)
 
 
-class SimNode(Node):
+class SimNode(rc.GraphNode):
     """Tractor-implement plant simulator; publishes /clock (lockstep or realtime)."""
 
     def __init__(self, **kwargs) -> None:

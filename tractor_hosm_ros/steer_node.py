@@ -8,7 +8,6 @@ wheel continuously over the period.
 
 from __future__ import annotations
 
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
@@ -17,7 +16,7 @@ from .core.maneuvers import SteerGenerator
 from .core.simulate import n_ticks
 
 
-class SteerNode(Node):
+class SteerNode(rc.GraphNode):
     """Driver steering generator (double step, step, ramp, sine, chirp, CSV profile)."""
 
     def __init__(self, **kwargs) -> None:

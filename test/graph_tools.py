@@ -1,0 +1,71 @@
+"""Helpers of the graph tests: isolated DDS domains, launching, orphan checks."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+_DOMAIN = [100 + (os.getpid() % 50)]
+
+
+def graph_env() -> dict[str, str]:
+    _DOMAIN[0] += 1
+    return {**os.environ, 'ROS_DOMAIN_ID': str(_DOMAIN[0] % 230),
+            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
+
+
+def our_processes(domain: str) -> list[tuple[int, str]]:
+    found = []
+    for pid_dir in pathlib.Path('/proc').iterdir():
+        if not pid_dir.name.isdigit() or int(pid_dir.name) == os.getpid():
+            continue
+        try:
+            cmd = (pid_dir / 'cmdline').read_bytes().replace(b'\0', b' ').decode()
+            env = (pid_dir / 'environ').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if 'tractor_hosm_ros' in cmd and f'ROS_DOMAIN_ID={domain}'.encode() in env:
+            found.append((int(pid_dir.name), cmd))
+    return found
+
+
+def launch(*args: str, env: dict[str, str], timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.launch', *args],
+                          env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def assert_no_orphans(env: dict[str, str]) -> None:
+    deadline = time.monotonic() + 5.0
+    while our_processes(env['ROS_DOMAIN_ID']) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert our_processes(env['ROS_DOMAIN_ID']) == []
+
+
+def start_node(name: str, *ros_args: str, env: dict[str, str], log: pathlib.Path
+               ) -> subprocess.Popen:
+    """Start ``python -m tractor_hosm_ros.<name> --ros-args ...`` in its own process group."""
+    fh = log.open('w', encoding='utf-8')
+    return subprocess.Popen([sys.executable, '-m', f'tractor_hosm_ros.{name}', '--ros-args',
+                             *ros_args], env=env, stdout=fh, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def stop(*procs: subprocess.Popen, sig: int = 2, timeout: float = 10.0) -> None:
+    """Signal each process group, wait, SIGKILL what is left."""
+    import signal
+
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, sig)
+            except ProcessLookupError:
+                pass
+    for p in procs:
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()

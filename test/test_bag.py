@@ -1,0 +1,342 @@
+"""Recording and replay: rosbag2 MCAP bags written by recorder_node, played by replay_node.
+
+One recorded graph run (module fixture) is checked for loss, readability by rosbags and by the
+mcap reader, and its metadata.yaml against the rosbag2 version 9 layout; replay is checked in
+shadow mode (commands recomputed equal the recorded ones) and bag to bag; killed and damaged
+bags give what they flushed or a clear error.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip('rclpy')
+pytest.importorskip('rosbags')
+
+from graph_tools import assert_no_orphans, graph_env, launch, start_node, stop  # noqa: E402
+from tractor_hosm_ros import bag_io  # noqa: E402
+from tractor_hosm_ros.core.simulate import read_csv  # noqa: E402
+from tractor_hosm_ros.resources import config_path  # noqa: E402
+
+DURATION = '1.2'
+CONFIG = str(config_path('double_step.yaml'))
+SENSORS = ('/tractor/twist', '/implement/twist', '/hitch_angle', '/driver/road_wheel_angle')
+COMMANDS = ('/afs/steer_angle_cmd', '/rtv/yaw_moment_cmd', '/afs/lateral_force')
+
+
+def published_counts(log_dir) -> dict[str, int]:
+    """Sum of every node's reported per-topic publish counts (from the node logs)."""
+    total: dict[str, int] = {}
+    for log in log_dir.glob('*.log'):
+        for m in re.finditer(r'\] published (\{.*\})', log.read_text()):
+            for topic, n in json.loads(m.group(1)).items():
+                total[topic] = total.get(topic, 0) + n
+    return total
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory):
+    """A recorded lockstep run of the paper graph: bag, node logs, logger CSV."""
+    root = tmp_path_factory.mktemp('recorded')
+    env = graph_env()
+    out = launch('--duration', DURATION, '--record', str(root / 'bag'), '--log-dir',
+                 str(root / 'logs'), '--csv', str(root / 'run.csv'), env=env)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert_no_orphans(env)
+    return root, out
+
+
+def test_nothing_lost_and_every_message_decodes(recorded):
+    root, out = recorded
+    published = published_counts(root / 'logs')
+    meta = bag_io.info(root / 'bag')
+    in_bag = {t: v['count'] for t, v in meta['topics'].items()}
+    graph_topics = {t for t in published if t not in ('/parameter_events', '/diagnostics')}
+    assert graph_topics <= set(in_bag), graph_topics - set(in_bag)
+    for topic in graph_topics:
+        assert in_bag[topic] == published[topic], topic
+    ticks = round(float(DURATION) / 1e-3)
+    assert in_bag['/tractor/twist'] == ticks and in_bag['/afs/steer_angle_cmd'] == ticks
+    assert '/clock' in in_bag and '/controller/config' in in_bag
+    assert f'closed {root / "bag"}' in out.stdout  # per-topic report on close
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([root / 'bag'], default_typestore=bag_io.typestore()) as reader:
+        n = 0
+        for conn, _, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            n += 1
+        assert n == reader.message_count == sum(in_bag.values())
+        times = [t for _, t, _ in reader.messages(
+            [c for c in reader.connections if c.topic == '/tractor/twist'])]
+        # log times on the simulated clock: within the run's simulated span
+        assert 0 <= min(times) and max(times) <= int(float(DURATION) * 1e9)
+
+
+def test_bag_reads_with_mcap_and_mcap_ros2(recorded):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    root, _ = recorded
+    mcap_file = next((root / 'bag').glob('*.mcap'))
+    counts: dict[str, int] = {}
+    with mcap_file.open('rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            assert schema.encoding == 'ros2msg' and channel.message_encoding == 'cdr'
+            assert 'offered_qos_profiles' in channel.metadata
+        assert sum(counts.values()) == summary.statistics.message_count
+    cmd = [m for m in counts if m == '/afs/steer_angle_cmd']
+    assert cmd and counts['/tractor/twist'] == round(float(DURATION) / 1e-3)
+
+
+def test_metadata_follows_rosbag2_version_9(recorded):
+    root, _ = recorded
+    doc = yaml.safe_load((root / 'bag' / 'metadata.yaml').read_text())
+    info = doc['rosbag2_bagfile_information']
+    assert info['version'] == 9 and info['storage_identifier'] == 'mcap'
+    for key, kind in (('duration', dict), ('starting_time', dict), ('message_count', int),
+                      ('topics_with_message_count', list), ('relative_file_paths', list),
+                      ('files', list), ('compression_format', str),
+                      ('compression_mode', str)):
+        assert isinstance(info[key], kind), key
+    assert isinstance(info['duration']['nanoseconds'], int)
+    assert isinstance(info['starting_time']['nanoseconds_since_epoch'], int)
+    mcap_names = sorted(p.name for p in (root / 'bag').glob('*.mcap'))
+    assert info['relative_file_paths'] == mcap_names
+    assert [f['path'] for f in info['files']] == mcap_names
+    assert info['files'][0]['message_count'] == info['message_count']
+    assert info['files'][0]['duration'] == info['duration']
+    total = 0
+    for entry in info['topics_with_message_count']:
+        meta = entry['topic_metadata']
+        assert set(meta) >= {'name', 'type', 'serialization_format', 'offered_qos_profiles',
+                             'type_description_hash'}
+        assert meta['serialization_format'] == 'cdr'
+        assert re.fullmatch(r'RIHS01_[0-9a-f]{64}', meta['type_description_hash'])
+        qos = meta['offered_qos_profiles']
+        assert isinstance(qos, list) and qos, meta['name']  # v9: a list, not a YAML string
+        for q in qos:
+            assert q['reliability'] in ('reliable', 'best_effort')
+            assert q['durability'] in ('transient_local', 'volatile')
+            assert set(q['deadline']) == {'sec', 'nsec'}
+        assert isinstance(entry['message_count'], int)
+        total += entry['message_count']
+    assert total == info['message_count']
+    # the graph's tick topics are offered reliable and transient-local (TICK_QOS)
+    tick = next(e for e in info['topics_with_message_count']
+                if e['topic_metadata']['name'] == '/tractor/twist')
+    assert tick['topic_metadata']['offered_qos_profiles'][0]['durability'] == 'transient_local'
+    # type hashes agree with the Jazzy type store
+    store = bag_io.typestore()
+    for entry in info['topics_with_message_count']:
+        meta = entry['topic_metadata']
+        assert meta['type_description_hash'] == store.hash_rihs01(meta['type'])
+
+
+def test_bag_rows_equal_the_live_run(recorded):
+    root, _ = recorded
+    cols, config, meta = bag_io.read_columns(root / 'bag')
+    live = read_csv(root / 'run.csv')
+    assert config['controller']['mode'] == 'hosm'
+    assert meta['ticks'] == live['t_s'].size
+    for name, values in live.items():
+        np.testing.assert_array_equal(cols[name], values, err_msg=name)
+
+
+def test_recorder_refuses_to_overwrite(tmp_path):
+    env = graph_env()
+    (tmp_path / 'bag').mkdir()
+    out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.recorder_node', '--ros-args',
+                          '-p', f'bag_path:={tmp_path / "bag"}'],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert 'exists already; refusing to overwrite' in out.stderr
+    assert 'Traceback' not in out.stderr
+    lr = launch('--duration', '0.1', '--record', str(tmp_path / 'bag'), env=env)
+    assert lr.returncode == 2 and 'refusing to overwrite' in lr.stderr
+
+
+def _recorder_with_publisher(tmp_path, env, flush_s: str):
+    """recorder_node on a live graph run in realtime mode (keeps publishing)."""
+    rec = start_node('recorder_node', '-p', f'bag_path:={tmp_path / "bag"}',
+                     '-p', f'flush_period_s:={flush_s}', '-p', 'use_sim_time:=true',
+                     env=env, log=tmp_path / 'rec.log')
+    graph = subprocess.Popen(
+        [sys.executable, '-m', 'tractor_hosm_ros.launch', '--duration', '30', '--mode',
+         'realtime', '--rate-factor', '0.5', '--no-rows', '--log-dir', str(tmp_path / 'logs')],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    return rec, graph
+
+
+def _wait_for_messages(rec_log, tmp_path, seconds: float) -> None:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        mcap = list((tmp_path / 'bag').glob('*.mcap'))
+        if mcap and mcap[0].stat().st_size > 50_000:
+            break
+        time.sleep(0.2)
+    time.sleep(seconds)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_recorder_closes_the_bag_on_signal(tmp_path, sig):
+    env = graph_env()
+    rec, graph = _recorder_with_publisher(tmp_path, env, '1.0')
+    try:
+        _wait_for_messages(tmp_path / 'rec.log', tmp_path, 1.0)
+        stop(rec, sig=sig)
+        assert rec.returncode == 0, (tmp_path / 'rec.log').read_text()
+    finally:
+        stop(graph)
+    meta = bag_io.info(tmp_path / 'bag')  # complete: metadata.yaml and MCAP summary
+    assert meta['topics']['/tractor/twist']['count'] > 0
+    assert 'closed' in (tmp_path / 'rec.log').read_text()
+    assert_no_orphans(env)
+
+
+def test_killed_recorder_leaves_a_readable_prefix(tmp_path):
+    env = graph_env()
+    rec, graph = _recorder_with_publisher(tmp_path, env, '0.2')
+    try:
+        _wait_for_messages(tmp_path / 'rec.log', tmp_path, 1.5)
+        rec.send_signal(signal.SIGKILL)
+        rec.wait()
+    finally:
+        stop(graph)
+    bag = tmp_path / 'bag'
+    assert not (bag / 'metadata.yaml').exists()
+    with pytest.raises(bag_io.BagError, match='did not close this bag'):
+        bag_io.info(bag)
+    messages, status = bag_io.read_partial(bag)
+    assert not status['complete']
+    store = bag_io.typestore()
+    twists = [m for m in messages if m.topic == '/tractor/twist']
+    assert len(twists) > 100
+    for m in messages:
+        bag_io.decode(m.msgtype, m.data, store)
+    # per-topic order and tick continuity survive: stamps of the tractor twist are 1 ms apart
+    stamps = [bag_io.decode(m.msgtype, m.data, store).header.stamp for m in twists]
+    ticks = [round((s.sec + s.nanosec * 1e-9) / 1e-3) for s in stamps]
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))
+    counts = bag_io.recover(bag, tmp_path / 'recovered')
+    assert counts['/tractor/twist'] == len(twists)
+    assert bag_io.info(tmp_path / 'recovered')['message_count'] == len(messages)
+    assert_no_orphans(env)
+
+
+def test_shadow_mode_reproduces_the_recorded_commands(recorded, tmp_path):
+    """Sensor topics of the bag into reference, estimator and controller, no simulator."""
+    root, _ = recorded
+    env = graph_env()
+    nodes = [start_node(n, '--params-file', CONFIG, '-p', 'use_sim_time:=true', env=env,
+                        log=tmp_path / f'{n}.log')
+             for n in ('reference_node', 'estimator_node', 'controller_node')]
+    rec = start_node('recorder_node', '-p', f'bag_path:={tmp_path / "shadow"}',
+                     '-p', 'use_sim_time:=true', '-p', 'topics:=' + ','.join(COMMANDS),
+                     env=env, log=tmp_path / 'rec.log')
+    try:
+        out = subprocess.run(
+            [sys.executable, '-m', 'tractor_hosm_ros.replay_node', '--ros-args',
+             '-p', f'bag_path:={root / "bag"}', '-p', 'topics:=' + ','.join(SENSORS),
+             '-p', 'pace_topic:=/afs/steer_angle_cmd', '-p', 'pace_period_s:=0.001'],
+            env=env, capture_output=True, text=True, timeout=240)
+        assert out.returncode == 0, out.stdout + out.stderr
+        time.sleep(1.0)
+    finally:
+        stop(rec)
+        stop(*nodes)
+    store = bag_io.typestore()
+
+    def values(bag, topic):
+        return [bag_io.decode(m.msgtype, m.data, store).data
+                for m in bag_io.iter_messages(bag, {topic})]
+    for topic in COMMANDS:
+        recorded_values = values(root / 'bag', topic)
+        replayed = values(tmp_path / 'shadow', topic)
+        assert len(recorded_values) == round(float(DURATION) / 1e-3)
+        assert replayed == recorded_values, topic
+    assert_no_orphans(env)
+
+
+@pytest.mark.parametrize('options, expect', [
+    ({}, 'all'),
+    ({'rate_factor': '3.0', 'exclude': '/odom,/diagnostics'}, 'all but odom'),
+    ({'start_offset_s': '0.5', 'stop_offset_s': '0.9', 'topics': '/tractor/twist,/hitch_angle'},
+     'window'),
+], ids=['all', 'rate-exclude', 'offsets-topics'])
+def test_replay_into_the_recorder_preserves_messages(recorded, tmp_path, options, expect):
+    root, _ = recorded
+    env = graph_env()
+    rec = start_node('recorder_node', '-p', f'bag_path:={tmp_path / "copy"}',
+                     '-p', 'use_sim_time:=true', '-p', 'exclude:=/rosout,/parameter_events,'
+                     '/diagnostics', env=env, log=tmp_path / 'rec.log')
+    args = [f'{k}:={v}' for k, v in options.items()]
+    try:
+        time.sleep(1.0)
+        out = subprocess.run(
+            [sys.executable, '-m', 'tractor_hosm_ros.replay_node', '--ros-args',
+             '-p', f'bag_path:={root / "bag"}', *[x for a in args for x in ('-p', a)]],
+            env=env, capture_output=True, text=True, timeout=240)
+        assert out.returncode == 0, out.stdout + out.stderr
+        time.sleep(1.0)
+    finally:
+        stop(rec)
+    src = list(bag_io.iter_messages(root / 'bag'))
+    dst = list(bag_io.iter_messages(tmp_path / 'copy'))
+    if expect == 'window':
+        t0 = src[0].log_time_ns
+        keep = {'/tractor/twist', '/hitch_angle'}
+        src = [m for m in src if m.topic in keep
+               and t0 + 0.5e9 <= m.log_time_ns <= t0 + 0.9e9]
+    else:
+        drop = {'/clock', '/diagnostics'} | ({'/odom'} if expect == 'all but odom' else set())
+        src = [m for m in src if m.topic not in drop]
+    dst = [m for m in dst if m.topic not in ('/clock', '/diagnostics')]
+    by_topic = lambda ms: {t: [m.data for m in ms if m.topic == t]  # noqa: E731
+                           for t in {m.topic for m in ms}}
+    assert by_topic(dst) == by_topic(src)  # every message, in order, byte for byte
+    assert_no_orphans(env)
+
+
+def _replay(bag, env) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.replay_node', '--ros-args',
+                           '-p', f'bag_path:={bag}'], env=env, capture_output=True, text=True,
+                          timeout=60)
+
+
+def test_bad_bags_give_clear_errors(recorded, tmp_path):
+    root, _ = recorded
+    env = graph_env()
+    (tmp_path / 'empty').mkdir()
+    (tmp_path / 'foreign').mkdir()
+    (tmp_path / 'foreign' / 'metadata.yaml').write_text('hello: world\n')
+    (tmp_path / 'run.csv').write_text('t_s\n0.0\n')
+    truncated = tmp_path / 'truncated'
+    shutil.copytree(root / 'bag', truncated)
+    mcap = next(truncated.glob('*.mcap'))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:len(data) // 2])
+    cases = {tmp_path / 'missing': 'no such bag', tmp_path / 'empty': 'not a rosbag2 bag',
+             tmp_path / 'foreign': 'cannot read this bag', tmp_path / 'run.csv':
+             'not a rosbag2 bag', truncated: 'damaged or truncated|cannot read this bag'}
+    for bag, message in cases.items():
+        out = _replay(bag, env)
+        assert out.returncode != 0, bag
+        assert re.search(message, out.stderr), (bag, out.stderr)
+        assert 'Traceback' not in out.stderr, out.stderr
+    with pytest.raises(bag_io.BagError, match='damaged or truncated|cannot read'):
+        list(bag_io.iter_messages(truncated))
