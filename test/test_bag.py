@@ -340,3 +340,19 @@ def test_bad_bags_give_clear_errors(recorded, tmp_path):
         assert 'Traceback' not in out.stderr, out.stderr
     with pytest.raises(bag_io.BagError, match='damaged or truncated|cannot read'):
         list(bag_io.iter_messages(truncated))
+
+
+def test_bag_cli_info_and_recover(recorded, tmp_path, capsys):
+    from tractor_hosm_ros.cli import main
+
+    root, _ = recorded
+    assert main(['bag', 'info', str(root / 'bag')]) == 0
+    out = capsys.readouterr().out
+    assert '/tractor/twist' in out and 'geometry_msgs/msg/TwistStamped' in out
+    assert 'reliable, transient_local' in out
+    assert main(['bag', 'recover', str(root / 'bag'), str(tmp_path / 'copy')]) == 0
+    assert 'complete' in capsys.readouterr().out
+    assert bag_io.info(tmp_path / 'copy')['message_count'] == \
+        bag_io.info(root / 'bag')['message_count']
+    assert main(['bag', 'info', str(tmp_path / 'nothing')]) == 2
+    assert 'no such bag' in capsys.readouterr().err

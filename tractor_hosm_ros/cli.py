@@ -149,6 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
                     'scenario and print the metrics. Exit status 1 if a node fails.')
     add_arguments(launch)
     launch.set_defaults(func=cmd_launch)
+
+    from . import bag_cli
+
+    bag = sub.add_parser('bag', help='inspect a recorded bag, recover a killed recording',
+                         description='Work with rosbag2 bags written by recorder_node.')
+    bag_cli.add_arguments(bag)
     return parser
 
 

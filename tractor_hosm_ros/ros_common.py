@@ -31,11 +31,13 @@ from .rows import (  # noqa: E402,F401  (re-exported for the nodes)
 
 # Everything a tick needs is reliable and kept: a lost message would stall lockstep or, on a
 # vehicle, silently drop a command. Transient-local lets a subscriber that matches late still
-# receive what was published before discovery completed (startup of a lockstep run).
+# receive what was published before discovery completed (startup of a lockstep run). The
+# depth is also how far a reader (the recorder) may fall behind before a reliable keep-last
+# writer drops samples it has not acknowledged: 1000 messages per topic, 1 s at 1 kHz.
 TICK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Visualisation only: may drop.
