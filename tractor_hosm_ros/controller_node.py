@@ -5,6 +5,13 @@ reference/twist and reference/accel of tick k (and estimator/chi2 in hosm mode).
 the by-wire commands afs/steer_angle_cmd (rad) and rtv/yaw_moment_cmd (N m) and the applied AFS
 force afs/lateral_force (N) as std_msgs/Float64, the tracking error (TwistStamped) and the
 nominal error rate ν for the estimator (AccelStamped).
+
+With ``timing: periodic`` (by-wire operation on a tractor) it ticks on a timer every
+``controller.period_s`` with the latest inputs, and every command passes the safety gate
+(core/safety.py): plausibility checks and per-input staleness watchdogs, speed threshold,
+engagement through the ``~/engage`` service (std_srvs/SetBool), magnitude and rate limits,
+ramps to zero outside ENGAGED. Gate state and counters go to /diagnostics at 1 Hz and on
+every change; controller/engaged (Bool, latched) tells the estimator when to run.
 """
 
 from __future__ import annotations
@@ -31,6 +38,16 @@ class ControllerNode(rc.GraphNode):
             ReferenceModel(cfg.vehicle, cfg.reference, v_x), cfg.plant.form,
             cfg.plant.max_step_s, cfg.plant.steer_hold == 'first_order')
         self.hosm = cfg.controller.mode == 'hosm'
+        opt = rc.declare_options(self, rc.TIMING_OPTIONS)
+        rc.require(opt['timing'] in ('tick', 'periodic'), 'timing',
+                   f"must be 'tick' or 'periodic', got {opt['timing']!r}")
+        if opt['timing'] == 'periodic':
+            rc.require(cfg.plant.form == 'angle', 'plant.form',
+                       "by-wire operation commands a steer angle: must be 'angle'")
+            from .by_wire import ByWireTick
+
+            self.by_wire = ByWireTick(self)
+            return
         self.stamped = (rc.TRACTOR_TWIST, rc.IMPLEMENT_TWIST, rc.REFERENCE_TWIST,
                         rc.REFERENCE_ACCEL) + ((rc.ESTIMATE_CHI2,) if self.hosm else ())
         ordered = (rc.HITCH_ANGLE, rc.ROAD_WHEEL)

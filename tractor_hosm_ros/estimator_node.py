@@ -4,10 +4,19 @@ Tick k needs tractor/twist and reference/twist stamped t_k (for e_k) and, from k
 controller's nominal error rate ν_{k−1} (controller/nominal_error_rate). It publishes χ₁ on
 estimator/chi1 (TwistStamped: linear.y = χ₁,y ≈ e_y, angular.z = χ₁,z ≈ e_z) and χ₂ on
 estimator/chi2 (AccelStamped: linear.y = χ₂,y ≈ δ_y, angular.z = χ₂,z ≈ δ_z), stamped t_k.
+
+With ``timing: periodic`` (by-wire) it updates once per reference message (the reference
+ticks on a timer), with the latest finite tractor motion and the latest ν, and stamps its
+output with the reference's stamp. While the controller reports itself disengaged
+(controller/engaged, std_msgs/Bool) it is frozen; on re-engagement it starts again from the
+measured error (χ₁ = e, χ₂ = 0). Frozen, it keeps publishing the held estimate.
 """
 
 from __future__ import annotations
 
+import math
+
+from std_msgs.msg import Bool
 
 from . import ros_common as rc
 from .core.tick import EstimatorStage
@@ -27,10 +36,59 @@ class EstimatorNode(rc.GraphNode):
         self.inputs = rc.TickInputs(self.h, STAMPED, ())
         self.pub_chi1 = self.create_publisher(rc.TwistStamped, rc.ESTIMATE_CHI1, rc.TICK_QOS)
         self.pub_chi2 = self.create_publisher(rc.AccelStamped, rc.ESTIMATE_CHI2, rc.TICK_QOS)
+        opt = rc.declare_options(self, rc.TIMING_OPTIONS)
+        rc.require(opt['timing'] in ('tick', 'periodic'), 'timing',
+                   f"must be 'tick' or 'periodic', got {opt['timing']!r}")
+        if opt['timing'] == 'periodic':
+            self.latest_twist = None
+            self.engaged = False
+            self.create_subscription(rc.TwistStamped, rc.TRACTOR_TWIST, self._on_twist,
+                                     rc.SENSOR_QOS)
+            self.create_subscription(rc.AccelStamped, rc.NOMINAL_RATE, self._on_nu,
+                                     rc.SENSOR_QOS)
+            self.create_subscription(Bool, rc.ENGAGED, self._on_engaged, rc.CONFIG_QOS)
+            self.create_subscription(rc.TwistStamped, rc.REFERENCE_TWIST, self._on_reference,
+                                     rc.SENSOR_QOS)
+            return
         for topic, kind in ((rc.TRACTOR_TWIST, rc.TwistStamped),
                             (rc.REFERENCE_TWIST, rc.TwistStamped),
                             (rc.NOMINAL_RATE, rc.AccelStamped)):
             self.create_subscription(kind, topic, self._on(topic), rc.TICK_QOS)
+
+    # --- periodic (by-wire) ---------------------------------------------------------------
+
+    def _on_twist(self, msg) -> None:
+        t = msg.twist
+        if math.isfinite(t.linear.y) and math.isfinite(t.angular.z):
+            self.latest_twist = t
+
+    def _on_nu(self, msg) -> None:
+        a = msg.accel
+        if math.isfinite(a.linear.y) and math.isfinite(a.angular.z):
+            self.stage.set_input(a.linear.y, a.angular.z)
+
+    def _on_engaged(self, msg: Bool) -> None:
+        if msg.data and not self.engaged:
+            self.stage.estimator.initialised = False  # restart from the measured error
+            self.stage.set_input(0.0, 0.0)
+        self.engaged = msg.data
+
+    def _on_reference(self, msg) -> None:
+        if self.latest_twist is None:
+            return
+        x, r = self.latest_twist, msg.twist
+        if not (math.isfinite(r.linear.y) and math.isfinite(r.angular.z)):
+            return
+        if self.engaged:
+            est = self.stage.update(x.linear.y - r.linear.y, x.angular.z - r.angular.z,
+                                    self.h)
+        else:  # frozen, but still heard: the controller watches this output's freshness
+            est = self.stage.estimator.estimate
+        chi1 = rc.twist(0.0, 0.0, est.chi1_y, est.chi1_z)
+        chi2 = rc.accel(0.0, est.chi2_y, est.chi2_z)
+        chi1.header.stamp = chi2.header.stamp = msg.header.stamp
+        self.pub_chi1.publish(chi1)
+        self.pub_chi2.publish(chi2)
 
     def _on(self, topic: str):
         def callback(msg) -> None:

@@ -25,6 +25,9 @@ from .core.errors import ConfigError, TractorHosmError
 from .resources import DEFAULT_CONFIG, config_path
 
 ALL_NODES = ('sim_node', 'steer_node', 'reference_node', 'estimator_node', 'controller_node')
+# On a tractor: only these, on the wall clock, ticking on timers (timing: periodic).
+BY_WIRE_NODES = ('reference_node', 'estimator_node', 'controller_node')
+BY_WIRE_CONFIG = 'by_wire.yaml'
 # What each node publishes (the recorder must have subscribed before the first tick).
 PUBLISHES = {
     'sim_node': ('/clock', 'tractor/twist', 'implement/twist', 'hitch_angle', 'odom',
@@ -112,6 +115,13 @@ class Launch:
         from .core.params import load_config
 
         self.args = args
+        self.by_wire = bool(args.by_wire or args.stand_in)
+        if self.by_wire:
+            if args.config == DEFAULT_CONFIG:
+                args.config = BY_WIRE_CONFIG
+            args.record_rows = False  # no simulated ticks to assemble
+            if args.stand_in:
+                args.mode = 'realtime'
         self.config = config_path(args.config).resolve()
         self.overrides: dict[str, Any] = dict(args.set or [])
         for key, value in (('controller.mode', args.controller), ('plant.model', args.plant),
@@ -122,6 +132,11 @@ class Launch:
         self.cfg = load_config(self.config, self.overrides)  # refuse bad input before starting
         if args.nodes:
             self.nodes = tuple(args.nodes)
+        elif self.by_wire:
+            self.nodes = tuple(n for n in BY_WIRE_NODES
+                               if n != 'estimator_node' or self.cfg.controller.mode == 'hosm')
+            if args.stand_in:
+                self.nodes = ('steer_node', *self.nodes, 'sim_node')
         else:
             self.nodes = tuple(n for n in ALL_NODES
                                if n != 'estimator_node' or self.cfg.controller.mode == 'hosm')
@@ -143,7 +158,7 @@ class Launch:
         base = self.overrides
         out = []
         if self.args.record:
-            over = {**base, 'use_sim_time': 'sim_node' in self.nodes,
+            over = {**base, 'use_sim_time': 'sim_node' in self.nodes and not self.by_wire,
                     'bag_path': str(self.args.record),
                     'flush_period_s': float(self.args.record_flush), 'status_period_s': 0.25}
             if self.args.record_topics:
@@ -158,6 +173,8 @@ class Launch:
             over = dict(base)
             if name == 'sim_node':
                 over.update(sim_opts)
+            elif self.by_wire and name in BY_WIRE_NODES:
+                over.update({'use_sim_time': False, 'timing': 'periodic'})
             else:
                 over['use_sim_time'] = 'sim_node' in self.nodes
             out.append((name, py + [f'tractor_hosm_ros.{name}']
@@ -375,6 +392,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--log-dir', metavar='DIR', help='where node logs go (default: a temp dir)')
     p.add_argument('--no-rows', dest='record_rows', action='store_false',
                    help='do not assemble per-tick rows (no CSV, no metrics)')
+    p.add_argument('--by-wire', action='store_true',
+                   help='tractor operation: only reference_node, estimator_node (hosm) and '
+                        'controller_node, on the wall clock at controller.period_s, behind '
+                        f'the safety gate (default config {BY_WIRE_CONFIG}); map them onto '
+                        "the tractor's topics with --remap; runs until Ctrl-C or "
+                        '--duration-wall')
+    p.add_argument('--stand-in', action='store_true',
+                   help='--by-wire plus sim_node (realtime) and steer_node as a stand-in '
+                        'tractor on the same (remapped) topics; ends with the scenario')
     p.add_argument('--record', metavar='DIR', type=pathlib.Path,
                    help='also run recorder_node into this new bag directory (rosbag2, MCAP)')
     p.add_argument('--record-topics', nargs='+', metavar='TOPIC',

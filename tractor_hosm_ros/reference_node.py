@@ -3,11 +3,18 @@
 For every driver road-wheel sample δ_d,k (driver/road_wheel_angle, Float64) it advances its
 state to tick k and publishes r_k on reference/twist (TwistStamped: linear.y = v_y,ref,
 angular.z = yaw rate ref) and ṙ_k = f_ref(r_k, δ_d,k) on reference/accel (AccelStamped).
+
+With ``timing: periodic`` (by-wire operation) it ticks instead on a timer every
+``controller.period_s`` of its clock (the wall clock on a tractor), using the latest driver
+sample (first-order hold between the last two ticks' samples); samples that are non-finite or
+beyond ``safety.road_wheel_angle_max_deg`` are dropped and counted, never fed to the model.
 """
 
 from __future__ import annotations
 
 from std_msgs.msg import Float64
+
+import math
 
 from . import ros_common as rc
 from .core.tick import ReferenceStage
@@ -26,7 +33,39 @@ class ReferenceNode(rc.GraphNode):
         self.last_delta: float | None = None
         self.pub_r = self.create_publisher(rc.TwistStamped, rc.REFERENCE_TWIST, rc.TICK_QOS)
         self.pub_r_dot = self.create_publisher(rc.AccelStamped, rc.REFERENCE_ACCEL, rc.TICK_QOS)
-        self.create_subscription(Float64, rc.ROAD_WHEEL, self._on_delta, rc.TICK_QOS)
+        opt = rc.declare_options(self, rc.TIMING_OPTIONS)
+        rc.require(opt['timing'] in ('tick', 'periodic'), 'timing',
+                   f"must be 'tick' or 'periodic', got {opt['timing']!r}")
+        if opt['timing'] == 'periodic':
+            self.max_abs_delta = math.radians(self.cfg.safety.road_wheel_angle_max_deg)
+            self.latest: float | None = None
+            self.rejected = 0
+            self.create_subscription(Float64, rc.ROAD_WHEEL, self._on_sample, rc.SENSOR_QOS)
+            self.create_timer(self.h, self._on_period)
+        else:
+            self.create_subscription(Float64, rc.ROAD_WHEEL, self._on_delta, rc.TICK_QOS)
+
+    def _on_sample(self, msg: Float64) -> None:
+        if math.isfinite(msg.data) and abs(msg.data) <= self.max_abs_delta:
+            self.latest = msg.data
+        else:
+            self.rejected += 1
+
+    def _on_period(self) -> None:
+        if self.latest is None:
+            return  # nothing to follow before the first driver sample
+        delta = self.latest
+        if self.last_delta is not None:
+            self.stage.advance(self.h, self.last_delta, delta if self.first_order else None)
+        self.last_delta = delta
+        r, r_dot = self.stage.output(delta)
+        now = self.get_clock().now()
+        msg = rc.twist(0.0, self.cfg.scenario.v_x_mps, r[0], r[1], 'base_link')
+        msg.header.stamp = now.to_msg()
+        acc = rc.accel(0.0, r_dot[0], r_dot[1])
+        acc.header.stamp = msg.header.stamp
+        self.pub_r.publish(msg)
+        self.pub_r_dot.publish(acc)
 
     def _on_delta(self, msg: Float64) -> None:
         delta = msg.data

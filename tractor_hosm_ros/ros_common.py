@@ -24,7 +24,7 @@ from .core.params import Config, from_mapping, parameter_specs, unflatten
 
 # Topic names, their types and the per-tick buffer are ROS-free (bag reader, run logger).
 from .rows import (  # noqa: E402,F401  (re-exported for the nodes)
-    AFS_ANGLE_CMD, AFS_FORCE, CLOCK, DELTA_TRUE, DIAGNOSTICS, ESTIMATE_CHI1, ESTIMATE_CHI2,
+    AFS_ANGLE_CMD, AFS_FORCE, CLOCK, DELTA_TRUE, DIAGNOSTICS, ENGAGED, ESTIMATE_CHI1, ESTIMATE_CHI2,
     HITCH_ANGLE, IMPLEMENT_TWIST, NOMINAL_RATE, ODOM, REFERENCE_ACCEL, REFERENCE_TWIST,
     ROAD_WHEEL, RTV_MOMENT_CMD, RUN_CONFIG, STEER_WHEEL, TOPIC_TYPES, TRACKING_ERROR,
     TRACTOR_TWIST, TickInputs, seconds_of, tick_index)
@@ -40,6 +40,19 @@ TICK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# A tractor's by-wire bus: the latest sample is what matters, a late one is worthless.
+# Best-effort readers match reliable and best-effort writers alike (any bus bridge).
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+# Commands to a tractor: reliable, not latched (a stale command must never be replayed).
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+# Node option shared by reference, estimator and controller.
+TIMING_OPTIONS = {'timing': ('tick', "tick: one output per tick of the simulated clock "
+                             "(lockstep, replay); periodic: a timer every controller.period_s "
+                             "on the node's clock with the latest inputs (by-wire)")}
 # Visualisation only: may drop.
 VIS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                      reliability=ReliabilityPolicy.BEST_EFFORT)

@@ -33,6 +33,7 @@ AFS_FORCE = 'afs/lateral_force'                   # Float64, N (applied Δ_f)
 TRACKING_ERROR = 'controller/tracking_error'      # TwistStamped: e_y (linear.y), e_z (angular.z)
 NOMINAL_RATE = 'controller/nominal_error_rate'    # AccelStamped: ν for the estimator
 RUN_CONFIG = 'controller/config'                  # String: the run's configuration (YAML)
+ENGAGED = 'controller/engaged'                    # Bool (latched): corrections applied
 CLOCK = '/clock'
 DIAGNOSTICS = '/diagnostics'
 
@@ -48,7 +49,7 @@ TOPIC_TYPES: dict[str, str] = {
     ESTIMATE_CHI1: TWIST, ESTIMATE_CHI2: ACCEL,
     AFS_ANGLE_CMD: FLOAT64, RTV_MOMENT_CMD: FLOAT64, AFS_FORCE: FLOAT64,
     TRACKING_ERROR: TWIST, NOMINAL_RATE: ACCEL,
-    RUN_CONFIG: 'std_msgs/msg/String',
+    RUN_CONFIG: 'std_msgs/msg/String', ENGAGED: 'std_msgs/msg/Bool',
 }
 
 

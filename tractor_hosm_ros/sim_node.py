@@ -7,7 +7,10 @@ afs/lateral_force (all std_msgs/Float64). Modes (parameter ``mode``):
 lockstep  advance one control period only when the commands of the current tick have arrived
           (deterministic); a command missing for ``command_timeout_s`` is an error naming the
           topic and its publisher.
-realtime  advance with the wall clock times ``rate_factor``, holding the last commands.
+realtime  advance with the wall clock times ``rate_factor``, holding the last commands: a
+          stand-in tractor for by-wire operation. It starts once a driver-angle publisher is
+          there, whether or not a controller is (a tractor does not wait for one), and reads
+          the commands best-effort and volatile, as the by-wire nodes publish them.
 """
 
 from __future__ import annotations
@@ -64,8 +67,9 @@ class SimNode(rc.GraphNode):
         # Driver angle: the sample of tick k+1 arrives during tick k (first-order hold).
         self.inputs = rc.TickInputs(self.h, (), INPUTS)
         self.latest = {name: 0.0 for name in INPUTS}
+        qos = rc.TICK_QOS if opt['mode'] == 'lockstep' else rc.SENSOR_QOS
         for name in INPUTS:
-            self.create_subscription(Float64, name, self._on_input(name), rc.TICK_QOS)
+            self.create_subscription(Float64, name, self._on_input(name), qos)
         self.started = False
         self.t_wait = time.monotonic()
         self.t_start = 0.0
@@ -76,8 +80,11 @@ class SimNode(rc.GraphNode):
     # --- inputs ---------------------------------------------------------------------------
 
     def _on_input(self, name: str):
+        lockstep = self.opt['mode'] == 'lockstep'
+
         def callback(msg: Float64) -> None:
-            self.inputs.put_ordered(name, msg.data)
+            if lockstep:
+                self.inputs.put_ordered(name, msg.data)
             self.latest[name] = msg.data
             if self.started and self.opt['mode'] == 'lockstep':
                 self._advance_ready()
@@ -86,6 +93,8 @@ class SimNode(rc.GraphNode):
     def _graph_ready(self) -> bool:
         # Publish tick 0 only once every reader has matched: a reliable writer delivers to
         # matched readers only, and lockstep must not lose the first tick.
+        if self.opt['mode'] == 'realtime':
+            return self.count_publishers(rc.ROAD_WHEEL) > 0
         pubs = (self.pub_implement, self.pub_hitch, self.pub_odom, self.pub_truth)
         return all(self.count_publishers(t) > 0 for t in INPUTS) and \
             all(p.get_subscription_count() > 0 for p in pubs) and \

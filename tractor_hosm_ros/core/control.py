@@ -154,6 +154,23 @@ class Controller:
         return Command(delta_c, force, mz, e_y, e_z, phi_y + gu_y - r_dot[0],
                        phi_z + gu_z - r_dot[1], saturated)
 
+    def nominal_rate(self, m: Measurement, delta_d_rad: float, r_dot: tuple[float, float],
+                     delta_c_rad: float, yaw_moment_nm: float) -> tuple[float, float]:
+        """``ν = φ(x) + G u − ṙ`` for an AFS angle and yaw moment actually applied.
+
+        What the estimator needs when the applied input differs from the law's request
+        (a safety gate ramping it); angle form: ``Δ_f`` is the nominal front tire's force
+        change due to ``δ_c``.
+        """
+        nom = self.nominal
+        tire = nom.vehicle.front_tire
+        alpha_d = delta_d_rad - (m.v_y_mps + nom.vehicle.l_f_t_m * m.yaw_rate_rps) / nom.v_x_mps
+        force = lateral_force(alpha_d + delta_c_rad, tire) - lateral_force(alpha_d, tire)
+        phi_y, phi_z = nom.drift(m.v_y_mps, m.yaw_rate_rps, m.implement_yaw_rate_rps,
+                                 m.hitch_angle_rad, delta_d_rad)
+        gu_y, gu_z = nom.input_effect(force, yaw_moment_nm)
+        return phi_y + gu_y - r_dot[0], phi_z + gu_z - r_dot[1]
+
     # --- limits ---------------------------------------------------------------------------
 
     def _limit(self, m: Measurement, delta_d_rad: float, afs_request: float, mz_des: float,
