@@ -56,3 +56,26 @@
     scenario:
       v_x_kmh: 7.0            # paper
       duration_s: 35.0        # paper
+    safety:                   # gate between the law and the by-wire actuators (core/safety.py)
+      initial_request: engaged        # assumption: engages once every input is fresh for hold_s
+      tractor_twist_timeout_s: 0.2    # assumption: 10 periods of a 50 Hz bus
+      implement_twist_timeout_s: 0.2  # assumption
+      hitch_angle_timeout_s: 0.2      # assumption
+      road_wheel_angle_timeout_s: 0.2 # assumption
+      estimate_timeout_s: 0.2         # assumption (checked only where the law uses chi_2)
+      hold_s: 0.5                     # assumption: inputs good this long before re-engaging
+      min_speed_mps: 1.0              # assumption: disengage below 3.6 km/h (and reversing)
+      speed_hysteresis_mps: 0.2       # assumption: re-engage at >= 1.2 m/s
+      v_x_min_mps: -15.0              # assumption: plausible range of measured v_x
+      v_x_max_mps: 25.0               # assumption
+      v_y_max_mps: 10.0               # assumption: plausible |v_y|
+      yaw_rate_max_rps: 3.0           # assumption: plausible |yaw rate|
+      hitch_angle_max_deg: 80.0       # assumption: plausible |hitch angle|
+      road_wheel_angle_max_deg: 45.0  # assumption: plausible |road-wheel angle|
+      estimate_y_max_mps2: 20.0       # assumption: plausible |chi_2,y|
+      estimate_z_max_rps2: 20.0       # assumption: plausible |chi_2,z|
+      limits:                         # the gate's own limits (same values as controller.limits)
+        afs_angle_max_deg: 10.0          # assumption
+        afs_rate_max_deg_s: 60.0         # assumption
+        yaw_moment_max_nm: 30000.0       # assumption
+        yaw_moment_rate_max_nm_s: 300000.0  # assumption

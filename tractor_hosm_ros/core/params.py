@@ -330,6 +330,87 @@ class ScenarioParams(_Validated):
         return self.v_x_kmh / 3.6
 
 
+def _gate_limits() -> LimitParams:
+    return LimitParams()
+
+
+@dataclass(frozen=True)
+class SafetyParams(_Validated):
+    """Safety gate between the control law and the by-wire actuators (``core/safety.py``).
+
+    Every value is an assumption (the paper has no by-wire layer). The plausible ranges are
+    generous physical bounds for a tractor in the field: a sample outside them is a sensor or
+    bus fault, not a driving situation. Timeouts are per input channel; 0.2 s is ten periods
+    of a 50 Hz bus.
+    """
+
+    initial_request: str = _choice(
+        'engaged', ('engaged', 'disengaged'),
+        doc='engagement requested at start (the gate still engages only after every required '
+            'input has been fresh and valid for hold_s); the SetBool service changes it')
+    tractor_twist_timeout_s: float = _num(
+        0.2, unit='s', doc='tractor twist older than this is stale (fault)', lo=0.0, hi=10.0,
+        lo_open=True, source='assumption')
+    implement_twist_timeout_s: float = _num(
+        0.2, unit='s', doc='implement twist older than this is stale (fault)', lo=0.0,
+        hi=10.0, lo_open=True, source='assumption')
+    hitch_angle_timeout_s: float = _num(
+        0.2, unit='s', doc='hitch angle older than this is stale (fault)', lo=0.0, hi=10.0,
+        lo_open=True, source='assumption')
+    road_wheel_angle_timeout_s: float = _num(
+        0.2, unit='s', doc="driver's road-wheel angle older than this is stale (fault)",
+        lo=0.0, hi=10.0, lo_open=True, source='assumption')
+    estimate_timeout_s: float = _num(
+        0.2, unit='s', doc='estimator output older than this is stale (fault; only where the '
+                           'law uses the estimate)', lo=0.0, hi=10.0, lo_open=True,
+        source='assumption')
+    hold_s: float = _num(
+        0.5, unit='s', doc='every engagement condition must hold this long before the law '
+                           "output is used again (the estimator re-converges meanwhile)",
+        lo=0.0, hi=60.0, source='assumption')
+    min_speed_mps: float = _num(
+        1.0, unit='m/s', doc='disengage when the tractor v_x falls below this (the law assumes '
+                             'forward travel, MODEL section 2)', lo=0.0, hi=25.0, lo_open=True,
+        source='assumption')
+    speed_hysteresis_mps: float = _num(
+        0.2, unit='m/s', doc='re-engage only at v_x >= min_speed_mps + this', lo=0.0,
+        hi=10.0, source='assumption')
+    v_x_min_mps: float = _num(
+        -15.0, unit='m/s', doc='plausible range of measured v_x (tractor and implement): '
+                               'lower end (reversing)', lo=-100.0, hi=0.0, source='assumption')
+    v_x_max_mps: float = _num(
+        25.0, unit='m/s', doc='plausible range of measured v_x: upper end (90 km/h)', lo=0.0,
+        hi=100.0, lo_open=True, source='assumption')
+    v_y_max_mps: float = _num(
+        10.0, unit='m/s', doc='plausible |v_y| (tractor and implement)', lo=0.0, hi=100.0,
+        lo_open=True, source='assumption')
+    yaw_rate_max_rps: float = _num(
+        3.0, unit='rad/s', doc='plausible |yaw rate| (tractor and implement)', lo=0.0,
+        hi=50.0, lo_open=True, source='assumption')
+    hitch_angle_max_deg: float = _num(
+        80.0, unit='deg', doc='plausible |hitch angle|', lo=0.0, hi=180.0, lo_open=True,
+        source='assumption')
+    road_wheel_angle_max_deg: float = _num(
+        45.0, unit='deg', doc="plausible |driver's road-wheel angle|", lo=0.0, hi=90.0,
+        lo_open=True, source='assumption')
+    estimate_y_max_mps2: float = _num(
+        20.0, unit='m/s^2', doc='plausible |chi_2,y| (lumped lateral uncertainty)', lo=0.0,
+        hi=1.0e4, lo_open=True, source='assumption')
+    estimate_z_max_rps2: float = _num(
+        20.0, unit='rad/s^2', doc='plausible |chi_2,z| (lumped yaw uncertainty)', lo=0.0,
+        hi=1.0e4, lo_open=True, source='assumption')
+    limits: LimitParams = _record(
+        _gate_limits, doc="the gate's own output limits, independent of controller.limits",
+        source='assumption')
+
+    def _check(self) -> None:
+        if self.min_speed_mps + self.speed_hysteresis_mps >= self.v_x_max_mps:
+            raise ConfigError(
+                'SafetyParams: min_speed_mps + speed_hysteresis_mps must be below v_x_max_mps '
+                f'(else the gate can never engage), got {self.min_speed_mps:g} + '
+                f'{self.speed_hysteresis_mps:g} >= {self.v_x_max_mps:g} m/s')
+
+
 @dataclass(frozen=True)
 class Config(_Validated):
     """Everything a closed-loop run needs."""
@@ -341,6 +422,7 @@ class Config(_Validated):
     controller: ControllerParams = _record(ControllerParams, doc='control law')
     estimator: EstimatorParams = _record(EstimatorParams, doc='super-twisting estimator')
     scenario: ScenarioParams = _record(ScenarioParams, doc='operating point and duration')
+    safety: SafetyParams = _record(SafetyParams, doc='safety gate of by-wire operation')
 
     @property
     def true_vehicle(self) -> VehicleParams:
