@@ -1,0 +1,661 @@
+"""Safety gate between the control law and the by-wire actuators of a real tractor.
+
+On a tractor the reference, estimator and controller run on the wall clock at a fixed rate
+(50–100 Hz), fed by the tractor's by-wire topics, and publish the AFS corrective steer angle
+``δ_c`` (rad) and the RTV yaw moment ``M_z`` (N m). The gate sits **after** the control law
+(and after the law's own limiter in ``core/control.py``) as a second, independent line of
+defence: it assumes nothing about the law's output and decides, tick by tick, what is actually
+sent to the actuators.
+
+Time
+----
+Every call takes ``t_s``, seconds of one monotonic clock chosen by the caller (a node passes
+its steady clock, not message stamps). The gate never reads a clock itself, so it is
+deterministic and can be tested with exact times.
+
+Inputs
+------
+Named channels, each a fixed tuple of values in SI units (REP 103: x forward, y left, yaw
+positive counter-clockwise), reported with :meth:`SafetyGate.observe`:
+
+==================  ======================================================  =============
+channel             values                                                  required
+==================  ======================================================  =============
+tractor_twist       ``(v_x_mps, v_y_mps, yaw_rate_rps)``                    always
+implement_twist     ``(v_x_mps, v_y_mps, yaw_rate_rps)`` of the implement   always
+hitch_angle         ``(hitch_angle_rad,)`` θ = ψ_t − ψ_i                     always
+road_wheel_angle    ``(road_wheel_angle_rad,)`` driver's δ_d                 always
+estimate            ``(chi2_y_mps2, chi2_z_rps2)`` the estimator's χ₂        if the law uses it
+==================  ======================================================  =============
+
+A sample is **rejected** (not used, counted per channel and reason) when it is
+
+- ``malformed``: wrong number of values, or a value that is not a real number;
+- ``non_finite``: a value is NaN or ±inf;
+- ``out_of_range``: a value is outside its plausible range (:class:`SafetyParams`; defaults
+  v_x ∈ [−15, 25] m/s, |v_y| ≤ 10 m/s, |yaw rate| ≤ 3 rad/s for both bodies, |θ| ≤ 80°,
+  |δ_d| ≤ 45°, |χ₂,y| ≤ 20 m/s², |χ₂,z| ≤ 20 rad/s²; a bound itself is plausible);
+- ``bad_time``: its time is not finite.
+
+Checks are made in that order and the first failing one is the reason. The last accepted
+sample of each channel and its time are kept; a later sample replaces it whatever its time
+(a sample stamped before the kept one makes the channel look older, never fresher).
+
+States
+------
+Evaluated at every :meth:`SafetyGate.command`, in this order of precedence:
+
+``FAULT`` (level ERROR)
+    any of: a required channel is *stale* — no accepted sample yet, or its last accepted
+    sample is older than the channel's timeout (``age > timeout``), or stamped after the
+    command time (``age < 0``: the clocks disagree, so its freshness is unknown); the law's
+    request is not finite (``law_fault``; it is then taken as zero and counted); the command
+    time is not finite or earlier than the previous command's (``clock_fault``). So the gate
+    starts in ``FAULT`` until every required channel has reported, and a disengaged gate
+    with a dead sensor still reports ERROR.
+``DISENGAGED`` (level OK)
+    engagement is not requested (:meth:`SafetyGate.request_engaged`), or the tractor is too
+    slow: the last accepted ``v_x`` fell below ``min_speed_mps`` and has not yet come back to
+    ``min_speed_mps + speed_hysteresis_mps``. The comparison is on signed ``v_x``, so
+    reversing disengages too: the law's model assumes forward travel (MODEL §2).
+``ARMING`` (level OK)
+    every condition above is good, but not yet continuously for ``hold_s``.
+``ENGAGED`` (level OK)
+    every condition has been good at every command since a first good command at
+    ``t_good`` and ``t_s − t_good >= hold_s``; the law's request is used.
+
+Level WARN replaces OK while any channel has rejected a sample within its timeout before the
+last command.
+
+Output
+------
+In ``ENGAGED`` the request is clipped to the magnitude limits; in every other state the
+target is zero. The output then moves from the previous output towards the target by at most
+``rate · dt`` per component, ``dt`` being the time since the previous command with a finite
+time (0 for the first command, for a non-finite time and for a time earlier than the
+previous one: no motion; after a backward step, the next ``dt`` counts from the new time).
+The first output is zero. So the output is always finite, within the magnitude limits, never changes faster
+than the rate limits, and outside ``ENGAGED`` its magnitude never increases and it does not
+change sign. (Outside ``ENGAGED`` a remainder that the ramp would cover in 1 ns, the
+resolution of ROS time, is set to zero: it is rounding of the elapsed times, and zeroing it
+makes the deadline below hold exactly at any clock value.)
+
+Bounds, exact in elapsed command time whatever the calling pattern:
+
+- if the last ``ENGAGED`` command was at ``t_0``, every later command with
+  ``t_s >= t_0 + ramp_time_s`` returns exactly zero, where :attr:`SafetyGate.ramp_time_s`
+  ``= max(afs_max/afs_rate, mz_max/mz_rate)`` (1/6 s with the defaults);
+- if a required channel ``c`` stops (last accepted sample at ``t_c``), every command with
+  ``t_s >= t_c + timeout_c + ramp_time_s`` returns exactly zero in state ``FAULT``
+  (:meth:`SafetyGate.zero_deadline_s`; the worst case over the required channels is
+  :attr:`SafetyGate.fault_to_zero_bound_s`, 0.2 + 10/60 ≈ 0.367 s with the defaults).
+
+If the clock passed in stops advancing, the output holds (no motion is possible without
+elapsed time); the actuator's own command timeout is the last line of defence then.
+
+Estimator
+---------
+``GatedCommand.estimator_active`` is False in ``DISENGAGED`` and ``FAULT``: the estimator is
+frozen (it should keep publishing its held χ₂, so the ``estimate`` channel stays fresh).
+``GatedCommand.reinitialise_estimator`` is True on exactly the command that enters ``ARMING``
+(or ``ENGAGED`` directly, if ``hold_s`` is 0) from ``DISENGAGED``, ``FAULT`` or the start: the
+estimator restarts there (``χ₁ = e``, ``χ₂ = 0``; the law's integrators should be reset on the
+same edge) and re-converges during the hold, before its estimate is used. The estimator's
+``ν`` must be computed from the gated output, the input actually applied.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import numbers
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from .errors import TractorHosmError
+from .params import Config, SafetyParams
+
+DEG = math.pi / 180.0
+
+TRACTOR_TWIST = 'tractor_twist'
+IMPLEMENT_TWIST = 'implement_twist'
+HITCH_ANGLE = 'hitch_angle'
+ROAD_WHEEL_ANGLE = 'road_wheel_angle'
+ESTIMATE = 'estimate'
+
+CHANNELS: tuple[str, ...] = (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL_ANGLE,
+                             ESTIMATE)
+"""Every input channel, in the order of :meth:`GateStatus.as_key_values`."""
+
+CHANNEL_VALUES: dict[str, tuple[str, ...]] = {
+    TRACTOR_TWIST: ('v_x_mps', 'v_y_mps', 'yaw_rate_rps'),
+    IMPLEMENT_TWIST: ('v_x_mps', 'v_y_mps', 'yaw_rate_rps'),
+    HITCH_ANGLE: ('hitch_angle_rad',),
+    ROAD_WHEEL_ANGLE: ('road_wheel_angle_rad',),
+    ESTIMATE: ('chi2_y_mps2', 'chi2_z_rps2'),
+}
+"""Names (with units) of the values of each channel, in the order :meth:`observe` takes them."""
+
+REASONS: tuple[str, ...] = ('malformed', 'non_finite', 'out_of_range', 'bad_time')
+"""Rejection reasons, in the order they are checked."""
+
+# Outside ENGAGED, a remainder that the ramp would cover in this time (the 1 ns resolution of
+# ROS time) is rounding of the summed elapsed times, not output: it is zeroed so the
+# documented deadline holds at any clock value (ulp(t) is 1e-10 s at t = 1e6 s).
+_ZERO_SNAP_S = 1e-9
+
+
+class GateError(TractorHosmError, ValueError):
+    """The gate was called with an unknown channel name (a wiring error, not sensor data)."""
+
+
+class GateState(enum.StrEnum):
+    """State of the gate; see the module docstring for the conditions."""
+
+    FAULT = 'FAULT'
+    DISENGAGED = 'DISENGAGED'
+    ARMING = 'ARMING'
+    ENGAGED = 'ENGAGED'
+
+
+class Level(enum.IntEnum):
+    """Severity, with the byte values of ``diagnostic_msgs/DiagnosticStatus``."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+
+
+class GatedCommand(NamedTuple):
+    """What one :meth:`SafetyGate.command` decided.
+
+    Attributes
+    ----------
+    afs_angle_rad
+        AFS corrective steer angle to publish (rad, positive = left).
+    yaw_moment_nm
+        RTV yaw moment to publish (N m, positive = counter-clockwise).
+    state
+        Gate state at this command.
+    law_output_used
+        True only in ``ENGAGED``: the output tracks the law's request (clipped and rate
+        limited); otherwise the request is ignored.
+    limited
+        ``ENGAGED`` and the output differs from the request (magnitude or rate limit).
+    estimator_active
+        The estimator should update at this tick (``ARMING``, ``ENGAGED``); frozen otherwise.
+    reinitialise_estimator
+        Re-initialise the estimator (and the law's integrators) at this tick: the first
+        command of an ``ARMING``/``ENGAGED`` run.
+    """
+
+    afs_angle_rad: float
+    yaw_moment_nm: float
+    state: GateState
+    law_output_used: bool
+    limited: bool
+    estimator_active: bool
+    reinitialise_estimator: bool
+
+
+@dataclass(frozen=True)
+class GateStatus:
+    """Snapshot of the gate for diagnostics (``diagnostic_msgs/DiagnosticStatus``).
+
+    Attributes
+    ----------
+    t_s
+        Time of the last command with a finite time (NaN before the first).
+    state, level, message
+        State, severity and a one-line human-readable explanation.
+    fault_causes
+        Subset of ``('stale', 'law_fault', 'clock_fault')`` at the last command.
+    stale_channels
+        Required channels stale at the last command, in :data:`CHANNELS` order.
+    accepted
+        Accepted samples per channel.
+    rejected
+        Rejected samples per channel and reason (every channel and reason present).
+    law_faults
+        Commands whose request was not finite.
+    clock_faults
+        Commands whose time was not finite or went backwards.
+    ticks_engaged
+        Commands issued in ``ENGAGED``.
+    requested
+        Engagement is requested.
+    speed_ok
+        The speed condition (with hysteresis) is met.
+    ages_s
+        Age of each channel's last accepted sample at ``t_s`` (None: none yet).
+    """
+
+    t_s: float
+    state: GateState
+    level: Level
+    message: str
+    fault_causes: tuple[str, ...]
+    stale_channels: tuple[str, ...]
+    accepted: Mapping[str, int]
+    rejected: Mapping[str, Mapping[str, int]]
+    law_faults: int
+    clock_faults: int
+    ticks_engaged: int
+    requested: bool
+    speed_ok: bool
+    ages_s: Mapping[str, float | None]
+
+    def as_key_values(self) -> list[tuple[str, str]]:
+        """Key/value strings for ``DiagnosticStatus.values``, in a fixed order and key set.
+
+        Returns
+        -------
+        list of (str, str)
+            ``state``, ``level``, ``message``, ``t_s``, ``fault_causes``, ``stale_channels``,
+            ``requested``, ``speed_ok``, ``ticks_engaged``, ``law_faults``, ``clock_faults``,
+            then per channel ``<channel>.age_s`` (``never`` before the first sample),
+            ``<channel>.accepted`` and ``<channel>.rejected.<reason>`` for every reason.
+        """
+        kv = [('state', self.state.value), ('level', self.level.name),
+              ('message', self.message), ('t_s', f'{self.t_s:.6f}'),
+              ('fault_causes', ', '.join(self.fault_causes)),
+              ('stale_channels', ', '.join(self.stale_channels)),
+              ('requested', str(self.requested).lower()),
+              ('speed_ok', str(self.speed_ok).lower()),
+              ('ticks_engaged', str(self.ticks_engaged)),
+              ('law_faults', str(self.law_faults)), ('clock_faults', str(self.clock_faults))]
+        for ch in CHANNELS:
+            age = self.ages_s.get(ch)
+            kv.append((f'{ch}.age_s', 'never' if age is None else f'{age:.6f}'))
+            kv.append((f'{ch}.accepted', str(self.accepted.get(ch, 0))))
+            for reason in REASONS:
+                kv.append((f'{ch}.rejected.{reason}', str(self.rejected[ch][reason])))
+        return kv
+
+
+class _Limiter:
+    """Magnitude and rate limit of one output component."""
+
+    def __init__(self, max_abs: float, rate_max: float) -> None:
+        self.max_abs = max_abs
+        self.rate_max = rate_max
+
+    def step(self, prev: float, target: float, dt_s: float, to_zero: bool) -> float:
+        """Move from ``prev`` towards ``target`` (already within ±max) by ≤ ``rate·dt_s``."""
+        if dt_s <= 0.0:
+            return prev
+        step = self.rate_max * dt_s
+        gap = target - prev
+        if to_zero and abs(prev) <= self.rate_max * (dt_s + _ZERO_SNAP_S):
+            return 0.0
+        if abs(gap) <= step:
+            return target
+        # target is representable and prev + step lies strictly between prev and target, so
+        # rounding cannot overshoot target (nor cross zero when target is 0).
+        return prev + math.copysign(step, gap)
+
+    def clip(self, value: float) -> float:
+        return min(self.max_abs, max(-self.max_abs, value))
+
+
+class SafetyGate:
+    """Input plausibility, staleness watchdog, speed and request conditions, output ramps.
+
+    See the module docstring for the exact behaviour.
+
+    Parameters
+    ----------
+    p
+        Gate parameters (timeouts, plausible ranges, speed threshold, hold time, limits).
+    require_estimate
+        Whether the ``estimate`` channel is required (the law uses χ₂: ``hosm`` mode). If
+        not, its samples are still checked and counted but it never makes the gate stale.
+    """
+
+    def __init__(self, p: SafetyParams, require_estimate: bool = False) -> None:
+        self.p = p
+        lim = p.limits
+        self._afs = _Limiter(lim.afs_angle_max_deg * DEG, lim.afs_rate_max_deg_s * DEG)
+        self._mz = _Limiter(lim.yaw_moment_max_nm, lim.yaw_moment_rate_max_nm_s)
+        vx = (p.v_x_min_mps, p.v_x_max_mps)
+        vy = (-p.v_y_max_mps, p.v_y_max_mps)
+        wz = (-p.yaw_rate_max_rps, p.yaw_rate_max_rps)
+        hitch = p.hitch_angle_max_deg * DEG
+        wheel = p.road_wheel_angle_max_deg * DEG
+        self._bounds: dict[str, tuple[tuple[float, float], ...]] = {
+            TRACTOR_TWIST: (vx, vy, wz),
+            IMPLEMENT_TWIST: (vx, vy, wz),
+            HITCH_ANGLE: ((-hitch, hitch),),
+            ROAD_WHEEL_ANGLE: ((-wheel, wheel),),
+            ESTIMATE: ((-p.estimate_y_max_mps2, p.estimate_y_max_mps2),
+                       (-p.estimate_z_max_rps2, p.estimate_z_max_rps2)),
+        }
+        self.timeouts_s: dict[str, float] = {
+            TRACTOR_TWIST: p.tractor_twist_timeout_s,
+            IMPLEMENT_TWIST: p.implement_twist_timeout_s,
+            HITCH_ANGLE: p.hitch_angle_timeout_s,
+            ROAD_WHEEL_ANGLE: p.road_wheel_angle_timeout_s,
+            ESTIMATE: p.estimate_timeout_s,
+        }
+        """Staleness timeout per channel (s)."""
+        self.required: tuple[str, ...] = tuple(
+            ch for ch in CHANNELS if ch != ESTIMATE or require_estimate)
+        """Channels whose staleness faults the gate."""
+        self._requested = p.initial_request == 'engaged'
+        self._last: dict[str, tuple[tuple[float, ...], float]] = {}
+        self._accepted = {ch: 0 for ch in CHANNELS}
+        self._rejected = {ch: {r: 0 for r in REASONS} for ch in CHANNELS}
+        self._last_reject_s: dict[str, float] = {}
+        self._speed_ok = False
+        self._t_cmd_s: float | None = None
+        self._ok_since_s: float | None = None
+        self._out = (0.0, 0.0)
+        self._state = GateState.FAULT
+        self._causes: tuple[str, ...] = ('stale',)
+        self._stale: tuple[str, ...] = self.required
+        self._law_faults = 0
+        self._clock_faults = 0
+        self._ticks_engaged = 0
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> 'SafetyGate':
+        """Gate of ``cfg.safety``; the estimate is required in ``hosm`` mode."""
+        return cls(cfg.safety, require_estimate=cfg.controller.mode == 'hosm')
+
+    # --- bounds ---------------------------------------------------------------------------
+
+    @property
+    def ramp_time_s(self) -> float:
+        """Longest time (s) for the output to ramp from a magnitude limit to zero."""
+        return max(self._afs.max_abs / self._afs.rate_max, self._mz.max_abs / self._mz.rate_max)
+
+    def zero_deadline_s(self, channel: str) -> float:
+        """Delay (s) after a channel's last accepted sample by which the output is zero.
+
+        ``timeout_s[channel] + ramp_time_s``: every command at or after the channel's last
+        accepted sample time plus this delay returns ``(0.0, 0.0)`` in state ``FAULT``, as
+        long as no newer sample is accepted (required channels only).
+
+        Raises
+        ------
+        GateError
+            If ``channel`` is unknown or not required.
+        """
+        if channel not in self.required:
+            raise GateError(f'{channel!r} is not a required channel of this gate; required: '
+                            f'{", ".join(self.required)}')
+        return self.timeouts_s[channel] + self.ramp_time_s
+
+    @property
+    def fault_to_zero_bound_s(self) -> float:
+        """Worst case over the required channels of :meth:`zero_deadline_s` (s)."""
+        return max(self.zero_deadline_s(ch) for ch in self.required)
+
+    @property
+    def state(self) -> GateState:
+        """State decided at the last command (``FAULT`` before the first)."""
+        return self._state
+
+    @property
+    def output(self) -> tuple[float, float]:
+        """Last output ``(afs_angle_rad, yaw_moment_nm)`` (zero before the first command)."""
+        return self._out
+
+    # --- inputs ---------------------------------------------------------------------------
+
+    def observe(self, channel: str, values: Iterable[float] | float, t_s: float) -> bool:
+        """Report a sample of ``channel`` taken at ``t_s``; return whether it was accepted.
+
+        Parameters
+        ----------
+        channel
+            One of :data:`CHANNELS`.
+        values
+            The channel's values in the order and units of :data:`CHANNEL_VALUES` (a single
+            number is accepted for one-value channels).
+        t_s
+            Time of the sample on the gate's clock (s).
+
+        Returns
+        -------
+        bool
+            True if accepted; otherwise the sample is ignored and counted under its reason.
+
+        Raises
+        ------
+        GateError
+            If ``channel`` is not one of :data:`CHANNELS`.
+        """
+        if channel not in self._bounds:
+            raise GateError(f'unknown safety-gate channel {channel!r}; known: '
+                            f'{", ".join(CHANNELS)}')
+        parsed, t, reason = self._check(channel, values, t_s)
+        if reason is not None or t is None:
+            self._rejected[channel][reason or 'bad_time'] += 1
+            when = t if t is not None else self._t_cmd_s
+            if when is not None:
+                self._last_reject_s[channel] = when
+            return False
+        self._last[channel] = (parsed, t)
+        self._accepted[channel] += 1
+        if channel == TRACTOR_TWIST:
+            v_x = parsed[0]
+            if v_x < self.p.min_speed_mps:
+                self._speed_ok = False
+            elif v_x >= self.p.min_speed_mps + self.p.speed_hysteresis_mps:
+                self._speed_ok = True
+        return True
+
+    def _check(self, channel: str, values: Iterable[float] | float,
+               t_s: float) -> tuple[tuple[float, ...], float | None, str | None]:
+        """Parsed values, finite time (None if not) and rejection reason (None: accepted)."""
+        t = _finite_or_none(t_s)
+        items: list[object]
+        if _as_float(values) is not None:
+            items = [values]
+        else:
+            try:
+                items = list(values)  # type: ignore[arg-type]
+            except TypeError:
+                return (), t, 'malformed'
+        bounds = self._bounds[channel]
+        floats = [_as_float(v) for v in items]
+        parsed = tuple(v for v in floats if v is not None)
+        if len(items) != len(bounds) or len(parsed) != len(bounds):
+            return (), t, 'malformed'
+        if not all(math.isfinite(v) for v in parsed):
+            return parsed, t, 'non_finite'
+        if not all(lo <= v <= hi for v, (lo, hi) in zip(parsed, bounds)):
+            return parsed, t, 'out_of_range'
+        if t is None:
+            return parsed, t, 'bad_time'
+        return parsed, t, None
+
+    def last_sample(self, channel: str) -> tuple[tuple[float, ...], float] | None:
+        """``(values, t_s)`` of the channel's last accepted sample, or None.
+
+        Raises
+        ------
+        GateError
+            If ``channel`` is not one of :data:`CHANNELS`.
+        """
+        if channel not in self._bounds:
+            raise GateError(f'unknown safety-gate channel {channel!r}; known: '
+                            f'{", ".join(CHANNELS)}')
+        return self._last.get(channel)
+
+    def request_engaged(self, engaged: bool) -> str:
+        """Request engagement (True) or disengagement (False), e.g. from a SetBool service.
+
+        Disengagement acts at the next command. Engagement needs every other condition to
+        hold for ``hold_s`` first.
+
+        Returns
+        -------
+        str
+            A one-line message for the service response.
+        """
+        self._requested = bool(engaged)
+        if self._requested:
+            return (f'engagement requested: engages after every condition holds for '
+                    f'{self.p.hold_s:g} s (state now {self._state.value})')
+        return 'disengagement requested: corrections ramp to zero'
+
+    # --- the command ----------------------------------------------------------------------
+
+    def command(self, t_s: float, afs_angle_request_rad: float,
+                yaw_moment_request_nm: float) -> GatedCommand:
+        """Decide the state at ``t_s`` and the command to publish for the law's request.
+
+        Parameters
+        ----------
+        t_s
+            Command time on the gate's clock (s).
+        afs_angle_request_rad
+            The law's AFS corrective angle δ_c (rad).
+        yaw_moment_request_nm
+            The law's RTV yaw moment M_z (N m).
+
+        Returns
+        -------
+        GatedCommand
+            Always finite, within the magnitude limits, within ``rate · dt`` of the previous
+            output.
+        """
+        causes: list[str] = []
+        t = _finite_or_none(t_s)
+        dt = 0.0
+        if t is None or (self._t_cmd_s is not None and t < self._t_cmd_s):
+            causes.append('clock_fault')
+            self._clock_faults += 1
+        elif self._t_cmd_s is not None:
+            dt = t - self._t_cmd_s
+        if t is not None:
+            self._t_cmd_s = t  # a backward jump re-synchronises: later dt count from here
+
+        afs_req = _finite_or_none(afs_angle_request_rad)
+        mz_req = _finite_or_none(yaw_moment_request_nm)
+        if afs_req is None or mz_req is None:
+            causes.append('law_fault')
+            self._law_faults += 1
+        stale = self._stale_at(t) if t is not None else self.required
+        if stale:
+            causes.insert(0, 'stale')
+
+        reinit = False
+        if causes or t is None:
+            state = GateState.FAULT
+        elif not self._requested or not self._speed_ok:
+            state = GateState.DISENGAGED
+        else:
+            if self._ok_since_s is None:
+                self._ok_since_s = t
+                reinit = True
+            state = GateState.ENGAGED if t - self._ok_since_s >= self.p.hold_s \
+                else GateState.ARMING
+        if state in (GateState.FAULT, GateState.DISENGAGED):
+            self._ok_since_s = None
+
+        limited = False
+        if state is GateState.ENGAGED and afs_req is not None and mz_req is not None:
+            self._ticks_engaged += 1
+            out = (self._afs.step(self._out[0], self._afs.clip(afs_req), dt, False),
+                   self._mz.step(self._out[1], self._mz.clip(mz_req), dt, False))
+            limited = out != (afs_req, mz_req)
+        else:
+            out = (self._afs.step(self._out[0], 0.0, dt, True),
+                   self._mz.step(self._out[1], 0.0, dt, True))
+        self._out = out
+        self._state = state
+        self._causes = tuple(causes)
+        self._stale = stale
+        engaged = state is GateState.ENGAGED
+        return GatedCommand(out[0], out[1], state, engaged, limited,
+                            state in (GateState.ARMING, GateState.ENGAGED), reinit)
+
+    def _age_s(self, channel: str, t_s: float) -> float | None:
+        last = self._last.get(channel)
+        return None if last is None else t_s - last[1]
+
+    def _stale_at(self, t_s: float) -> tuple[str, ...]:
+        stale = []
+        for ch in self.required:
+            age = self._age_s(ch, t_s)
+            if age is None or not 0.0 <= age <= self.timeouts_s[ch]:
+                stale.append(ch)
+        return tuple(stale)
+
+    # --- status ---------------------------------------------------------------------------
+
+    def status(self) -> GateStatus:
+        """Snapshot for diagnostics, as of the last command."""
+        t = self._t_cmd_s
+        ages: dict[str, float | None] = {
+            ch: (self._age_s(ch, t) if t is not None else None) for ch in CHANNELS}
+        warn = t is not None and any(
+            0.0 <= t - when <= self.timeouts_s[ch] for ch, when in self._last_reject_s.items())
+        if self._state is GateState.FAULT:
+            level = Level.ERROR
+        else:
+            level = Level.WARN if warn else Level.OK
+        return GateStatus(
+            t_s=math.nan if t is None else t, state=self._state, level=level,
+            message=self._message(ages, warn), fault_causes=self._causes,
+            stale_channels=self._stale, accepted=dict(self._accepted),
+            rejected={ch: dict(r) for ch, r in self._rejected.items()},
+            law_faults=self._law_faults, clock_faults=self._clock_faults,
+            ticks_engaged=self._ticks_engaged, requested=self._requested,
+            speed_ok=self._speed_ok, ages_s=ages)
+
+    def _message(self, ages: Mapping[str, float | None], warn: bool) -> str:
+        state = self._state
+        if state is GateState.FAULT:
+            parts = []
+            if self._stale:
+                names = []
+                for ch in self._stale:
+                    age = ages.get(ch)
+                    if age is None:
+                        names.append(f'{ch} (no valid sample yet)')
+                    else:
+                        names.append(f'{ch} ({age:.3f} s old, timeout '
+                                     f'{self.timeouts_s[ch]:g} s)')
+                parts.append('stale input: ' + ', '.join(names))
+            if 'law_fault' in self._causes:
+                parts.append('control law request not finite')
+            if 'clock_fault' in self._causes:
+                parts.append('command time not finite or earlier than the previous one')
+            text = 'fault, corrections ramping to zero: ' + '; '.join(parts)
+        elif state is GateState.DISENGAGED:
+            if not self._requested:
+                text = 'disengaged: not requested'
+            else:
+                last = self._last.get(TRACTOR_TWIST)
+                v_x = last[0][0] if last is not None else math.nan
+                text = (f'disengaged: v_x {v_x:.2f} m/s, engages at >= '
+                        f'{self.p.min_speed_mps + self.p.speed_hysteresis_mps:.2f} m/s')
+        elif state is GateState.ARMING:
+            since = self._ok_since_s if self._ok_since_s is not None else math.nan
+            held = (self._t_cmd_s or 0.0) - since
+            text = f'arming: inputs good for {held:.3f} of {self.p.hold_s:g} s'
+        else:
+            text = 'engaged'
+        if warn:
+            text += '; rejected input samples recently'
+        return text
+
+
+def _as_float(value: object) -> float | None:
+    """``float(value)`` for a real number (not a bool; inf if it overflows), else None."""
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return None
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf  # a huge integer or fraction: only its non-finiteness matters here
+
+
+def _finite_or_none(value: object) -> float | None:
+    x = _as_float(value)
+    return x if x is not None and math.isfinite(x) else None
