@@ -50,7 +50,7 @@ def test_core_has_the_expected_modules() -> None:
     # Guards against scanning an empty or wrong directory.
     modules = set(_core_modules())
     for name in ('tires', 'params', 'plant', 'reference', 'maneuvers', 'estimator', 'control',
-                 'tick', 'simulate', 'errors'):
+                 'tick', 'simulate', 'errors', 'safety'):
         assert f'tractor_hosm_ros.core.{name}' in modules
 
 
