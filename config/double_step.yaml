@@ -62,6 +62,7 @@
       implement_twist_timeout_s: 0.2  # assumption
       hitch_angle_timeout_s: 0.2      # assumption
       road_wheel_angle_timeout_s: 0.2 # assumption
+      reference_timeout_s: 0.2        # assumption
       estimate_timeout_s: 0.2         # assumption (checked only where the law uses chi_2)
       hold_s: 0.5                     # assumption: inputs good this long before re-engaging
       min_speed_mps: 1.0              # assumption: disengage below 3.6 km/h (and reversing)

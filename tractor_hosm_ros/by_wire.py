@@ -1,7 +1,14 @@
-"""The by-wire tick of controller_node (``timing: periodic``), behind the safety gate.
+"""The by-wire tick of controller_node (``timing: by_wire``), behind the safety gate.
 
-On a tractor the controller ticks on a timer every ``controller.period_s`` with the latest
-by-wire inputs, and every command passes :class:`core.safety.SafetyGate`: plausibility checks
+On a tractor the inputs arrive at the bus rate (every ``controller.period_s``). The law is
+evaluated once per new sample, when the last link of the chain arrives: the reference
+(reference_node answers each driver sample) or, in ``hosm`` mode, the estimate — so the
+measurement, the reference and the estimate it combines belong to the same bus period, and
+the sampled law's one-step prediction spans exactly one period. A timer every period is the
+watchdog: without a fresh evaluation for 1.5 periods it commands through the gate with the
+last request, so commands keep flowing (and ramp to zero once an input is stale).
+
+Every command passes :class:`core.safety.SafetyGate`: plausibility checks
 and per-input staleness watchdogs, speed threshold, engagement through the ``~/engage``
 service (std_srvs/SetBool), magnitude and rate limits, ramps to zero outside ENGAGED. The
 gate's clock is the node's steady clock, never message stamps (a tractor's clock and a
@@ -70,12 +77,15 @@ class ByWireTick:
                 (rc.ESTIMATE_CHI2, rc.AccelStamped, ESTIMATE,
                  lambda m: (m.accel.linear.y, m.accel.angular.z))):
             node.create_subscription(kind, topic, self._observer(channel, pick), rc.SENSOR_QOS)
-        node.create_subscription(rc.TwistStamped, rc.REFERENCE_TWIST, self._on_reference,
-                                 rc.SENSOR_QOS)
         node.create_subscription(rc.AccelStamped, rc.REFERENCE_ACCEL, self._on_reference_rate,
                                  rc.SENSOR_QOS)
+        node.create_subscription(rc.TwistStamped, rc.REFERENCE_TWIST, self._on_reference,
+                                 rc.SENSOR_QOS)
         node.create_service(SetBool, '~/engage', self._on_engage)
-        node.create_timer(node.h, self._on_period, clock=self.steady)
+        self.h = node.h
+        self.t_tick = -math.inf
+        self.request = (0.0, 0.0)
+        node.create_timer(node.h, self._on_watchdog, clock=self.steady)
         node.publish_config(cfg)
         node.get_logger().info(
             f'by-wire: {cfg.controller.mode} law every {node.h * 1e3:g} ms behind the safety '
@@ -89,13 +99,18 @@ class ByWireTick:
     # --- inputs ---------------------------------------------------------------------------
 
     def _observer(self, channel: str, pick: Callable[[Any], tuple[float, ...]]):
+        trigger = channel == ESTIMATE and self.hosm
+
         def callback(msg: Any) -> None:
-            self.gate.observe(channel, pick(msg), self.now_s())
+            if self.gate.observe(channel, pick(msg), self.now_s()) and trigger:
+                self._tick(law=True)
         return callback
 
     def _on_reference(self, msg: Any) -> None:
         self.r_twist = (msg.twist.linear.y, msg.twist.angular.z)
         self._observe_reference()
+        if not self.hosm:
+            self._tick(law=True)
 
     def _on_reference_rate(self, msg: Any) -> None:
         self.r_rate = (msg.accel.linear.y, msg.accel.angular.z)
@@ -113,13 +128,19 @@ class ByWireTick:
 
     # --- the tick -------------------------------------------------------------------------
 
-    def _on_period(self) -> None:
+    def _on_watchdog(self) -> None:
+        if self.now_s() - self.t_tick > 1.5 * self.h:
+            self._tick(law=False)
+
+    def _tick(self, law: bool) -> None:
+        """One command: the law on the latest samples (``law``), or the last request again."""
         t = self.now_s()
+        self.t_tick = t
         g = self.gate
         samples = {ch: g.last_sample(ch) for ch in self.needed}
-        afs_req = mz_req = 0.0
-        law = None
-        if all(s is not None for s in samples.values()):
+        afs_req, mz_req = self.request
+        inputs = None
+        if law and all(s is not None for s in samples.values()):
             # The law runs on the last accepted samples; whether its request is used is the
             # gate's decision (stale, slow, not requested: zero, ramped).
             _, v_y, w = samples[TRACTOR_TWIST][0]
@@ -129,18 +150,19 @@ class ByWireTick:
             chi = samples[ESTIMATE][0] if self.hosm else (0.0, 0.0)
             cmd = self.controller.compute(m, delta_d, (r_y, r_z), (rd_y, rd_z),
                                           (chi[0], chi[1]))
-            afs_req, mz_req = cmd.delta_c_rad, cmd.yaw_moment_nm
-            law = (m, delta_d, (rd_y, rd_z))
+            afs_req, mz_req = self.request = (cmd.delta_c_rad, cmd.yaw_moment_nm)
+            inputs = (m, delta_d, (rd_y, rd_z))
             self.pub_error.publish(rc.twist(0.0, 0.0, cmd.e_y_mps, cmd.e_z_rps))
         out = g.command(t, afs_req, mz_req)
         if out.state != GateState.ENGAGED:
             self.controller.reset()  # integrators and held values start afresh on engagement
+            self.request = (0.0, 0.0)
         self.pub_afs.publish(rc.float64(out.afs_angle_rad))
         self.pub_rtv.publish(rc.float64(out.yaw_moment_nm))
-        if law is not None:
+        if inputs is not None:
             # ν from the input actually applied: the gated output.
-            nu = self.controller.nominal_rate(law[0], law[1], law[2], out.afs_angle_rad,
-                                              out.yaw_moment_nm)
+            nu = self.controller.nominal_rate(inputs[0], inputs[1], inputs[2],
+                                              out.afs_angle_rad, out.yaw_moment_nm)
             self.pub_nu.publish(rc.accel(0.0, nu[0], nu[1]))
         if out.estimator_active != self.estimator_active:
             self.estimator_active = out.estimator_active

@@ -6,7 +6,7 @@ the by-wire commands afs/steer_angle_cmd (rad) and rtv/yaw_moment_cmd (N m) and 
 force afs/lateral_force (N) as std_msgs/Float64, the tracking error (TwistStamped) and the
 nominal error rate ν for the estimator (AccelStamped).
 
-With ``timing: periodic`` (by-wire operation on a tractor) it ticks on a timer every
+With ``timing: by_wire`` (by-wire operation on a tractor) it ticks on a timer every
 ``controller.period_s`` with the latest inputs, and every command passes the safety gate
 (core/safety.py): plausibility checks and per-input staleness watchdogs, speed threshold,
 engagement through the ``~/engage`` service (std_srvs/SetBool), magnitude and rate limits,
@@ -39,9 +39,9 @@ class ControllerNode(rc.GraphNode):
             cfg.plant.max_step_s, cfg.plant.steer_hold == 'first_order')
         self.hosm = cfg.controller.mode == 'hosm'
         opt = rc.declare_options(self, rc.TIMING_OPTIONS)
-        rc.require(opt['timing'] in ('tick', 'periodic'), 'timing',
-                   f"must be 'tick' or 'periodic', got {opt['timing']!r}")
-        if opt['timing'] == 'periodic':
+        rc.require(opt['timing'] in ('tick', 'by_wire'), 'timing',
+                   f"must be 'tick' or 'by_wire', got {opt['timing']!r}")
+        if opt['timing'] == 'by_wire':
             rc.require(cfg.plant.form == 'angle', 'plant.form',
                        "by-wire operation commands a steer angle: must be 'angle'")
             from .by_wire import ByWireTick

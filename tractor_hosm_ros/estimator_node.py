@@ -5,8 +5,7 @@ controller's nominal error rate ν_{k−1} (controller/nominal_error_rate). It p
 estimator/chi1 (TwistStamped: linear.y = χ₁,y ≈ e_y, angular.z = χ₁,z ≈ e_z) and χ₂ on
 estimator/chi2 (AccelStamped: linear.y = χ₂,y ≈ δ_y, angular.z = χ₂,z ≈ δ_z), stamped t_k.
 
-With ``timing: periodic`` (by-wire) it updates once per reference message (the reference
-ticks on a timer), with the latest finite tractor motion and the latest ν, and stamps its
+With ``timing: by_wire`` it updates once per reference message (one per bus sample), with the latest finite tractor motion and the latest ν, and stamps its
 output with the reference's stamp. While the controller reports itself disengaged
 (controller/engaged, std_msgs/Bool) it is frozen; on re-engagement it starts again from the
 measured error (χ₁ = e, χ₂ = 0). Frozen, it keeps publishing the held estimate.
@@ -37,9 +36,9 @@ class EstimatorNode(rc.GraphNode):
         self.pub_chi1 = self.create_publisher(rc.TwistStamped, rc.ESTIMATE_CHI1, rc.TICK_QOS)
         self.pub_chi2 = self.create_publisher(rc.AccelStamped, rc.ESTIMATE_CHI2, rc.TICK_QOS)
         opt = rc.declare_options(self, rc.TIMING_OPTIONS)
-        rc.require(opt['timing'] in ('tick', 'periodic'), 'timing',
-                   f"must be 'tick' or 'periodic', got {opt['timing']!r}")
-        if opt['timing'] == 'periodic':
+        rc.require(opt['timing'] in ('tick', 'by_wire'), 'timing',
+                   f"must be 'tick' or 'by_wire', got {opt['timing']!r}")
+        if opt['timing'] == 'by_wire':
             self.latest_twist = None
             self.engaged = False
             self.create_subscription(rc.TwistStamped, rc.TRACTOR_TWIST, self._on_twist,
@@ -55,7 +54,7 @@ class EstimatorNode(rc.GraphNode):
                             (rc.NOMINAL_RATE, rc.AccelStamped)):
             self.create_subscription(kind, topic, self._on(topic), rc.TICK_QOS)
 
-    # --- periodic (by-wire) ---------------------------------------------------------------
+    # --- by-wire --------------------------------------------------------------------------
 
     def _on_twist(self, msg) -> None:
         t = msg.twist

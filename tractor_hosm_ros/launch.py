@@ -25,9 +25,14 @@ from .core.errors import ConfigError, TractorHosmError
 from .resources import DEFAULT_CONFIG, config_path
 
 ALL_NODES = ('sim_node', 'steer_node', 'reference_node', 'estimator_node', 'controller_node')
-# On a tractor: only these, on the wall clock, ticking on timers (timing: periodic).
+# On a tractor: only these, on the wall clock, ticking on timers (timing: by_wire).
 BY_WIRE_NODES = ('reference_node', 'estimator_node', 'controller_node')
 BY_WIRE_CONFIG = 'by_wire.yaml'
+PUBLISHES_BY_WIRE = {
+    'controller_node': ('afs/steer_angle_cmd', 'rtv/yaw_moment_cmd', 'controller/tracking_error',
+                        'controller/nominal_error_rate', 'controller/config',
+                        'controller/engaged'),
+}
 # What each node publishes (the recorder must have subscribed before the first tick).
 PUBLISHES = {
     'sim_node': ('/clock', 'tractor/twist', 'implement/twist', 'hitch_angle', 'odom',
@@ -174,7 +179,9 @@ class Launch:
             if name == 'sim_node':
                 over.update(sim_opts)
             elif self.by_wire and name in BY_WIRE_NODES:
-                over.update({'use_sim_time': False, 'timing': 'periodic'})
+                over.update({'use_sim_time': False, 'timing': 'by_wire'})
+            elif self.by_wire and name == 'steer_node':
+                over.update({'use_sim_time': True, 'lookahead_ticks': 0})
             else:
                 over['use_sim_time'] = 'sim_node' in self.nodes
             out.append((name, py + [f'tractor_hosm_ros.{name}']
@@ -191,7 +198,8 @@ class Launch:
 
     def published_by_others(self) -> tuple[str, ...]:
         """Every topic the started nodes other than sim_node publish."""
-        return tuple(t for n in self.nodes if n != 'sim_node' for t in PUBLISHES[n])
+        table = {**PUBLISHES, **(PUBLISHES_BY_WIRE if self.by_wire else {})}
+        return tuple(t for n in self.nodes if n != 'sim_node' for t in table[n])
 
     def non_sim_topics(self) -> tuple[str, ...]:
         """Logged topics published by the nodes other than sim_node."""

@@ -4,10 +4,10 @@ For every driver road-wheel sample δ_d,k (driver/road_wheel_angle, Float64) it 
 state to tick k and publishes r_k on reference/twist (TwistStamped: linear.y = v_y,ref,
 angular.z = yaw rate ref) and ṙ_k = f_ref(r_k, δ_d,k) on reference/accel (AccelStamped).
 
-With ``timing: periodic`` (by-wire operation) it ticks instead on a timer every
-``controller.period_s`` of its clock (the wall clock on a tractor), using the latest driver
-sample (first-order hold between the last two ticks' samples); samples that are non-finite or
-beyond ``safety.road_wheel_angle_max_deg`` are dropped and counted, never fed to the model.
+With ``timing: by_wire`` (a tractor) it does the same for every driver sample from the bus
+(expected every ``controller.period_s``), stamped with its own clock; samples that are
+non-finite or beyond ``safety.road_wheel_angle_max_deg`` are dropped and counted, never fed
+to the model (a NaN would poison the reference for good).
 """
 
 from __future__ import annotations
@@ -34,27 +34,23 @@ class ReferenceNode(rc.GraphNode):
         self.pub_r = self.create_publisher(rc.TwistStamped, rc.REFERENCE_TWIST, rc.TICK_QOS)
         self.pub_r_dot = self.create_publisher(rc.AccelStamped, rc.REFERENCE_ACCEL, rc.TICK_QOS)
         opt = rc.declare_options(self, rc.TIMING_OPTIONS)
-        rc.require(opt['timing'] in ('tick', 'periodic'), 'timing',
-                   f"must be 'tick' or 'periodic', got {opt['timing']!r}")
-        if opt['timing'] == 'periodic':
+        rc.require(opt['timing'] in ('tick', 'by_wire'), 'timing',
+                   f"must be 'tick' or 'by_wire', got {opt['timing']!r}")
+        if opt['timing'] == 'by_wire':
             self.max_abs_delta = math.radians(self.cfg.safety.road_wheel_angle_max_deg)
-            self.latest: float | None = None
             self.rejected = 0
             self.create_subscription(Float64, rc.ROAD_WHEEL, self._on_sample, rc.SENSOR_QOS)
-            self.create_timer(self.h, self._on_period)
         else:
             self.create_subscription(Float64, rc.ROAD_WHEEL, self._on_delta, rc.TICK_QOS)
 
     def _on_sample(self, msg: Float64) -> None:
-        if math.isfinite(msg.data) and abs(msg.data) <= self.max_abs_delta:
-            self.latest = msg.data
-        else:
+        delta = msg.data
+        if not (math.isfinite(delta) and abs(delta) <= self.max_abs_delta):
             self.rejected += 1
-
-    def _on_period(self) -> None:
-        if self.latest is None:
-            return  # nothing to follow before the first driver sample
-        delta = self.latest
+            if self.rejected in (1, 10, 100) or self.rejected % 1000 == 0:
+                self.get_logger().warning(f'dropped {self.rejected} implausible driver '
+                                          f'samples (last: {delta!r} rad)')
+            return
         if self.last_delta is not None:
             self.stage.advance(self.h, self.last_delta, delta if self.first_order else None)
         self.last_delta = delta
@@ -64,8 +60,8 @@ class ReferenceNode(rc.GraphNode):
         msg.header.stamp = now.to_msg()
         acc = rc.accel(0.0, r_dot[0], r_dot[1])
         acc.header.stamp = msg.header.stamp
+        self.pub_r_dot.publish(acc)  # the rate first: the controller acts on the twist
         self.pub_r.publish(msg)
-        self.pub_r_dot.publish(acc)
 
     def _on_delta(self, msg: Float64) -> None:
         delta = msg.data

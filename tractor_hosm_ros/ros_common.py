@@ -50,9 +50,10 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 # Node option shared by reference, estimator and controller.
-TIMING_OPTIONS = {'timing': ('tick', "tick: one output per tick of the simulated clock "
-                             "(lockstep, replay); periodic: a timer every controller.period_s "
-                             "on the node's clock with the latest inputs (by-wire)")}
+TIMING_OPTIONS = {'timing': ('tick', "tick: one output per tick of the simulated clock, "
+                             "inputs matched by tick (lockstep, replay); by_wire: one output "
+                             "per bus sample with the latest inputs, checked, on the node's "
+                             "clock (a tractor)")}
 # Visualisation only: may drop.
 VIS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                      reliability=ReliabilityPolicy.BEST_EFFORT)

@@ -26,13 +26,18 @@ class SteerNode(rc.GraphNode):
         self.n = n_ticks(self.cfg)
         self.generator = SteerGenerator(self.cfg.maneuver)
         self.next_k = 0
+        opt = rc.declare_options(self, {'lookahead_ticks': (
+            1, 'publish the sample of tick k + this at tick k: 1 for lockstep (the plant '
+               'interpolates to the next sample), 0 for a stand-in tractor (a sensor)')})
+        rc.require(opt['lookahead_ticks'] in (0, 1), 'lookahead_ticks', 'must be 0 or 1')
+        self.lookahead = opt['lookahead_ticks']
         self.pub_wheel = self.create_publisher(Float64, rc.STEER_WHEEL, rc.TICK_QOS)
         self.pub_road = self.create_publisher(Float64, rc.ROAD_WHEEL, rc.TICK_QOS)
         self.create_subscription(Clock, rc.CLOCK, self._on_clock, rc.CLOCK_QOS)
 
     def _on_clock(self, msg: Clock) -> None:
         k = rc.tick_index(msg.clock, self.h)
-        while self.next_k <= min(k + 1, self.n):
+        while self.next_k <= min(k + self.lookahead, self.n):
             sample = self.generator.sample(self.next_k * self.h)
             self.pub_wheel.publish(rc.float64(sample.steer_wheel_rad))
             self.pub_road.publish(rc.float64(sample.road_wheel_rad))

@@ -381,3 +381,15 @@ def test_parameter_specs_carry_ranges() -> None:
 def test_controller_defaults_are_the_paper_gains() -> None:
     c = ControllerParams()
     assert (c.k_p_y, c.k_p_z, c.k_i_y, c.k_i_z) == (10.0, 10.0, 8.0, 5.0)
+
+
+def test_by_wire_yaml_is_the_paper_file_but_for_its_by_wire_lines() -> None:
+    """by_wire.yaml differs from double_step.yaml only where it says 'by-wire'."""
+    paper = flatten(to_mapping(load_config(CONFIG_DIR / 'double_step.yaml')))
+    by_wire = flatten(to_mapping(load_config(CONFIG_DIR / 'by_wire.yaml')))
+    differ = {k for k in paper if paper[k] != by_wire[k]}
+    assert differ == {'controller.mode', 'controller.period_s', 'plant.steer_hold'}
+    assert by_wire['controller.mode'] == 'sampled' and by_wire['controller.period_s'] == 0.01
+    text = (CONFIG_DIR / 'by_wire.yaml').read_text()
+    for node in ('reference_node', 'estimator_node', 'controller_node'):
+        assert f'{node}:\n  ros__parameters:\n    timing: by_wire' in text

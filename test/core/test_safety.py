@@ -24,12 +24,13 @@ from tractor_hosm_ros.core.safety import (CHANNEL_VALUES, CHANNELS, DEG, ESTIMAT
 from tractor_hosm_ros.resources import config_path
 
 H = 1.0 / 64.0
-REQUIRED = ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle')
+REQUIRED = ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle', 'reference')
 GOOD: dict[str, tuple[float, ...]] = {
     'tractor_twist': (2.0, 0.1, 0.05),
     'implement_twist': (2.0, -0.05, 0.04),
     'hitch_angle': (0.01,),
     'road_wheel_angle': (0.02,),
+    'reference': (0.09, 0.05, 0.01, -0.02),
     'estimate': (0.01, -0.002),
 }
 AFS_MAX = 10.0 * DEG
@@ -338,7 +339,8 @@ def test_sample_from_the_future_is_not_fresh() -> None:
     # Clocks disagree (sample stamped after the command): freshness unknown, so stale.
     gate = SafetyGate(SafetyParams())
     feed(gate, 0.0)
-    feed(gate, 5.0, skip=('tractor_twist', 'implement_twist', 'road_wheel_angle'))
+    feed(gate, 5.0, skip=('tractor_twist', 'implement_twist', 'road_wheel_angle',
+                              'reference'))
     cmd = gate.command(0.0, 0.0, 0.0)
     assert cmd.state is GateState.FAULT
     assert gate.status().stale_channels == ('hitch_angle',)
@@ -366,7 +368,9 @@ def _bad_samples() -> list[tuple[str, tuple[Any, ...], str]]:
     absurd = {'v_x_mps': (30.0, -16.0), 'v_y_mps': (10.5, -11.0), 'yaw_rate_rps': (3.2, -4.0),
               'hitch_angle_rad': (81.0 * DEG, -90.0 * DEG),
               'road_wheel_angle_rad': (46.0 * DEG, -1e9),
-              'chi2_y_mps2': (25.0, -1e300), 'chi2_z_rps2': (20.5, -30.0)}
+              'chi2_y_mps2': (25.0, -1e300), 'chi2_z_rps2': (20.5, -30.0),
+              'v_y_ref_mps': (10.5, -11.0), 'yaw_rate_ref_rps': (3.2, -4.0),
+              'v_y_ref_rate_mps2': (25.0, -1e300), 'yaw_rate_ref_rate_rps2': (20.5, -30.0)}
     for ch in CHANNELS:
         good = GOOD[ch]
         for i, name in enumerate(CHANNEL_VALUES[ch]):

@@ -360,6 +360,9 @@ class SafetyParams(_Validated):
     road_wheel_angle_timeout_s: float = _num(
         0.2, unit='s', doc="driver's road-wheel angle older than this is stale (fault)",
         lo=0.0, hi=10.0, lo_open=True, source='assumption')
+    reference_timeout_s: float = _num(
+        0.2, unit='s', doc='reference model output older than this is stale (fault)',
+        lo=0.0, hi=10.0, lo_open=True, source='assumption')
     estimate_timeout_s: float = _num(
         0.2, unit='s', doc='estimator output older than this is stale (fault; only where the '
                            'law uses the estimate)', lo=0.0, hi=10.0, lo_open=True,

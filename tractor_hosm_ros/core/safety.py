@@ -25,6 +25,7 @@ tractor_twist       ``(v_x_mps, v_y_mps, yaw_rate_rps)``                    alwa
 implement_twist     ``(v_x_mps, v_y_mps, yaw_rate_rps)`` of the implement   always
 hitch_angle         ``(hitch_angle_rad,)`` θ = ψ_t − ψ_i                     always
 road_wheel_angle    ``(road_wheel_angle_rad,)`` driver's δ_d                 always
+reference           ``(v_y_ref, yaw_rate_ref, v̇_y,ref, ω̇_ref)`` (SI)        always
 estimate            ``(chi2_y_mps2, chi2_z_rps2)`` the estimator's χ₂        if the law uses it
 ==================  ======================================================  =============
 
@@ -122,10 +123,11 @@ TRACTOR_TWIST = 'tractor_twist'
 IMPLEMENT_TWIST = 'implement_twist'
 HITCH_ANGLE = 'hitch_angle'
 ROAD_WHEEL_ANGLE = 'road_wheel_angle'
+REFERENCE = 'reference'
 ESTIMATE = 'estimate'
 
 CHANNELS: tuple[str, ...] = (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL_ANGLE,
-                             ESTIMATE)
+                             REFERENCE, ESTIMATE)
 """Every input channel, in the order of :meth:`GateStatus.as_key_values`."""
 
 CHANNEL_VALUES: dict[str, tuple[str, ...]] = {
@@ -133,6 +135,7 @@ CHANNEL_VALUES: dict[str, tuple[str, ...]] = {
     IMPLEMENT_TWIST: ('v_x_mps', 'v_y_mps', 'yaw_rate_rps'),
     HITCH_ANGLE: ('hitch_angle_rad',),
     ROAD_WHEEL_ANGLE: ('road_wheel_angle_rad',),
+    REFERENCE: ('v_y_ref_mps', 'yaw_rate_ref_rps', 'v_y_ref_rate_mps2', 'yaw_rate_ref_rate_rps2'),
     ESTIMATE: ('chi2_y_mps2', 'chi2_z_rps2'),
 }
 """Names (with units) of the values of each channel, in the order :meth:`observe` takes them."""
@@ -328,6 +331,9 @@ class SafetyGate:
             IMPLEMENT_TWIST: (vx, vy, wz),
             HITCH_ANGLE: ((-hitch, hitch),),
             ROAD_WHEEL_ANGLE: ((-wheel, wheel),),
+            # The reference is a tractor's motion too; its rates share the estimate's bounds.
+            REFERENCE: (vy, wz, (-p.estimate_y_max_mps2, p.estimate_y_max_mps2),
+                        (-p.estimate_z_max_rps2, p.estimate_z_max_rps2)),
             ESTIMATE: ((-p.estimate_y_max_mps2, p.estimate_y_max_mps2),
                        (-p.estimate_z_max_rps2, p.estimate_z_max_rps2)),
         }
@@ -336,6 +342,7 @@ class SafetyGate:
             IMPLEMENT_TWIST: p.implement_twist_timeout_s,
             HITCH_ANGLE: p.hitch_angle_timeout_s,
             ROAD_WHEEL_ANGLE: p.road_wheel_angle_timeout_s,
+            REFERENCE: p.reference_timeout_s,
             ESTIMATE: p.estimate_timeout_s,
         }
         """Staleness timeout per channel (s)."""
