@@ -82,7 +82,7 @@
         yaw_moment_max_nm: 30000.0       # assumption
         yaw_moment_rate_max_nm_s: 300000.0  # assumption
 
-# by-wire: each node ticks on its own timer with the latest inputs.
+# by-wire: each node acts on every bus sample with the latest inputs, on its own clock.
 reference_node:
   ros__parameters:
     timing: by_wire
