@@ -251,3 +251,56 @@ def read_columns(path: str | pathlib.Path) -> tuple[dict[str, Any], dict[str, An
     meta = {**bag_info, 'ticks': int(cols['t_s'].size), 'row_topics': list(row_topics),
             'incomplete_tail_missing': assembler.missing()}
     return cols, config, meta
+
+
+def tracking_from_bag(path: str | pathlib.Path, motion: str = '/tractor/twist',
+                      reference: str = '/reference/twist',
+                      engaged: str = '/controller/engaged',
+                      error: str = '/controller/tracking_error') -> dict[str, Any]:
+    """Tracking errors of a by-wire run from its bag, from the first engagement on.
+
+    Two measures: ``rms_e_*`` interpolates the reference onto the recorder's receive times
+    of the motion messages (the two come from different clocks, the tractor's and the
+    controller computer's, and the reference arrives a few ms later, which this measure
+    counts as error); ``controller_rms_e_*`` is the error the controller itself measured,
+    bus sample against the reference of the same period (``controller/tracking_error``).
+    Also: max-abs values, the number of samples, the span and the fraction of it engaged.
+    """
+    import numpy as np
+
+    store = typestore()
+
+    def series(topic: str) -> Any:
+        rows = []
+        for m in iter_messages(path, {topic}):
+            d = decode(m.msgtype, m.data, store)
+            rows.append((m.log_time_ns * 1e-9, d.twist.linear.y, d.twist.angular.z))
+        if not rows:
+            raise BagError(f'{path}: no {topic} messages')
+        return np.array(rows)
+
+    x, r, e = series(motion), series(reference), series(error)
+    changes = [(m.log_time_ns * 1e-9, bool(decode(m.msgtype, m.data, store).data))
+               for m in iter_messages(path, {engaged})]
+    on = [t for t, v in changes if v]
+    if not on:
+        raise BagError(f'{path}: the controller never engaged ({engaged})')
+    t0, t1 = on[0], min(x[-1, 0], r[-1, 0])
+    keep = (x[:, 0] >= t0) & (x[:, 0] <= t1)
+    e_y = x[keep, 1] - np.interp(x[keep, 0], r[:, 0], r[:, 1])
+    e_z = x[keep, 2] - np.interp(x[keep, 0], r[:, 0], r[:, 2])
+    engaged_s, state, t_prev = 0.0, False, t0
+    for t, v in changes + [(t1, False)]:
+        t = min(max(t, t0), t1)
+        if state:
+            engaged_s += t - t_prev
+        state, t_prev = v, t
+    ctl = e[(e[:, 0] >= t0) & (e[:, 0] <= t1)]
+    return {'controller_rms_e_y_mps': float(np.sqrt(np.mean(ctl[:, 1] ** 2))),
+            'controller_rms_e_z_rps': float(np.sqrt(np.mean(ctl[:, 2] ** 2))),
+            'rms_e_y_mps': float(np.sqrt(np.mean(e_y ** 2))),
+            'max_abs_e_y_mps': float(np.max(np.abs(e_y))),
+            'rms_e_z_rps': float(np.sqrt(np.mean(e_z ** 2))),
+            'max_abs_e_z_rps': float(np.max(np.abs(e_z))),
+            'samples': int(keep.sum()), 'span_s': float(t1 - t0),
+            'engaged_fraction': engaged_s / (t1 - t0) if t1 > t0 else 0.0}

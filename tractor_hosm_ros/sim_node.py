@@ -9,7 +9,8 @@ lockstep  advance one control period only when the commands of the current tick 
           topic and its publisher.
 realtime  advance with the wall clock times ``rate_factor``, holding the last commands: a
           stand-in tractor for by-wire operation. It starts once a driver-angle publisher is
-          there, whether or not a controller is (a tractor does not wait for one), and reads
+          there and ``min_tractor_subscribers`` readers have matched (0: start at once, as a
+          tractor that does not wait for its controller), and reads
           the commands best-effort and volatile, as the by-wire nodes publish them.
 """
 
@@ -93,10 +94,11 @@ class SimNode(rc.GraphNode):
     def _graph_ready(self) -> bool:
         # Publish tick 0 only once every reader has matched: a reliable writer delivers to
         # matched readers only, and lockstep must not lose the first tick.
-        if self.opt['mode'] == 'realtime':
-            return self.count_publishers(rc.ROAD_WHEEL) > 0
+        if self.opt['mode'] == 'realtime':  # a driver, and whoever must see the first tick
+            return self.count_publishers(self.resolve_topic_name(rc.ROAD_WHEEL)) > 0 and \
+                self.pub_tractor.get_subscription_count() >= self.opt['min_tractor_subscribers']
         pubs = (self.pub_implement, self.pub_hitch, self.pub_odom, self.pub_truth)
-        return all(self.count_publishers(t) > 0 for t in INPUTS) and \
+        return all(self.count_publishers(self.resolve_topic_name(t)) > 0 for t in INPUTS) and \
             all(p.get_subscription_count() > 0 for p in pubs) and \
             self.pub_tractor.get_subscription_count() >= self.opt['min_tractor_subscribers']
 
@@ -107,7 +109,8 @@ class SimNode(rc.GraphNode):
         if not self.started:
             if not self._graph_ready():
                 if now - self.t_wait > self.opt['start_timeout_s']:
-                    missing = [t for t in INPUTS if self.count_publishers(t) == 0]
+                    missing = [t for t in INPUTS
+                               if self.count_publishers(self.resolve_topic_name(t)) == 0]
                     raise TractorHosmError(f'no publisher on {", ".join(missing) or "?"} '
                                            f'after {self.opt["start_timeout_s"]:g} s')
                 self.t_wait_ready = now
