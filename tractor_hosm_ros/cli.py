@@ -149,6 +149,14 @@ def build_parser() -> argparse.ArgumentParser:
                     'scenario and print the metrics. Exit status 1 if a node fails.')
     add_arguments(launch)
     launch.set_defaults(func=cmd_launch)
+
+    from . import analyze_cli
+
+    analyze = sub.add_parser('analyze', help=analyze_cli.HELP,
+                             description=analyze_cli.DESCRIPTION,
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    analyze_cli.add_arguments(analyze)
+    analyze.set_defaults(func=analyze_cli.cmd_analyze)
     return parser
 
 
