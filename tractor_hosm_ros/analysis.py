@@ -586,7 +586,7 @@ FIGURES: tuple[FigureSpec, ...] = (
                "offset from the ideal tractor's path, the tracking error seen on the ground."),
 )
 
-# --- plotting building blocks--------------------------------------------------------------------
+# --- plotting building blocks ---------------------------------------------------------------
 
 STYLE: dict[str, dict[str, Any]] = {
     'actual': {'color': 'black', 'linestyle': '-', 'linewidth': 1.6},
