@@ -304,3 +304,13 @@ def tracking_from_bag(path: str | pathlib.Path, motion: str = '/tractor/twist',
             'max_abs_e_z_rps': float(np.max(np.abs(e_z))),
             'samples': int(keep.sum()), 'span_s': float(t1 - t0),
             'engaged_fraction': engaged_s / (t1 - t0) if t1 > t0 else 0.0}
+
+
+def read_run(path: str | pathlib.Path) -> Any:
+    """A recorded run as an :class:`analysis.Run` (columns, configuration, bag details)."""
+    from .analysis import Run
+
+    cols, config, meta = read_columns(path)
+    meta = {k: v for k, v in meta.items() if k != 'topics'} | {
+        'format': 'rosbag2 (mcap)', 'topics': {t: v['count'] for t, v in meta['topics'].items()}}
+    return Run(columns=cols, config=config, source=str(meta['path']), info=meta)

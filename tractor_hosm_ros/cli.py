@@ -155,6 +155,14 @@ def build_parser() -> argparse.ArgumentParser:
     bag = sub.add_parser('bag', help='inspect a recorded bag, recover a killed recording',
                          description='Work with rosbag2 bags written by recorder_node.')
     bag_cli.add_arguments(bag)
+
+    from . import analyze_cli
+
+    analyze = sub.add_parser('analyze', help=analyze_cli.HELP,
+                             description=analyze_cli.DESCRIPTION,
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    analyze_cli.add_arguments(analyze)
+    analyze.set_defaults(func=analyze_cli.cmd_analyze)
     return parser
 
 
