@@ -21,12 +21,12 @@ $(STAMP): setup.py setup.cfg package.xml Makefile
 
 env: $(STAMP)
 
-# The paper scenario over the ROS 2 graph (1 kHz lockstep, HOSM, perturbed plant) on an
-# isolated, localhost-only DDS domain.
+# The main job: the paper scenario over the ROS 2 graph (1 kHz lockstep, HOSM, perturbed
+# plant) on an isolated, localhost-only DDS domain, recorded to MCAP and analysed; bag,
+# figures, report and metrics in one folder $(OUT)/paper_<date>_<time>/ (printed at the end).
 run: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
-	$(BIN)/tractor-hosm launch --csv $(OUT)/paper_double_step.csv --json $(OUT)/summary.json \
-	  --log-dir $(OUT)/logs
+	$(BIN)/tractor-hosm paper --out $(OUT)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -150,6 +150,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_arguments(launch)
     launch.set_defaults(func=cmd_launch)
 
+    from . import paper_job
+
+    paper = sub.add_parser(
+        'paper', help='the main job: paper scenario over the ROS graph, recorded, analysed',
+        description=paper_job.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    paper_job.add_arguments(paper)
+    paper.set_defaults(func=paper_job.cmd_paper)
+
     from . import bag_cli
 
     bag = sub.add_parser('bag', help='inspect a recorded bag, recover a killed recording',
