@@ -119,6 +119,8 @@ class SimNode(rc.GraphNode):
                 return
             self.started = True
             self.t_start = now
+            self.tick_wall_s: list[float] = []
+            self.t_prev_step = time.perf_counter()
             self.t_last_tick = now
             self._publish_state()
             if self.opt['mode'] == 'realtime':
@@ -160,6 +162,9 @@ class SimNode(rc.GraphNode):
 
     def _step(self, delta_d: float, delta_d_next: float, delta_c: float, force: float,
               moment: float) -> None:
+        now = time.perf_counter()
+        self.tick_wall_s.append(now - self.t_prev_step)  # tick k-1 published -> tick k in
+        self.t_prev_step = now
         t = self.k * self.h
         truth = self.stage.ground_truth(delta_d, delta_c, force, moment)
         self.pub_truth.publish(rc.accel(t, truth.delta_y, truth.delta_z))
@@ -171,9 +176,23 @@ class SimNode(rc.GraphNode):
             wall = time.monotonic() - self.t_start
             self.get_logger().info(f'scenario done: {self.n} ticks, {self.n * self.h:g} s '
                                    f'simulated in {wall:.2f} s wall')
+            self._report_tick_times()
             self._finish()
             return
         self._publish_state()
+
+    def _report_tick_times(self) -> None:
+        """Percentiles of the wall time per tick (state out -> commands back -> next state)."""
+        import json
+
+        import numpy as np
+
+        d = np.array(self.tick_wall_s[1:]) * 1e3
+        if d.size:
+            q = {f'p{p}': float(np.percentile(d, p)) for p in (50, 90, 99)}
+            print('[sim_node] tick wall time ms ' + json.dumps(
+                {**q, 'max': float(d.max()), 'mean': float(d.mean()), 'ticks': int(d.size)}),
+                flush=True)
 
     def _publish_state(self) -> None:
         t = self.k * self.h
