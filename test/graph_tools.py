@@ -8,11 +8,29 @@ import subprocess
 import sys
 import time
 
-_DOMAIN = [100 + (os.getpid() % 50)]
+_DOMAIN = [10 + (os.getpid() * 7) % 200]
+
+
+def _domains_in_use() -> set[str]:
+    """ROS_DOMAIN_ID of every running process that has one (another test run's graph)."""
+    used = set()
+    for pid_dir in pathlib.Path('/proc').iterdir():
+        if not pid_dir.name.isdigit():
+            continue
+        try:
+            for item in (pid_dir / 'environ').read_bytes().split(b'\0'):
+                if item.startswith(b'ROS_DOMAIN_ID='):
+                    used.add(item[len(b'ROS_DOMAIN_ID='):].decode())
+        except OSError:
+            continue
+    return used
 
 
 def graph_env() -> dict[str, str]:
+    used = _domains_in_use()
     _DOMAIN[0] += 1
+    while str(_DOMAIN[0] % 230) in used or _DOMAIN[0] % 230 == 0:
+        _DOMAIN[0] += 1
     return {**os.environ, 'ROS_DOMAIN_ID': str(_DOMAIN[0] % 230),
             'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
 
