@@ -202,11 +202,11 @@ class Controller:
                     0.0, 0.0, 0.0)
         ramp = delta_d_next_rad - delta_d_rad
         if self.form == 'angle':
-            x1 = self.nominal.step(x, self.p.period_s, delta_d_rad + afs_cmd, 0.0, mz,
-                                   self.max_step_s, delta_d_rad + afs_cmd + ramp)
+            x1 = self.nominal.step_dynamics(x, self.p.period_s, delta_d_rad + afs_cmd, 0.0, mz,
+                                            self.max_step_s, delta_d_rad + afs_cmd + ramp)
         else:
-            x1 = self.nominal.step(x, self.p.period_s, delta_d_rad, afs_cmd, mz,
-                                   self.max_step_s, delta_d_next_rad)
+            x1 = self.nominal.step_dynamics(x, self.p.period_s, delta_d_rad, afs_cmd, mz,
+                                            self.max_step_s, delta_d_next_rad)
         return x1[0], x1[1]
 
     def _sampled_request(self, m: Measurement, delta_d_rad: float, delta_d_next_rad: float,

@@ -12,6 +12,8 @@ constant, so its inverse ``N`` is computed once; everything per step is plain fl
 from __future__ import annotations
 
 import math
+from math import atan, cos, sin
+
 import numpy as np
 
 from .params import VehicleParams
@@ -54,7 +56,6 @@ class PlantModel:
         self.v_x_mps = v_x_mps
         self.mass = mass_matrix(vehicle)
         n = np.linalg.inv(self.mass)
-        self._n = tuple(tuple(float(a) for a in row) for row in n)
         lf = vehicle.l_f_t_m
         # G = N_12 B: effect of (Δ_f, M_z) on (v̇_y, ω̇_t).
         self.g = np.array([[n[0, 0] + lf * n[0, 1], n[0, 1]],
@@ -62,6 +63,15 @@ class PlantModel:
         self.g_inv = np.linalg.inv(self.g)
         self._g = tuple(tuple(float(a) for a in row) for row in self.g)
         self._g_inv = tuple(tuple(float(a) for a in row) for row in self.g_inv)
+        # Flat constants of the right-hand side, read once per call (hot loop).
+        self._n_flat = tuple(float(a) for a in n.ravel())
+        self._geometry = (lf, vehicle.l_r_t_m, vehicle.l_p_m, vehicle.l_f_i_m,
+                          vehicle.l_f_i_m + vehicle.l_r_i_m)
+        ft, rt, it = vehicle.front_tire, vehicle.rear_tire, vehicle.implement_tire
+        self._tires = (ft.b, ft.c, ft.d_n, rt.b, rt.c, rt.d_n, it.b, it.c, it.d_n)
+        # -(m_t + m_i) v_x and m_i v_x: the factors of ω_t in f̄1 and (f̄2, f̄3).
+        self._m_vx = -(vehicle.m_t_kg + vehicle.m_i_kg) * v_x_mps
+        self._mi_vx = vehicle.m_i_kg * v_x_mps
 
     def accelerations(self, v_y: float, w_t: float, w_i: float, theta: float,
                       delta_f_rad: float, afs_force_n: float,
@@ -70,25 +80,24 @@ class PlantModel:
 
         Angle form: pass ``δ_f = δ_d + δ_c`` and ``Δ_f = 0``. Force form: ``δ_f = δ_d``.
         """
-        v = self.vehicle
         vx = self.v_x_mps
-        lf, lr, lp, lfi = v.l_f_t_m, v.l_r_t_m, v.l_p_m, v.l_f_i_m
+        lf, lr, lp, lfi, l_i = self._geometry  # l_i = l_f,i + l_r,i: hitch to implement axle
+        bf, cf, df, br, cr, dr, bi, ci, di = self._tires
         a_f = delta_f_rad - (v_y + lf * w_t) / vx
         a_r = -(v_y - lr * w_t) / vx
-        a_i = -theta - (v_y - lp * w_t - (lfi + v.l_r_i_m) * w_i) / vx
-        ft, rt, it = v.front_tire, v.rear_tire, v.implement_tire
-        f_f = ft.d_n * math.sin(ft.c * math.atan(ft.b * a_f))
-        f_r = rt.d_n * math.sin(rt.c * math.atan(rt.b * a_r))
-        f_i = it.d_n * math.sin(it.c * math.atan(it.b * a_i))
-        mi_vx_w = v.m_i_kg * vx * w_t
+        a_i = -theta - (v_y - lp * w_t - l_i * w_i) / vx
+        f_f = df * sin(cf * atan(bf * a_f))
+        f_r = dr * sin(cr * atan(br * a_r))
+        f_i = di * sin(ci * atan(bi * a_i))
+        mi_vx_w = self._mi_vx * w_t
         # f̄ + B u, MODEL §4.
-        r1 = -(v.m_t_kg + v.m_i_kg) * vx * w_t + f_f + f_r + f_i + afs_force_n
+        r1 = self._m_vx * w_t + f_f + f_r + f_i + afs_force_n
         r2 = lp * mi_vx_w + lf * f_f - lr * f_r - lp * f_i + lf * afs_force_n + yaw_moment_nm
-        r3 = lfi * mi_vx_w - (lfi + v.l_r_i_m) * f_i
-        n = self._n
-        return (n[0][0] * r1 + n[0][1] * r2 + n[0][2] * r3,
-                n[1][0] * r1 + n[1][1] * r2 + n[1][2] * r3,
-                n[2][0] * r1 + n[2][1] * r2 + n[2][2] * r3)
+        r3 = lfi * mi_vx_w - l_i * f_i
+        n00, n01, n02, n10, n11, n12, n20, n21, n22 = self._n_flat
+        return (n00 * r1 + n01 * r2 + n02 * r3,
+                n10 * r1 + n11 * r2 + n12 * r3,
+                n20 * r1 + n21 * r2 + n22 * r3)
 
     def derivative(self, x: State, delta_f_rad: float, afs_force_n: float,
                    yaw_moment_nm: float) -> State:
@@ -96,7 +105,7 @@ class PlantModel:
         v_y, w_t, w_i, theta, psi = x[0], x[1], x[2], x[3], x[4]
         dv, dwt, dwi = self.accelerations(v_y, w_t, w_i, theta, delta_f_rad, afs_force_n,
                                           yaw_moment_nm)
-        c, s = math.cos(psi), math.sin(psi)
+        c, s = cos(psi), sin(psi)
         vx = self.v_x_mps
         return (dv, dwt, dwi, w_t - w_i, w_t, vx * c - v_y * s, vx * s + v_y * c)
 
@@ -109,26 +118,69 @@ class PlantModel:
         The front angle goes linearly from ``delta_f_rad`` to ``delta_f_end_rad`` over the
         step (first-order hold of the driver's continuous steering; held if ``None``).
         """
+        return self._rk4(x, h_s, delta_f_rad, afs_force_n, yaw_moment_nm, max_step_s,
+                         delta_f_end_rad, True)
+
+    def step_dynamics(self, x: State, h_s: float, delta_f_rad: float, afs_force_n: float,
+                      yaw_moment_nm: float, max_step_s: float = 0.001,
+                      delta_f_end_rad: float | None = None) -> State:
+        """:meth:`step` without the pose: ``(v_y, ω_t, ω_i, θ)`` advanced, pose returned as is.
+
+        The dynamic states do not depend on the pose, so they equal those of :meth:`step`
+        bit for bit; the controller's one-period predictions use this.
+        """
+        return self._rk4(x, h_s, delta_f_rad, afs_force_n, yaw_moment_nm, max_step_s,
+                         delta_f_end_rad, False)
+
+    def _rk4(self, x: State, h_s: float, delta_f_rad: float, afs_force_n: float,
+             yaw_moment_nm: float, max_step_s: float, delta_f_end_rad: float | None,
+             pose: bool) -> State:
+        # RK4 written out per component: the stages are those of :meth:`derivative`.
         n_sub = max(1, math.ceil(h_s / max_step_s - 1e-9))
         dt = h_s / n_sub
+        half, dt6 = 0.5 * dt, dt / 6.0
         d0 = delta_f_rad
         slope = 0.0 if delta_f_end_rad is None else (delta_f_end_rad - d0) / h_s
-        f = self.derivative
+        acc = self.accelerations
+        vx = self.v_x_mps
         fz, mz = afs_force_n, yaw_moment_nm
+        v, wt, wi, th, psi, px, py = x
         for i in range(n_sub):
             da = d0 + slope * (i * dt)
             db = da + slope * (0.5 * dt)
             dc = da + slope * dt
-            k1 = f(x, da, fz, mz)
-            x2 = tuple(xi + 0.5 * dt * ki for xi, ki in zip(x, k1))
-            k2 = f(x2, db, fz, mz)  # type: ignore[arg-type]
-            x3 = tuple(xi + 0.5 * dt * ki for xi, ki in zip(x, k2))
-            k3 = f(x3, db, fz, mz)  # type: ignore[arg-type]
-            x4 = tuple(xi + dt * ki for xi, ki in zip(x, k3))
-            k4 = f(x4, dc, fz, mz)  # type: ignore[arg-type]
-            x = tuple(xi + dt / 6.0 * (a + 2.0 * b + 2.0 * c + d)  # type: ignore[assignment]
-                      for xi, a, b, c, d in zip(x, k1, k2, k3, k4))
-        return x
+            a0, a1, a2 = acc(v, wt, wi, th, da, fz, mz)
+            a3 = wt - wi
+            v2, wt2, wi2, th2 = v + half * a0, wt + half * a1, wi + half * a2, th + half * a3
+            b0, b1, b2 = acc(v2, wt2, wi2, th2, db, fz, mz)
+            b3 = wt2 - wi2
+            v3, wt3, wi3, th3 = v + half * b0, wt + half * b1, wi + half * b2, th + half * b3
+            c0, c1, c2 = acc(v3, wt3, wi3, th3, db, fz, mz)
+            c3 = wt3 - wi3
+            v4, wt4, wi4, th4 = v + dt * c0, wt + dt * c1, wi + dt * c2, th + dt * c3
+            e0, e1, e2 = acc(v4, wt4, wi4, th4, dc, fz, mz)
+            e3 = wt4 - wi4
+            if pose:
+                # ψ̇ = ω_t, Ẋ = v_x cos ψ − v_y sin ψ, Ẏ = v_x sin ψ + v_y cos ψ per stage.
+                ca, sa = cos(psi), sin(psi)
+                psi2 = psi + half * wt
+                cb, sb = cos(psi2), sin(psi2)
+                psi3 = psi + half * wt2
+                cc, sc = cos(psi3), sin(psi3)
+                psi4 = psi + dt * wt3
+                cd, sd = cos(psi4), sin(psi4)
+                xa, ya = vx * ca - v * sa, vx * sa + v * ca
+                xb, yb = vx * cb - v2 * sb, vx * sb + v2 * cb
+                xc, yc = vx * cc - v3 * sc, vx * sc + v3 * cc
+                xd, yd = vx * cd - v4 * sd, vx * sd + v4 * cd
+                psi += dt6 * (wt + 2.0 * wt2 + 2.0 * wt3 + wt4)
+                px += dt6 * (xa + 2.0 * xb + 2.0 * xc + xd)
+                py += dt6 * (ya + 2.0 * yb + 2.0 * yc + yd)
+            v += dt6 * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
+            wt += dt6 * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
+            wi += dt6 * (a2 + 2.0 * b2 + 2.0 * c2 + e2)
+            th += dt6 * (a3 + 2.0 * b3 + 2.0 * c3 + e3)
+        return (v, wt, wi, th, psi, px, py)
 
     # --- the controller's view (nominal model, MODEL §6) -----------------------------------
 

@@ -8,6 +8,7 @@ lateral velocity and yaw rate the controlled tractor should have.
 from __future__ import annotations
 
 import math
+from math import atan, sin
 
 from .params import ReferenceParams, VehicleParams
 
@@ -34,19 +35,21 @@ class ReferenceModel:
         self.vehicle = vehicle
         self.reference = reference
         self.v_x_mps = v_x_mps
+        ft, rt = reference.front_tire, reference.rear_tire
+        # Flat constants of the right-hand side, read once per call (hot loop).
+        self._constants = (vehicle.l_f_t_m, vehicle.l_r_t_m, vehicle.m_t_kg, vehicle.j_t_kgm2,
+                           ft.b, ft.c, ft.d_n, rt.b, rt.c, rt.d_n)
 
     def derivative(self, r: RefState, delta_d_rad: float) -> RefState:
         """``ṙ = (v̇_y,ref, ω̇_ref)`` at state ``r`` and road-wheel angle ``δ_d``."""
-        v = self.vehicle
+        lf, lr, m_t, j_t, bf, cf, df, br, cr, dr = self._constants
         vx = self.v_x_mps
         v_y, w = r
-        a_f = delta_d_rad - (v_y + v.l_f_t_m * w) / vx
-        a_r = -(v_y - v.l_r_t_m * w) / vx
-        ft, rt = self.reference.front_tire, self.reference.rear_tire
-        f_f = ft.d_n * math.sin(ft.c * math.atan(ft.b * a_f))
-        f_r = rt.d_n * math.sin(rt.c * math.atan(rt.b * a_r))
-        return (-vx * w + (f_f + f_r) / v.m_t_kg,
-                (v.l_f_t_m * f_f - v.l_r_t_m * f_r) / v.j_t_kgm2)
+        a_f = delta_d_rad - (v_y + lf * w) / vx
+        a_r = -(v_y - lr * w) / vx
+        f_f = df * sin(cf * atan(bf * a_f))
+        f_r = dr * sin(cr * atan(br * a_r))
+        return (-vx * w + (f_f + f_r) / m_t, (lf * f_f - lr * f_r) / j_t)
 
     def step(self, r: RefState, h_s: float, delta_d_rad: float, max_step_s: float = 0.001,
              delta_d_end_rad: float | None = None) -> RefState:

@@ -49,7 +49,9 @@ def check_state(t_s: float, x: State, row: tuple[float, ...] | None = None) -> N
     """Raise :class:`DivergenceError` if the state (or a tick's row) is non-finite or absurd."""
     values = row if row is not None else x
     names = COLUMNS if row is not None else STATE_NAMES
-    if not all(math.isfinite(v) for v in values):
+    # A finite sum means every value is finite (an inf or nan propagates); only when the sum
+    # is not finite (or overflowed) are the values looked at one by one.
+    if not math.isfinite(sum(values)) and not all(math.isfinite(v) for v in values):
         bad = [n for n, v in zip(names, values) if not math.isfinite(v)]
         raise DivergenceError(t_s, f'non-finite {", ".join(bad)}')
     if abs(x[0]) > MAX_ABS_V_Y_MPS:
