@@ -149,6 +149,13 @@ def build_parser() -> argparse.ArgumentParser:
                     'scenario and print the metrics. Exit status 1 if a node fails.')
     add_arguments(launch)
     launch.set_defaults(func=cmd_launch)
+
+    from . import montecarlo_cli
+
+    mc = sub.add_parser('montecarlo', help=montecarlo_cli.HELP,
+                        description=montecarlo_cli.DESCRIPTION)
+    montecarlo_cli.add_arguments(mc)
+    mc.set_defaults(func=montecarlo_cli.cmd_montecarlo)
     return parser
 
 
