@@ -185,7 +185,8 @@ class BatchPlantModel:
     @property
     def front_tire_d_n(self) -> Vec:
         """Peak force ``D`` of the front tire of each sample (N)."""
-        return self._tire_d[0]
+        d: Vec = self._tire_d[0]
+        return d
 
     def accelerations(self, v_y: Vec, w_t: Vec, w_i: Vec, theta: Vec, delta_f_rad: Vec | float,
                       afs_force_n: Vec | float, yaw_moment_nm: Vec | float,
@@ -750,14 +751,16 @@ class _Accumulator:
             self.late_rows += 1
 
     def metrics(self, estimator: bool) -> dict[str, Vec]:
-        rows = max(self.rows, 1)
+        if not self.rows:  # no tick at all: nothing measured (as simulate() reports it)
+            return {name: np.full_like(self.sum_e_y2, np.nan) for name in METRIC_UNITS}
+        rows = self.rows
         nan = np.full_like(self.sum_e_y2, np.nan)
         late = (lambda s: np.sqrt(s / self.late_rows)) if self.late_rows and estimator \
             else (lambda s: nan.copy())
         return {
-            'rms_e_y_mps': np.sqrt(self.sum_e_y2 / rows) if self.rows else nan.copy(),
+            'rms_e_y_mps': np.sqrt(self.sum_e_y2 / rows),
             'max_abs_e_y_mps': self.max_e_y.copy(),
-            'rms_e_z_rps': np.sqrt(self.sum_e_z2 / rows) if self.rows else nan.copy(),
+            'rms_e_z_rps': np.sqrt(self.sum_e_z2 / rows),
             'max_abs_e_z_rps': self.max_e_z.copy(),
             'peak_afs_angle_rad': self.peak_dc.copy(),
             'peak_afs_force_n': self.peak_force.copy(),
