@@ -171,6 +171,13 @@ def build_parser() -> argparse.ArgumentParser:
                              formatter_class=argparse.RawDescriptionHelpFormatter)
     analyze_cli.add_arguments(analyze)
     analyze.set_defaults(func=analyze_cli.cmd_analyze)
+
+    from . import montecarlo_cli
+
+    mc = sub.add_parser('montecarlo', help=montecarlo_cli.HELP,
+                        description=montecarlo_cli.DESCRIPTION)
+    montecarlo_cli.add_arguments(mc)
+    mc.set_defaults(func=montecarlo_cli.cmd_montecarlo)
     return parser
 
 
