@@ -356,3 +356,37 @@ def test_bag_cli_info_and_recover(recorded, tmp_path, capsys):
         bag_io.info(root / 'bag')['message_count']
     assert main(['bag', 'info', str(tmp_path / 'nothing')]) == 2
     assert 'no such bag' in capsys.readouterr().err
+
+
+def test_replay_loops_and_remaps(recorded, tmp_path):
+    """loop:=true plays the bag again (clock still increasing), -r renames a topic."""
+    root, _ = recorded
+    env = graph_env()
+    rec = start_node('recorder_node', '-p', f'bag_path:={tmp_path / "looped"}',
+                     '-p', 'topics:=/renamed/hitch_angle,/clock', env=env,
+                     log=tmp_path / 'rec.log')
+    time.sleep(1.0)
+    player = start_node('replay_node', '-p', f'bag_path:={root / "bag"}',
+                        '-p', 'topics:=/hitch_angle', '-p', 'loop:=true', '-p',
+                        'rate_factor:=2.0', '-r', '/hitch_angle:=/renamed/hitch_angle',
+                        env=env, log=tmp_path / 'player.log')
+    try:
+        time.sleep(6.0)  # > two passes of the 1.2 s bag at twice real time, plus startup
+    finally:
+        stop(player)
+        time.sleep(0.5)
+        stop(rec)
+    store = bag_io.typestore()
+    original = [bag_io.decode(m.msgtype, m.data, store).data
+                for m in bag_io.iter_messages(root / 'bag', {'/hitch_angle'})]
+    looped = [bag_io.decode(m.msgtype, m.data, store).data
+              for m in bag_io.iter_messages(tmp_path / 'looped', {'/renamed/hitch_angle'})]
+    n = len(original)
+    assert len(looped) >= 2 * n
+    assert looped[:n] == original and looped[n:2 * n] == original
+    clock = [bag_io.decode(m.msgtype, m.data, store).clock
+             for m in bag_io.iter_messages(tmp_path / 'looped', {'/clock'})]
+    t = [c.sec + c.nanosec * 1e-9 for c in clock]
+    assert all(b > a for a, b in zip(t, t[1:]))  # the clock never goes back on a loop
+    assert t[-1] > 2 * float(DURATION) * 0.9
+    assert_no_orphans(env)

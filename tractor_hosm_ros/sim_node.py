@@ -73,6 +73,7 @@ class SimNode(rc.GraphNode):
             self.create_subscription(Float64, name, self._on_input(name), qos)
         self.started = False
         self.t_wait = time.monotonic()
+        self.t_wait_ready = self.t_wait  # last time the graph was not ready (settle from here)
         self.t_start = 0.0
         # Wall-clock timers: this node makes simulated time, it must not wait for it.
         self.wall = RclClock(clock_type=ClockType.STEADY_TIME)
@@ -97,7 +98,8 @@ class SimNode(rc.GraphNode):
         if self.opt['mode'] == 'realtime':  # a driver, and whoever must see the first tick
             return self.count_publishers(self.resolve_topic_name(rc.ROAD_WHEEL)) > 0 and \
                 self.pub_tractor.get_subscription_count() >= self.opt['min_tractor_subscribers']
-        pubs = (self.pub_implement, self.pub_hitch, self.pub_odom, self.pub_truth)
+        # The controller reads these too; odom and ground truth may have no reader at all.
+        pubs = (self.pub_implement, self.pub_hitch)
         return all(self.count_publishers(self.resolve_topic_name(t)) > 0 for t in INPUTS) and \
             all(p.get_subscription_count() > 0 for p in pubs) and \
             self.pub_tractor.get_subscription_count() >= self.opt['min_tractor_subscribers']
@@ -111,11 +113,15 @@ class SimNode(rc.GraphNode):
                 if now - self.t_wait > self.opt['start_timeout_s']:
                     missing = [t for t in INPUTS
                                if self.count_publishers(self.resolve_topic_name(t)) == 0]
-                    raise TractorHosmError(f'no publisher on {", ".join(missing) or "?"} '
-                                           f'after {self.opt["start_timeout_s"]:g} s')
+                    readers = self.pub_tractor.get_subscription_count()
+                    raise TractorHosmError(
+                        f'after {self.opt["start_timeout_s"]:g} s: ' + (
+                            f'no publisher on {", ".join(missing)}' if missing else
+                            f'{readers} of {self.opt["min_tractor_subscribers"]} readers of '
+                            f'{rc.TRACTOR_TWIST}, or none of implement/twist, hitch_angle'))
                 self.t_wait_ready = now
                 return
-            if now - getattr(self, 't_wait_ready', now) < self.opt['settle_s']:
+            if now - self.t_wait_ready < self.opt['settle_s']:
                 return
             self.started = True
             self.t_start = now
