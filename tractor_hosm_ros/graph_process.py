@@ -57,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     except TractorHosmError as err:
         print(f'[graph_process] error: {err}', file=sys.stderr, flush=True)
         code = rc.EXIT_FAILED
+    except Exception:
+        if rclpy.ok():  # a shutdown racing the executor's wait set is an orderly stop
+            raise
     finally:
         for node in nodes:
             rc.report_published(node, node.get_name())

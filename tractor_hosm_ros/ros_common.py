@@ -233,6 +233,12 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
     except TractorHosmError as err:
         print(f'[{name}] error: {err}', file=sys.stderr, flush=True)
         code = EXIT_FAILED
+    except Exception:
+        # SIGINT/SIGTERM shut the context down while the executor was building its wait set
+        # (rclpy raises RCLError "context is not valid"): an orderly stop, not a failure.
+        if rclpy.ok():
+            raise
+        code = getattr(node, 'exit_code', EXIT_OK) if node is not None else EXIT_OK
     finally:
         if node is not None:
             report_published(node, name)
