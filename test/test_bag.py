@@ -183,12 +183,19 @@ def _recorder_with_publisher(tmp_path, env, flush_s: str):
 
 
 def _wait_for_messages(rec_log, tmp_path, seconds: float) -> None:
+    """Wait until the recorder has flushed tractor twists (discovery can take a few
+    seconds on a busy machine), then ``seconds`` more."""
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         mcap = list((tmp_path / 'bag').glob('*.mcap'))
         if mcap and mcap[0].stat().st_size > 50_000:
-            break
-        time.sleep(0.2)
+            try:
+                messages, _ = bag_io.read_partial(mcap[0])
+            except bag_io.BagError:
+                messages = []
+            if sum(m.topic == '/tractor/twist' for m in messages) > 100:
+                break
+        time.sleep(0.5)
     time.sleep(seconds)
 
 
