@@ -194,12 +194,19 @@ def test_killed_estimator_stops_the_cancelling_and_a_restart_recovers(tmp_path):
 
 
 def _reaction_s(bus: FakeTractor) -> float:
-    """Time from flipping the driver's angle to the yaw moment leaving its limit."""
-    engaged_at_limits(bus)
-    sign = 1.0 if bus.commands_since(0.0)[-1][2] > 0 else -1.0
+    """Time from flipping the driver's angle to the yaw moment turning towards the new side.
+
+    Before the flip: ENGAGED with a yaw moment of at least 10 % of its limit (at the bus rate
+    it saturates; with a 1 kHz burst the law settles elsewhere, so saturation is not needed).
+    """
+    bus.wait_for(lambda: bus.state() == 'ENGAGED' and bus.commands_since(0.0)
+                 and abs(bus.commands_since(0.0)[-1][2]) >= 0.1 * MZ_MAX, 30.0,
+                 'ENGAGED with a sizeable yaw moment')
+    mz0 = bus.commands_since(0.0)[-1][2]
+    sign = 1.0 if mz0 > 0 else -1.0
     t_flip = time.monotonic()
     bus.road_wheel_rad = -bus.road_wheel_rad
-    t_move = bus.wait_for(lambda: any(sign * c[2] < MZ_MAX * 0.999
+    t_move = bus.wait_for(lambda: any(sign * (c[2] - mz0) < -0.01 * MZ_MAX
                                       for c in bus.commands_since(t_flip)), 5.0,
                           'the yaw moment to turn around')
     return t_move - t_flip
