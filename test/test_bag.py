@@ -281,10 +281,12 @@ def test_shadow_mode_reproduces_the_recorded_commands(recorded, tmp_path):
 
 @pytest.mark.parametrize('options, expect', [
     ({}, 'all'),
-    ({'rate_factor': '3.0', 'exclude': '/odom,/diagnostics'}, 'all but odom'),
+    # 0.5x: the bag holds ~17 000 messages per simulated second; the recorder keeps up with
+    # ~20 000/s without loss (README, Benchmarks), so faster replays may lose messages.
+    ({'rate_factor': '0.5', 'exclude': '/odom,/diagnostics'}, 'all but odom'),
     ({'start_offset_s': '0.5', 'stop_offset_s': '0.9', 'topics': '/tractor/twist,/hitch_angle'},
      'window'),
-], ids=['all', 'rate-exclude', 'offsets-topics'])
+], ids=['all', 'half-speed-exclude', 'offsets-topics'])
 def test_replay_into_the_recorder_preserves_messages(recorded, tmp_path, options, expect):
     root, _ = recorded
     env = graph_env()
