@@ -201,21 +201,6 @@ class Launch:
         table = {**PUBLISHES, **(PUBLISHES_BY_WIRE if self.by_wire else {})}
         return tuple(t for n in self.nodes if n != 'sim_node' for t in table[n])
 
-    def non_sim_topics(self) -> tuple[str, ...]:
-        """Logged topics published by the nodes other than sim_node."""
-        from . import ros_common as rc
-
-        topics = []
-        if 'steer_node' in self.nodes:
-            topics += [rc.STEER_WHEEL, rc.ROAD_WHEEL]
-        if 'reference_node' in self.nodes:
-            topics += [rc.REFERENCE_TWIST]
-        if 'estimator_node' in self.nodes:
-            topics += [rc.ESTIMATE_CHI1, rc.ESTIMATE_CHI2]
-        if 'controller_node' in self.nodes:
-            topics += [rc.AFS_ANGLE_CMD, rc.AFS_FORCE, rc.RTV_MOMENT_CMD]
-        return tuple(topics)
-
     def run(self) -> int:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
@@ -263,7 +248,7 @@ class Launch:
                     time.sleep(0.05)
             if logger is not None and len(cmds) > 1 and any(c[0] == 'sim_node' for c in cmds):
                 deadline = time.monotonic() + 60.0
-                while logger.unmatched(self.non_sim_topics()) and time.monotonic() < deadline:
+                while logger.unmatched(self.published_by_others()) and time.monotonic() < deadline:
                     if any(c.proc.poll() is not None for c in children):
                         break
                     time.sleep(0.05)

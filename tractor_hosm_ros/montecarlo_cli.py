@@ -38,24 +38,21 @@ DESCRIPTION = (
     'plants are a result, not an error), 2 for bad arguments or configuration.')
 
 
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'{text!r} must be an integer >= 1')
-    return value
+def _int_at_least(lo: int):
+    """argparse type: an integer >= ``lo``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
+        if value < lo:
+            raise argparse.ArgumentTypeError(f'{text!r} must be an integer >= {lo}')
+        return value
+    return parse
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f'{text!r} must be an integer >= 0')
-    return value
+_count = _int_at_least(1)
+_seed = _int_at_least(0)
 
 
 def _spread(text: str) -> float:
