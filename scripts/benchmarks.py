@@ -430,33 +430,37 @@ def _graph_bench() -> Any:
     return graph_bench
 
 
-@section('graph', 'node graph at 1 kHz lockstep (multi- and single-process) against a bare '
-                  'rclpy round trip measured in the same run')
+@section('graph', 'node graph at 1 kHz lockstep (multi- and single-process, both executors) '
+                  'against a bare rclpy round trip measured in the same run')
 def bench_graph(opt: Options) -> SectionResult:
     gb = _graph_bench()
     duration = 3.0 if opt.quick else 10.0
-    log('graph: bare rclpy publish->subscribe round trip between two processes')
-    rt = gb.roundtrip(500 if opt.quick else 3000)
-    log(f'  round trip p50 {rt["p50_ms"]:.3f} ms')
-    runs = []
-    for single in (False, True):
-        log(f'graph: {duration:g} s of the paper scenario, '
-            f'{"one process" if single else "five processes"}')
-        runs.append(gb.graph(duration, single))
-        log(f'  real-time factor {runs[-1]["real_time_factor"]:.3f}')
-    rows = [('bare round trip (2 processes, Float64)', '—', '—',
-             f'{rt["p50_ms"]:.3f}', f'{rt["p90_ms"]:.3f}', f'{rt["p99_ms"]:.3f}', '1')]
-    for r in runs:
-        q = r['tick_ms']
-        rows.append((f'graph, {"five processes" if r["processes"] == "multi" else "one process"}',
-                     f'{r["ticks_per_s"]:.0f}', f'{r["real_time_factor"]:.2f}',
-                     f'{q["p50"]:.3f}', f'{q["p90"]:.3f}', f'{q["p99"]:.3f}',
-                     f'{q["p50"] / rt["p50_ms"]:.1f}'))
+    names = {'events': 'events executor', 'single': 'SingleThreadedExecutor'}
+    rts, runs, rows = {}, [], []
+    for ex in gb.EXECUTORS:
+        log(f'graph: bare rclpy publish->subscribe round trip between two processes ({ex})')
+        rts[ex] = rt = gb.roundtrip(500 if opt.quick else 3000, ex)
+        log(f'  round trip p50 {rt["p50_ms"]:.3f} ms')
+        rows.append((f'bare round trip (2 processes, Float64), {names[ex]}', '—', '—',
+                     f'{rt["p50_ms"]:.3f}', f'{rt["p90_ms"]:.3f}', f'{rt["p99_ms"]:.3f}', '1'))
+    for ex in gb.EXECUTORS:
+        for single in (False, True):
+            where = 'one process' if single else 'five processes'
+            log(f'graph: {duration:g} s of the paper scenario, {where}, {ex}')
+            r = gb.graph(duration, single, ex)
+            runs.append(r)
+            log(f'  real-time factor {r["real_time_factor"]:.3f}')
+            q = r['tick_ms']
+            rows.append((f'graph, {where}, {names[ex]}', f'{r["ticks_per_s"]:.0f}',
+                         f'{r["real_time_factor"]:.2f}', f'{q["p50"]:.3f}', f'{q["p90"]:.3f}',
+                         f'{q["p99"]:.3f}', f'{q["p50"] / rts[ex]["p50_ms"]:.1f}'))
     notes = [f'{duration:g} s of the paper scenario (hosm, 1 ms lockstep, no run logger, no '
              'recorder). Tick time: wall time from sim_node publishing the state of tick k to '
-             'its having the commands of tick k and publishing tick k+1, per tick. Target: '
-             '≤ 1.5 bare round trips per tick (≥ 1× real time).']
-    return SectionResult('ROS graph at 1 kHz lockstep', {'roundtrip': rt, 'graph': runs},
+             'its having the commands of tick k and publishing tick k+1, per tick. The nodes '
+             'spin rclpy\'s events executor (the default) or its SingleThreadedExecutor '
+             '(`TRACTOR_HOSM_EXECUTOR=single`); the ratio is against the round trip with the '
+             'same executor. Target: ≤ 1.5 bare round trips per tick (≥ 1× real time).']
+    return SectionResult('ROS graph at 1 kHz lockstep', {'roundtrip': rts, 'graph': runs},
                          ('', 'ticks/s', 'real-time factor', 'tick p50 (ms)', 'p90 (ms)',
                           'p99 (ms)', 'p50 / round trip'), rows, notes)
 
@@ -464,7 +468,7 @@ def bench_graph(opt: Options) -> SectionResult:
 @section('recorder', 'recorder_node: sustained messages per second with zero loss')
 def bench_recorder(opt: Options) -> SectionResult:
     gb = _graph_bench()
-    rates = (5000.0, 10000.0) if opt.quick else (5000.0, 10000.0, 15000.0, 20000.0, 30000.0)
+    rates = (5000.0, 10000.0) if opt.quick else (5000.0, 10000.0, 15000.0, 20000.0, 30000.0, 40000.0)
     seconds = 3.0 if opt.quick else 5.0
     rows, data = [], gb.recorder(rates, seconds)
     for r in data:
@@ -473,13 +477,12 @@ def bench_recorder(opt: Options) -> SectionResult:
         rows.append((f'{r["offered_msgs_per_s"]:.0f}', f'{r["sent_per_s"]:.0f}',
                      str(r['sent']), str(r['in_bag']), str(r['lost'])))
     lossless = [r['sent_per_s'] for r in data if r['lost'] == 0]
-    graph_rate = 17 * 1000 * 0.2  # ~17 messages per tick at the graph's ~0.2x real time
     notes = [f'TwistStamped on 10 topics from one publisher process, {seconds:g} s per rate, '
              'reliable transient-local keep-last 1000 (the graph\'s QoS); the recorder in its '
              'own process. Highest rate with zero loss here: '
              + (f'{max(lossless):.0f} messages/s' if lossless else 'none of these')
-             + f'. The 1 kHz graph publishes about 17 messages per tick, about {graph_rate:.0f}'
-             ' messages/s at its measured real-time factor (17 000/s at 1x real time).']
+             + '. The 1 kHz graph publishes 17 messages per tick: 17 000 messages/s at 1× '
+             'real time.']
     return SectionResult('Recorder throughput', {'rates': data}, (
         'offered (msg/s)', 'achieved (msg/s)', 'sent', 'in bag', 'lost'), rows, notes)
 

@@ -23,10 +23,22 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 _DOMAIN = [150 + os.getpid() % 40]
 
 
-def _env() -> dict[str, str]:
+EXECUTORS = ('events', 'single')  # tractor_hosm_ros.ros_common.make_executor
+
+
+def _env(executor: str = 'events') -> dict[str, str]:
     _DOMAIN[0] += 1
     return {**os.environ, 'ROS_DOMAIN_ID': str(_DOMAIN[0] % 230),
-            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
+            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1',
+            'TRACTOR_HOSM_EXECUTOR': executor}
+
+
+def _executor(context: Any, kind: str | None = None) -> Any:
+    """The executor our nodes use (``TRACTOR_HOSM_EXECUTOR``), for a like-for-like round trip."""
+    sys.path.insert(0, str(ROOT))
+    from tractor_hosm_ros.ros_common import make_executor
+
+    return make_executor(context, kind)
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -53,29 +65,33 @@ def _qos() -> Any:
 def pong() -> None:
     """Echo every std_msgs/Float64 on ``ping`` back on ``pong`` (the other process)."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from std_msgs.msg import Float64
 
     rclpy.init()
     node = rclpy.create_node('pong')
     pub = node.create_publisher(Float64, 'pong', _qos())
     node.create_subscription(Float64, 'ping', pub.publish, _qos())
+    executor = _executor(None)
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except KeyboardInterrupt:
         pass
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
 
 
-def roundtrip(n: int = 3000) -> dict[str, Any]:
-    """Publish→subscribe round trip between two processes (Float64, the graph's QoS)."""
+def roundtrip(n: int = 3000, executor: str = 'events') -> dict[str, Any]:
+    """Publish→subscribe round trip between two processes (Float64, the graph's QoS), both
+    spinning ``executor`` as our nodes do."""
     import numpy as np
     import rclpy
     from std_msgs.msg import Float64
 
-    env = _env()
+    env = _env(executor)
     proc = subprocess.Popen([sys.executable, __file__, 'pong'], env=env,
                             start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -85,9 +101,7 @@ def roundtrip(n: int = 3000) -> dict[str, Any]:
     got: list[float] = []
     node.create_subscription(Float64, 'pong', lambda m: got.append(m.data), _qos())
     pub = node.create_publisher(Float64, 'ping', _qos())
-    from rclpy.executors import SingleThreadedExecutor
-
-    ex = SingleThreadedExecutor(context=ctx)
+    ex = _executor(ctx, executor)
     ex.add_node(node)
     try:
         deadline = time.monotonic() + 30
@@ -103,7 +117,7 @@ def roundtrip(n: int = 3000) -> dict[str, Any]:
                 ex.spin_once(timeout_sec=1.0)
             rtt.append(time.perf_counter() - t0)
         d = np.array(rtt[100:]) * 1e3
-        return {'n': n, 'p50_ms': float(np.percentile(d, 50)),
+        return {'n': n, 'executor': executor, 'p50_ms': float(np.percentile(d, 50)),
                 'p90_ms': float(np.percentile(d, 90)), 'p99_ms': float(np.percentile(d, 99)),
                 'mean_ms': float(d.mean())}
     finally:
@@ -116,9 +130,10 @@ def roundtrip(n: int = 3000) -> dict[str, Any]:
 # --- the lockstep graph ---------------------------------------------------------------------
 
 
-def graph(duration_s: float = 5.0, single: bool = False) -> dict[str, Any]:
+def graph(duration_s: float = 5.0, single: bool = False,
+          executor: str = 'events') -> dict[str, Any]:
     """The paper graph at 1 kHz lockstep: ticks per second, real-time factor, tick latency."""
-    env = _env()
+    env = _env(executor)
     with tempfile.TemporaryDirectory(prefix='tractor_bench_') as tmp:
         out = subprocess.run(
             [sys.executable, '-m', 'tractor_hosm_ros.launch', '--duration', str(duration_s),
@@ -132,7 +147,7 @@ def graph(duration_s: float = 5.0, single: bool = False) -> dict[str, Any]:
     if not (m and q):
         raise RuntimeError(f'no timing in the sim_node log:\n{log[-2000:]}')
     ticks, wall = int(m.group(1)), float(m.group(2))
-    return {'processes': 'single' if single else 'multi', 'ticks': ticks, 'wall_s': wall,
+    return {'processes': 'single' if single else 'multi', 'executor': executor, 'ticks': ticks, 'wall_s': wall,
             'ticks_per_s': ticks / wall, 'real_time_factor': ticks * 1e-3 / wall,
             'tick_ms': json.loads(q.group(1))}
 
@@ -207,8 +222,9 @@ def main() -> None:
     if a.what == 'pong':
         pong()
         return
-    print(json.dumps({'roundtrip': roundtrip(500 if a.quick else 3000),
-                      'graph': [graph(2.0 if a.quick else 5.0, s) for s in (False, True)],
+    print(json.dumps({'roundtrip': [roundtrip(500 if a.quick else 3000, e) for e in EXECUTORS],
+                      'graph': [graph(2.0 if a.quick else 5.0, s, e)
+                                for e in EXECUTORS for s in (False, True)],
                       'recorder': recorder((5000,) if a.quick else (5000, 10000, 20000))},
                      indent=2))
 

@@ -58,6 +58,7 @@ class ControllerNode(rc.GraphNode):
         self.pub_force = self.create_publisher(Float64, rc.AFS_FORCE, rc.TICK_QOS)
         self.pub_error = self.create_publisher(rc.TwistStamped, rc.TRACKING_ERROR, rc.TICK_QOS)
         self.pub_nu = self.create_publisher(rc.AccelStamped, rc.NOMINAL_RATE, rc.TICK_QOS)
+        self.msg_nu, self.msg_error = rc.AccelStamped(), rc.TwistStamped()
         kinds = {rc.TRACTOR_TWIST: rc.TwistStamped, rc.IMPLEMENT_TWIST: rc.TwistStamped,
                  rc.REFERENCE_TWIST: rc.TwistStamped, rc.REFERENCE_ACCEL: rc.AccelStamped,
                  rc.ESTIMATE_CHI2: rc.AccelStamped}
@@ -97,11 +98,13 @@ class ControllerNode(rc.GraphNode):
                                           (r.linear.y, r.angular.z),
                                           (r_dot.linear.y, r_dot.angular.z), chi)
             t = k * self.h
-            self.pub_nu.publish(rc.accel(t, cmd.nu_y, cmd.nu_z))
+            # The plant's inputs first (it waits for them), then the estimator's ν.
             self.pub_force.publish(rc.float64(cmd.afs_force_n))
             self.pub_afs.publish(rc.float64(cmd.delta_c_rad))
             self.pub_rtv.publish(rc.float64(cmd.yaw_moment_nm))
-            self.pub_error.publish(rc.twist(t, 0.0, cmd.e_y_mps, cmd.e_z_rps))
+            self.pub_nu.publish(rc.accel(t, cmd.nu_y, cmd.nu_z, self.msg_nu))
+            self.pub_error.publish(rc.twist(t, 0.0, cmd.e_y_mps, cmd.e_z_rps,
+                                            msg=self.msg_error))
             self.inputs.drop_before(k + 1)
             self.k += 1
 

@@ -35,6 +35,7 @@ class EstimatorNode(rc.GraphNode):
         self.inputs = rc.TickInputs(self.h, STAMPED, ())
         self.pub_chi1 = self.create_publisher(rc.TwistStamped, rc.ESTIMATE_CHI1, rc.TICK_QOS)
         self.pub_chi2 = self.create_publisher(rc.AccelStamped, rc.ESTIMATE_CHI2, rc.TICK_QOS)
+        self.msg_chi1, self.msg_chi2 = rc.TwistStamped(), rc.AccelStamped()
         opt = rc.declare_options(self, rc.TIMING_OPTIONS)
         rc.require(opt['timing'] in ('tick', 'by_wire'), 'timing',
                    f"must be 'tick' or 'by_wire', got {opt['timing']!r}")
@@ -106,8 +107,9 @@ class EstimatorNode(rc.GraphNode):
             r = self.inputs.get(rc.REFERENCE_TWIST, k).twist
             est = self.stage.update(x.linear.y - r.linear.y, x.angular.z - r.angular.z, self.h)
             t = k * self.h
-            self.pub_chi1.publish(rc.twist(t, 0.0, est.chi1_y, est.chi1_z))
-            self.pub_chi2.publish(rc.accel(t, est.chi2_y, est.chi2_z))
+            # χ₂ first: the controller waits for it; χ₁ is for evaluation only.
+            self.pub_chi2.publish(rc.accel(t, est.chi2_y, est.chi2_z, self.msg_chi2))
+            self.pub_chi1.publish(rc.twist(t, 0.0, est.chi1_y, est.chi1_z, msg=self.msg_chi1))
             self.inputs.drop_before(k)
             self.k += 1
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.parameter import Parameter
 
 from . import ros_common as rc
@@ -36,7 +36,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('nodes', nargs='+', choices=sorted(NODE_CLASSES))
     args = parser.parse_args(mine)
     rclpy.init(args=[argv[0], *ros_args])
-    executor = SingleThreadedExecutor()
     nodes = []
     code = rc.EXIT_OK
     try:
@@ -48,8 +47,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f'[{name}] error: refusing to start: {err}', file=sys.stderr, flush=True)
                 return rc.EXIT_CONFIG
             nodes.append(node)
-            executor.add_node(node)
-        executor.spin()
+        rc.spin(rc.make_executor(), nodes)
     except rc.Finished as done:
         code = done.code
     except (KeyboardInterrupt, ExternalShutdownException):

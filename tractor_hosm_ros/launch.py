@@ -203,8 +203,8 @@ class Launch:
 
     def run(self) -> int:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
 
+        from . import ros_common as rc
         from .run_logger import RecorderMonitor, RunLogger
 
         import threading
@@ -212,14 +212,21 @@ class Launch:
         rclpy.init(args=['tractor-hosm-launch'])
         logger = RunLogger(self.cfg, 'estimator_node' in self.nodes) \
             if self.args.record_rows else None
-        executor = SingleThreadedExecutor()
+        executor = rc.make_executor()
         if logger is not None:
             executor.add_node(logger)
         monitor = RecorderMonitor() if self.args.record else None
         if monitor is not None:
             executor.add_node(monitor)
         # The logger drains its subscriptions in its own thread, never behind the graph.
-        spinner = threading.Thread(target=executor.spin, daemon=True)
+        done = threading.Event()
+        observers = [n for n in (logger, monitor) if n is not None]
+
+        def spin() -> None:
+            while rclpy.ok() and not done.is_set() and \
+                    not any(n.failure for n in observers):
+                executor.spin_once(timeout_sec=0.1)
+        spinner = threading.Thread(target=spin, daemon=True)
         spinner.start()
         children: list[Child] = []
         code = EXIT_OK
@@ -290,8 +297,12 @@ class Launch:
                 # The last tick's messages may still be in flight.
                 from .core.simulate import n_ticks
 
-                deadline = time.monotonic() + 5.0
-                while len(logger.rows) < n_ticks(self.cfg) and time.monotonic() < deadline:
+                # Its subscriptions keep every message: wait while it is still catching up.
+                n_rows, t_progress = -1, time.monotonic()
+                while len(logger.rows) < n_ticks(self.cfg) and not logger.failure and \
+                        time.monotonic() - t_progress < 5.0:
+                    if len(logger.rows) != n_rows:
+                        n_rows, t_progress = len(logger.rows), time.monotonic()
                     time.sleep(0.05)
         finally:
             recorder = [c for c in children if c.name == 'recorder_node']
@@ -306,15 +317,21 @@ class Launch:
                     code = EXIT_FAILED
             for s, h in old.items():
                 signal.signal(s, h)
+        failed = next((n for n in observers if n.failure is not None), None)
+        if failed is not None:
+            print(f'error: {failed.get_name()} failed: {failed.failure!r}', file=sys.stderr,
+                  flush=True)
+            code = EXIT_FAILED
         if logger is not None and code == EXIT_OK:
             code = self.report(logger, wall)
+        done.set()
+        spinner.join(timeout=5.0)
         executor.shutdown()
         if logger is not None:
             logger.destroy_node()
         if monitor is not None:
             monitor.destroy_node()
         rclpy.try_shutdown()
-        spinner.join(timeout=5.0)
         return code
 
     def report(self, logger, wall_s: float) -> int:

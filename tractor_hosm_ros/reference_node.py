@@ -33,6 +33,8 @@ class ReferenceNode(rc.GraphNode):
         self.last_delta: float | None = None
         self.pub_r = self.create_publisher(rc.TwistStamped, rc.REFERENCE_TWIST, rc.TICK_QOS)
         self.pub_r_dot = self.create_publisher(rc.AccelStamped, rc.REFERENCE_ACCEL, rc.TICK_QOS)
+        self.msg_r, self.msg_r_dot = rc.TwistStamped(), rc.AccelStamped()
+        self.msg_r.header.frame_id = 'base_link'
         opt = rc.declare_options(self, rc.TIMING_OPTIONS)
         rc.require(opt['timing'] in ('tick', 'by_wire'), 'timing',
                    f"must be 'tick' or 'by_wire', got {opt['timing']!r}")
@@ -70,8 +72,9 @@ class ReferenceNode(rc.GraphNode):
             self.k += 1
         r, r_dot = self.stage.output(delta)
         t = self.k * self.h
-        self.pub_r.publish(rc.twist(t, self.cfg.scenario.v_x_mps, r[0], r[1], 'base_link'))
-        self.pub_r_dot.publish(rc.accel(t, r_dot[0], r_dot[1]))
+        self.pub_r.publish(rc.twist(t, self.cfg.scenario.v_x_mps, r[0], r[1],
+                                    msg=self.msg_r))
+        self.pub_r_dot.publish(rc.accel(t, r_dot[0], r_dot[1], self.msg_r_dot))
         self.last_delta = delta
 
 

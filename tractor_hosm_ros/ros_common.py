@@ -40,6 +40,11 @@ TICK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Observers of a run (the launcher's row logger): every message kept until taken, so a reader
+# slower than the graph falls behind instead of losing samples (the recorder does the same).
+OBSERVER_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # A tractor's by-wire bus: the latest sample is what matters, a late one is worthless.
 # Best-effort readers match reliable and best-effort writers alike (any bus bridge).
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -66,24 +71,38 @@ EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
 def stamp_of(t_s: float) -> TimeMsg:
     """Stamp for simulated time ``t_s`` (nanosecond resolution, rounded)."""
+    return set_stamp(TimeMsg(), t_s)
+
+
+def set_stamp(stamp: TimeMsg, t_s: float) -> TimeMsg:
+    """Write simulated time ``t_s`` into ``stamp`` (nanosecond resolution, rounded)."""
     ns = int(round(t_s * 1e9))
-    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    stamp.sec = ns // 1_000_000_000
+    stamp.nanosec = ns % 1_000_000_000
+    return stamp
+
+
+# The fill functions write into ``msg`` when given: a node keeps one message per topic and
+# refills it every tick (rclpy serialises on publish, so the object is free again at once);
+# building a stamped message costs several times more than filling one.
 
 
 def twist(t_s: float, v_x: float, v_y: float, yaw_rate: float,
-          frame_id: str = '') -> TwistStamped:
-    msg = TwistStamped()
-    msg.header.stamp = stamp_of(t_s)
-    msg.header.frame_id = frame_id
+          frame_id: str = '', msg: TwistStamped | None = None) -> TwistStamped:
+    if msg is None:
+        msg = TwistStamped()
+        msg.header.frame_id = frame_id
+    set_stamp(msg.header.stamp, t_s)
     msg.twist.linear.x = v_x
     msg.twist.linear.y = v_y
     msg.twist.angular.z = yaw_rate
     return msg
 
 
-def accel(t_s: float, a_y: float, a_z: float) -> AccelStamped:
-    msg = AccelStamped()
-    msg.header.stamp = stamp_of(t_s)
+def accel(t_s: float, a_y: float, a_z: float, msg: AccelStamped | None = None) -> AccelStamped:
+    if msg is None:
+        msg = AccelStamped()
+    set_stamp(msg.header.stamp, t_s)
     msg.accel.linear.y = a_y
     msg.accel.angular.z = a_z
     return msg
@@ -162,14 +181,51 @@ CONFIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 
 
 class GraphNode(Node):
-    """A node that counts what it publishes, per topic (reported when it exits).
+    """A node that counts what it publishes, per topic (reported when it exits), and whose
+    callbacks never raise into the executor.
 
-    The counts let a test compare what the graph published with what a bag holds.
+    The counts let a test compare what the graph published with what a bag holds. An exception
+    in a subscription, timer or service callback (``Finished`` ending a run, a core error) is
+    kept in :attr:`failure` and re-raised by :func:`spin` from the main loop: rclpy's events
+    executor hangs when a callback raises, and a callback is the wrong place to unwind a node.
     """
 
     def __init__(self, name: str, **kwargs: Any) -> None:
         self.published: dict[str, int] = {}
+        self.failure: BaseException | None = None
         super().__init__(name, **kwargs)
+
+    def _keep_failure(self, err: BaseException) -> None:
+        if self.failure is None:
+            self.failure = err
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile,  # type: ignore[override]
+                            **kwargs):
+        def guarded(msg: Any) -> None:
+            if self.failure is None:
+                try:
+                    callback(msg)
+                except BaseException as err:  # noqa: B036  re-raised by spin()
+                    self._keep_failure(err)
+        return super().create_subscription(msg_type, topic, guarded, qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):  # type: ignore[override]
+        def guarded() -> None:
+            if self.failure is None:
+                try:
+                    callback()
+                except BaseException as err:  # noqa: B036  re-raised by spin()
+                    self._keep_failure(err)
+        return super().create_timer(timer_period_sec, guarded, *args, **kwargs)
+
+    def create_service(self, srv_type, srv_name, callback, **kwargs):  # type: ignore[override]
+        def guarded(request: Any, response: Any) -> Any:
+            try:
+                return callback(request, response)
+            except BaseException as err:  # noqa: B036  re-raised by spin()
+                self._keep_failure(err)
+                return response
+        return super().create_service(srv_type, srv_name, guarded, **kwargs)
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):  # type: ignore[override]
         pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
@@ -208,6 +264,52 @@ def report_published(node: Node | None, name: str) -> None:
 # --- main ---------------------------------------------------------------------------------
 
 
+EXECUTORS = ('events', 'single')
+EXECUTOR_ENV = 'TRACTOR_HOSM_EXECUTOR'
+
+
+def make_executor(context: Any = None, kind: str | None = None) -> Any:
+    """The executor every node of ours spins in: rclpy's events executor by default.
+
+    It dispatches callbacks from C++ instead of rebuilding a wait set in Python for every
+    message, which is where rclpy's ``SingleThreadedExecutor`` spends most of a lockstep tick.
+    ``TRACTOR_HOSM_EXECUTOR=single`` selects the ``SingleThreadedExecutor`` (for comparison).
+    """
+    import os
+
+    if kind is None:
+        kind = os.environ.get(EXECUTOR_ENV, 'events') or 'events'
+    if kind not in EXECUTORS:
+        raise ConfigError(f'{EXECUTOR_ENV}={kind!r}: must be one of {", ".join(EXECUTORS)}')
+    if kind == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor(context=context)
+
+
+def spin(executor: Any, nodes: list[Node], context: Any = None) -> None:
+    """Spin ``nodes`` until the context shuts down (a signal) or a callback failed.
+
+    A callback's exception (kept by :class:`GraphNode`) is re-raised here, in the main loop,
+    so ``Finished`` and core errors end the process as they would from ``rclpy.spin``.
+    """
+    for node in nodes:
+        executor.add_node(node)
+    ok = (context or rclpy.get_default_context()).ok
+    try:
+        while ok():
+            for node in nodes:
+                failure = getattr(node, 'failure', None)
+                if failure is not None:
+                    raise failure
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
+
+
 def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = None) -> int:
     """Jazzy ``main()``: init, build, spin, and exit non-zero on a core error."""
     if args is None:
@@ -221,7 +323,7 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
     code = EXIT_OK
     try:
         node = node_factory()
-        rclpy.spin(node)
+        spin(make_executor(), [node])
         code = getattr(node, 'exit_code', EXIT_OK)
     except Finished as done:
         code = done.code

@@ -12,7 +12,6 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
@@ -26,7 +25,7 @@ KINDS = {rc.TRACTOR_TWIST: rc.TwistStamped, rc.IMPLEMENT_TWIST: rc.TwistStamped,
          rc.ESTIMATE_CHI2: rc.AccelStamped, **{t: Float64 for t in ROW_ORDERED}}
 
 
-class RunLogger(Node):
+class RunLogger(rc.GraphNode):
     """Collects one row per tick from the graph's topics."""
 
     def __init__(self, cfg: Config, estimator: bool) -> None:
@@ -40,7 +39,7 @@ class RunLogger(Node):
         self.t_first: float | None = None
         for topic in topics:
             self.subscriptions_by_topic[topic] = self.create_subscription(
-                KINDS[topic], topic, self._on(topic), rc.TICK_QOS)
+                KINDS[topic], topic, self._on(topic), rc.OBSERVER_QOS)
         self.create_subscription(Clock, rc.CLOCK, self._on_clock, rc.CLOCK_QOS)
 
     @property
@@ -71,7 +70,7 @@ class RunLogger(Node):
         return self.assembler.columns()
 
 
-class RecorderMonitor(Node):
+class RecorderMonitor(rc.GraphNode):
     """Follows recorder_node's status on /diagnostics: which topics, how many messages."""
 
     def __init__(self) -> None:

@@ -65,6 +65,12 @@ class SimNode(rc.GraphNode):
         self.pub_hitch = self.create_publisher(Float64, rc.HITCH_ANGLE, rc.TICK_QOS)
         self.pub_odom = self.create_publisher(Odometry, rc.ODOM, rc.TICK_QOS)
         self.pub_truth = self.create_publisher(rc.AccelStamped, rc.DELTA_TRUE, rc.TICK_QOS)
+        odom = Odometry()
+        odom.header.frame_id = 'field'
+        odom.child_frame_id = 'base_link'
+        self.msgs = {'tractor': rc.twist(0.0, 0.0, 0.0, 0.0, 'base_link'),
+                     'implement': rc.twist(0.0, 0.0, 0.0, 0.0, 'implement'),
+                     'clock': Clock(), 'odom': odom, 'truth': rc.AccelStamped()}
         # Driver angle: the sample of tick k+1 arrives during tick k (first-order hold).
         self.inputs = rc.TickInputs(self.h, (), INPUTS)
         self.latest = {name: 0.0 for name in INPUTS}
@@ -173,7 +179,7 @@ class SimNode(rc.GraphNode):
         self.t_prev_step = now
         t = self.k * self.h
         truth = self.stage.ground_truth(delta_d, delta_c, force, moment)
-        self.pub_truth.publish(rc.accel(t, truth.delta_y, truth.delta_z))
+        self.pub_truth.publish(rc.accel(t, truth.delta_y, truth.delta_z, self.msgs['truth']))
         if self.cfg.plant.steer_hold == 'zero_order':
             delta_d_next = delta_d
         self.stage.advance(self.h, delta_d, delta_d_next, delta_c, force, moment)
@@ -201,20 +207,24 @@ class SimNode(rc.GraphNode):
                 flush=True)
 
     def _publish_state(self) -> None:
+        # What the controller and the estimator wait for goes out first, then /clock (the
+        # driver's next sample follows it), then what only observers read. The messages are
+        # built once and refilled (see ros_common.twist).
         t = self.k * self.h
         x = self.stage.x
-        self.pub_clock.publish(Clock(clock=rc.stamp_of(t)))
+        m = self.msgs
         vx = self.cfg.scenario.v_x_mps
-        self.pub_tractor.publish(rc.twist(t, vx, x[0], x[1], 'base_link'))
+        self.pub_tractor.publish(rc.twist(t, vx, x[0], x[1], msg=m['tractor']))
         # Implement CG velocity in its own frame (small-angle, MODEL §4).
         v = self.cfg.true_vehicle
         v_y_i = x[0] - v.l_p_m * x[1] - v.l_f_i_m * x[2] + vx * x[3]
-        self.pub_implement.publish(rc.twist(t, vx, v_y_i, x[2], 'implement'))
+        self.pub_implement.publish(rc.twist(t, vx, v_y_i, x[2], msg=m['implement']))
         self.pub_hitch.publish(rc.float64(x[3]))
-        odom = Odometry()
-        odom.header.stamp = rc.stamp_of(t)
-        odom.header.frame_id = 'field'
-        odom.child_frame_id = 'base_link'
+        clock = m['clock']
+        rc.set_stamp(clock.clock, t)
+        self.pub_clock.publish(clock)
+        odom = m['odom']
+        rc.set_stamp(odom.header.stamp, t)
         odom.pose.pose.position.x = x[5]
         odom.pose.pose.position.y = x[6]
         odom.pose.pose.orientation.z = math.sin(0.5 * x[4])
