@@ -476,11 +476,19 @@ def bench_recorder(opt: Options) -> SectionResult:
             f'in bag {r["in_bag"]}')
         rows.append((f'{r["offered_msgs_per_s"]:.0f}', f'{r["sent_per_s"]:.0f}',
                      str(r['sent']), str(r['in_bag']), str(r['lost'])))
-    lossless = [r['sent_per_s'] for r in data if r['lost'] == 0]
+    # Zero loss at a rate and at every lower one: a loss at a lower rate is not outrun by
+    # luck at a higher one.
+    lossless = []
+    for r in sorted(data, key=lambda r: r['offered_msgs_per_s']):
+        if r['lost']:
+            break
+        lossless.append(r['sent_per_s'])
+    losses = [f"{r['lost']} at {r['offered_msgs_per_s']:.0f}/s" for r in data if r['lost']]
     notes = [f'TwistStamped on 10 topics from one publisher process, {seconds:g} s per rate, '
              'reliable transient-local keep-last 1000 (the graph\'s QoS); the recorder in its '
-             'own process. Highest rate with zero loss here: '
+             'own process. Highest rate with zero loss there and at every lower rate: '
              + (f'{max(lossless):.0f} messages/s' if lossless else 'none of these')
+             + (f' (lost: {", ".join(losses)})' if losses else '')
              + '. The 1 kHz graph publishes 17 messages per tick: 17 000 messages/s at 1× '
              'real time.']
     return SectionResult('Recorder throughput', {'rates': data}, (
