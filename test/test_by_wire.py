@@ -286,6 +286,7 @@ def test_stand_in_tractor_follows_the_reference(tmp_path):
     stand-in's timer is on a busy machine). A diverging or wrong-signed law fails this by far.
     """
     track = _stand_in_run(tmp_path, 'sampled', 'sampled')
+    print('stand-in tracking:', track)  # shown with pytest -s (README quotes it)
     assert track['engaged_fraction'] > 0.8, track
     v_y_ref, yaw_rate_ref = 0.0433, 0.0367  # steady state of the step (offline reference)
     assert track['controller_rms_e_y_mps'] < 0.05 * v_y_ref, track
