@@ -177,7 +177,8 @@ def _recorder_with_publisher(tmp_path, env, flush_s: str):
                      env=env, log=tmp_path / 'rec.log')
     graph = subprocess.Popen(
         [sys.executable, '-m', 'tractor_hosm_ros.launch', '--duration', '30', '--mode',
-         'realtime', '--rate-factor', '0.5', '--no-rows', '--log-dir', str(tmp_path / 'logs')],
+         'realtime', '--rate-factor', '0.5', '--no-rows', '--log-dir', str(tmp_path / 'logs'),
+         '--external-readers', '1'],  # the first tick waits for the recorder
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     return rec, graph
 
@@ -238,7 +239,7 @@ def test_killed_recorder_leaves_a_readable_prefix(tmp_path):
     # per-topic order and tick continuity survive: stamps of the tractor twist are 1 ms apart
     stamps = [bag_io.decode(m.msgtype, m.data, store).header.stamp for m in twists]
     ticks = [round((s.sec + s.nanosec * 1e-9) / 1e-3) for s in stamps]
-    assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))
+    assert ticks == list(range(len(ticks)))  # from tick 0: sim_node waited for the recorder
     counts = bag_io.recover(bag, tmp_path / 'recovered')
     assert counts['/tractor/twist'] == len(twists)
     assert bag_io.info(tmp_path / 'recovered')['message_count'] == len(messages)

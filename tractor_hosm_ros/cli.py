@@ -24,6 +24,19 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _int_at_least(lo: int):
+    """argparse type: an integer >= ``lo``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
+        if value < lo:
+            raise argparse.ArgumentTypeError(f'{text!r} must be an integer >= {lo}')
+        return value
+    return parse
+
+
 def _override(text: str) -> tuple[str, Any]:
     if '=' not in text:
         raise argparse.ArgumentTypeError(f'{text!r} is not of the form name=value')

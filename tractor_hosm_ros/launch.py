@@ -154,7 +154,8 @@ class Launch:
     def tractor_readers(self) -> int:
         """Subscriptions on tractor/twist sim_node must see matched before its first tick."""
         return (('controller_node' in self.nodes) + ('estimator_node' in self.nodes)
-                + bool(self.args.record_rows) + bool(self.args.record))
+                + bool(self.args.record_rows) + bool(self.args.record)
+                + self.args.external_readers)
 
     def commands(self) -> list[tuple[str, list[str]]]:
         py = [sys.executable, '-m']
@@ -218,7 +219,8 @@ class Launch:
         monitor = RecorderMonitor() if self.args.record else None
         if monitor is not None:
             executor.add_node(monitor)
-        # The logger drains its subscriptions in its own thread, never behind the graph.
+        # The logger drains its subscriptions in its own thread; they keep every message, so
+        # it may fall behind the graph but loses nothing.
         done = threading.Event()
         observers = [n for n in (logger, monitor) if n is not None]
 
@@ -373,7 +375,7 @@ class Launch:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from .cli import _override, _positive_float
+    from .cli import _int_at_least, _override, _positive_float
 
     p.add_argument('--config', default=DEFAULT_CONFIG, metavar='FILE',
                    help=f'ROS 2 parameter file for every node (default: {DEFAULT_CONFIG})')
@@ -417,6 +419,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='record only these topics (default: every topic of the graph)')
     p.add_argument('--record-flush', type=_positive_float, default=1.0, metavar='SECONDS',
                    help='recorder flush period: the most a killed recorder loses (default 1)')
+    p.add_argument('--external-readers', type=_int_at_least(0), default=0, metavar='N',
+                   help='sim_node waits for N more subscriptions on tractor/twist than the '
+                        "launcher's own nodes make (a recorder or monitor started outside it) "
+                        'before its first tick')
     p.add_argument('--duration-wall', type=_positive_float, metavar='SECONDS',
                    help='without sim_node: stop after this much wall time')
 

@@ -15,6 +15,7 @@ import pathlib
 import sys
 from typing import Any, Sequence
 
+from .cli import _int_at_least
 from .resources import DEFAULT_CONFIG, config_path
 
 CONTROLLERS = ('none', 'pi', 'hosm', 'sampled')
@@ -36,19 +37,6 @@ DESCRIPTION = (
     'out of the statistics, the run goes on). Writes the same as JSON (with every sample) and '
     'a box-plot PNG. Progress goes to stderr. Exit status 0 when the study ran (diverged '
     'plants are a result, not an error), 2 for bad arguments or configuration.')
-
-
-def _int_at_least(lo: int):
-    """argparse type: an integer >= ``lo``."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
-        if value < lo:
-            raise argparse.ArgumentTypeError(f'{text!r} must be an integer >= {lo}')
-        return value
-    return parse
 
 
 _count = _int_at_least(1)
