@@ -216,11 +216,7 @@ class ReplayNode(rc.GraphNode):
         self.get_logger().info(f'played {self.played} messages')
         self.timer.cancel()
         if self.opt['exit_when_done']:
-            # Let reliable writers deliver the tail before the process goes away.
-            self.create_timer(1.0, self._exit, clock=self.wall)
-
-    def _exit(self) -> None:
-        raise rc.Finished(self.exit_code)
+            self.finish_when_delivered()
 
 
 def main(args: list[str] | None = None) -> int:

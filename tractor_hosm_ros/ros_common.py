@@ -37,11 +37,10 @@ from .rows import (  # noqa: E402,F401  (re-exported for the nodes)
 TICK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# Observers of a run (the launcher's row logger): every message kept until taken, so a reader
-# slower than the graph falls behind instead of losing samples (the recorder does the same).
+CLOCK_QOS = TICK_QOS
+# Observers of a run (the launcher's row logger): the same, but every message kept until
+# taken, so a reader slower than the graph falls behind instead of losing samples (the
+# recorder does the same).
 OBSERVER_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -59,9 +58,6 @@ TIMING_OPTIONS = {'timing': ('tick', "tick: one output per tick of the simulated
                              "inputs matched by tick (lockstep, replay); by_wire: one output "
                              "per bus sample with the latest inputs, checked, on the node's "
                              "clock (a tractor)")}
-# Visualisation only: may drop.
-VIS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                     reliability=ReliabilityPolicy.BEST_EFFORT)
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
@@ -195,36 +191,30 @@ class GraphNode(Node):
         self.failure: BaseException | None = None
         super().__init__(name, **kwargs)
 
-    def _keep_failure(self, err: BaseException) -> None:
+    def _guarded(self, callback: Callable[..., Any], *args: Any) -> Any:
+        """Run ``callback(*args)`` unless the node failed already; keep its exception."""
         if self.failure is None:
-            self.failure = err
+            try:
+                return callback(*args)
+            except BaseException as err:  # noqa: B036  re-raised by spin()
+                self.failure = err
+        return None
 
+    # Explicit arities: rclpy inspects a callback's signature (a subscription callback that
+    # takes two arguments also gets the message info).
     def create_subscription(self, msg_type, topic, callback, qos_profile,  # type: ignore[override]
                             **kwargs):
-        def guarded(msg: Any) -> None:
-            if self.failure is None:
-                try:
-                    callback(msg)
-                except BaseException as err:  # noqa: B036  re-raised by spin()
-                    self._keep_failure(err)
-        return super().create_subscription(msg_type, topic, guarded, qos_profile, **kwargs)
+        return super().create_subscription(
+            msg_type, topic, lambda msg: self._guarded(callback, msg), qos_profile, **kwargs)
 
     def create_timer(self, timer_period_sec, callback, *args, **kwargs):  # type: ignore[override]
-        def guarded() -> None:
-            if self.failure is None:
-                try:
-                    callback()
-                except BaseException as err:  # noqa: B036  re-raised by spin()
-                    self._keep_failure(err)
-        return super().create_timer(timer_period_sec, guarded, *args, **kwargs)
+        return super().create_timer(timer_period_sec, lambda: self._guarded(callback),
+                                    *args, **kwargs)
 
     def create_service(self, srv_type, srv_name, callback, **kwargs):  # type: ignore[override]
         def guarded(request: Any, response: Any) -> Any:
-            try:
-                return callback(request, response)
-            except BaseException as err:  # noqa: B036  re-raised by spin()
-                self._keep_failure(err)
-                return response
+            result = self._guarded(callback, request, response)
+            return response if result is None else result  # a failed call still answers
         return super().create_service(srv_type, srv_name, guarded, **kwargs)
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):  # type: ignore[override]
@@ -239,6 +229,25 @@ class GraphNode(Node):
             counts[name] += 1
         pub.publish = publish  # type: ignore[method-assign]
         return pub
+
+    def finish_when_delivered(self, timeout_s: float = 10.0) -> None:
+        """End the node (``Finished(exit_code)``) once every matched reader has acknowledged
+        what it published, or after ``timeout_s`` with a warning naming the topics.
+
+        A reliable sample lost on the way is repaired only at the writer's next heartbeat
+        (seconds apart), so the last ticks of a run need this wait, not a fixed pause.
+        """
+        import time
+
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout_s
+        late = [pub.topic_name for pub in self.publishers if not pub.wait_for_all_acked(
+            Duration(nanoseconds=int(max(0.0, deadline - time.monotonic()) * 1e9)))]
+        if late:
+            self.get_logger().warning(f'exiting with unacknowledged messages on '
+                                      f'{", ".join(late)} after {timeout_s:g} s')
+        raise Finished(getattr(self, 'exit_code', EXIT_OK))
 
     def publish_config(self, cfg: Config) -> None:
         """Latch the run's configuration (YAML) on ``controller/config``."""

@@ -236,12 +236,8 @@ class SimNode(rc.GraphNode):
         check_state(t, x)
 
     def _finish(self) -> None:
-        # Let reliable writers deliver the last tick before the process goes away.
         self.timer.cancel()
-        self.create_timer(0.5, self._exit, clock=self.wall)
-
-    def _exit(self) -> None:
-        raise rc.Finished(self.exit_code)
+        self.finish_when_delivered()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -68,6 +68,17 @@ def engage(gate: SafetyGate, k0: int = 0, channels: tuple[str, ...] = REQUIRED,
         assert k < k0 + 200, 'never engaged'
 
 
+def engage_at_rest(gate: SafetyGate) -> int:
+    """Feed good data with zero requests until the gate is ENGAGED; return the next tick."""
+    k = 0
+    while gate.state is not GateState.ENGAGED:
+        feed(gate, k * H)
+        gate.command(k * H, 0.0, 0.0)
+        k += 1
+        assert k < 200, 'never engaged'
+    return k
+
+
 # --- parameters ---------------------------------------------------------------------------
 
 
@@ -155,11 +166,7 @@ def test_engages_only_after_hold_with_estimator_reinitialised_at_its_start() -> 
 
 def test_engaged_request_within_limits_passes_through_exactly() -> None:
     gate = SafetyGate(SafetyParams())
-    k = 0
-    while gate.state is not GateState.ENGAGED:
-        feed(gate, k * H)
-        gate.command(k * H, 0.0, 0.0)
-        k += 1
+    k = engage_at_rest(gate)
     for j in range(50):
         t = (k + j) * H
         feed(gate, t)
@@ -172,11 +179,7 @@ def test_engaged_request_within_limits_passes_through_exactly() -> None:
 
 def test_engaged_output_is_rate_then_magnitude_limited() -> None:
     gate = SafetyGate(SafetyParams())
-    k = 0
-    while gate.state is not GateState.ENGAGED:
-        feed(gate, k * H)
-        gate.command(k * H, 0.0, 0.0)
-        k += 1
+    k = engage_at_rest(gate)
     afs_prev = mz_prev = 0.0
     for j in range(20):
         feed(gate, (k + j) * H)

@@ -434,9 +434,7 @@ class SafetyGate:
         GateError
             If ``channel`` is not one of :data:`CHANNELS`.
         """
-        if channel not in self._bounds:
-            raise GateError(f'unknown safety-gate channel {channel!r}; known: '
-                            f'{", ".join(CHANNELS)}')
+        self._require_channel(channel)
         parsed, t, reason = self._check(channel, values, t_s)
         if reason is not None or t is None:
             self._rejected[channel][reason or 'bad_time'] += 1
@@ -479,6 +477,11 @@ class SafetyGate:
             return parsed, t, 'bad_time'
         return parsed, t, None
 
+    def _require_channel(self, channel: str) -> None:
+        if channel not in self._bounds:
+            raise GateError(f'unknown safety-gate channel {channel!r}; known: '
+                            f'{", ".join(CHANNELS)}')
+
     def last_sample(self, channel: str) -> tuple[tuple[float, ...], float] | None:
         """``(values, t_s)`` of the channel's last accepted sample, or None.
 
@@ -487,9 +490,7 @@ class SafetyGate:
         GateError
             If ``channel`` is not one of :data:`CHANNELS`.
         """
-        if channel not in self._bounds:
-            raise GateError(f'unknown safety-gate channel {channel!r}; known: '
-                            f'{", ".join(CHANNELS)}')
+        self._require_channel(channel)
         return self._last.get(channel)
 
     def request_engaged(self, engaged: bool) -> str:
