@@ -25,7 +25,10 @@ from tractor_hosm_ros.core.resources import config_path
 from tractor_hosm_ros.core.tick import ClosedLoop
 
 H = 0.01
-PREDICTIVE = {'controller.mode': 'predictive', 'controller.period_s': H}
+# Command shaping off: the mechanisms below are checked on the unshaped request (the shaping
+# has its own test).
+PREDICTIVE = {'controller.mode': 'predictive', 'controller.period_s': H,
+              'predictive.command_lag_s': 0.0}
 
 
 @pytest.fixture(scope='module')
@@ -219,3 +222,63 @@ def test_allocation_within_reach_serves_both_channels(paper):
     # The best AFS force along the clamped yaw moment: no other force does better.
     assert all(cost(f[0], m[0]) <= cost(fv, m[0]) + 1e-9
                for fv in np.linspace(-20000, 20000, 401))
+
+
+def _held_requests(cfg, ticks, d_hat=(1.0, 0.5), error=(0.0, 0.0)):
+    """``ticks`` requests with the internal models held where they are (every input equal),
+    each committed as it is."""
+    law = PredictiveLaw(cfg)
+    out = []
+    for _ in range(ticks):
+        law._last = None  # keep the internal models where they are
+        req = law.request(0.0, 2.0, (0.0, 0.0), d_hat, (0.01, 0.01), True, error)
+        law.commit(req.delta_c_rad, req.yaw_moment_nm)
+        out.append(req)
+    return out
+
+
+def test_a_disturbance_alone_is_not_cancelled_below_the_floors(paper):
+    """A significant d̂ with no tracking error in the model nor in the estimate: nothing is
+    applied; the same d̂ with the estimated error beyond twice a floor: fully applied."""
+    cfg = with_overrides(paper, {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
+                                 'predictive.command_lag_s': 0.0})
+    quiet = _held_requests(cfg, 3)[-1]
+    assert quiet.d_used_y[0] > 0.9 and quiet.engagement[0] == 0.0
+    assert quiet.delta_c_rad[0] == 0.0 and quiet.yaw_moment_nm[0] == 0.0
+    floor = cfg.predictive.engage_error_y_mps
+    seen = _held_requests(cfg, 3, error=(2.5 * floor, 0.0))[-1]
+    assert seen.engagement[0] == 1.0
+    assert abs(seen.yaw_moment_nm[0]) > 100.0 and abs(seen.delta_c_rad[0]) > 1e-4
+
+
+def test_command_shaping_is_a_first_order_lag_where_the_actuator_is_faster(paper):
+    """Instantaneous actuators (the paper's): the commands approach the unshaped request as
+    ``1 − exp(−k h / command_lag_s)``; an actuator with a lag of its own beyond
+    ``command_lag_s`` gets the request unshaped."""
+    engaged = {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
+               'predictive.engage_error_y_mps': 1e-9, 'predictive.engage_error_z_rps': 1e-9}
+    assert paper.actuators.afs.lag_s == 0.0 and paper.actuators.rtv.lag_s == 0.0
+    tau = 0.05
+    raw = _held_requests(with_overrides(paper, {**engaged, 'predictive.command_lag_s': 0.0}),
+                         1)[0]
+    shaped = _held_requests(with_overrides(paper, {**engaged,
+                                                   'predictive.command_lag_s': tau}), 30)
+    for k, req in enumerate(shaped, start=1):
+        share = 1.0 - math.exp(-k * H / tau)
+        assert req.yaw_moment_nm[0] == pytest.approx(share * raw.yaw_moment_nm[0], rel=1e-9)
+        assert req.delta_c_rad[0] == pytest.approx(share * raw.delta_c_rad[0], rel=1e-9)
+    slow = with_overrides(paper, {**engaged, 'predictive.command_lag_s': tau,
+                                  'actuators.afs.lag_s': 0.08, 'actuators.rtv.lag_s': 0.08})
+    law = PredictiveLaw(slow)
+    assert law.shaping == (1.0, 1.0)
+
+
+def test_the_integral_trim_does_not_wind_up_while_nothing_is_applied(paper):
+    cfg = with_overrides(paper, {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0})
+    law = PredictiveLaw(cfg)
+    for _ in range(50):  # a significant d̂, an error just below the floor: disengaged
+        law._last = None
+        law.request(0.0, 2.0, (0.0, 0.0), (1.0, 0.5), (0.01, 0.01), True,
+                    (0.9 * cfg.predictive.engage_error_y_mps, 0.0))
+    assert law.level[0] < 1.0
+    np.testing.assert_array_equal(law.integral, 0.0)

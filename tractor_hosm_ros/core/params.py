@@ -431,6 +431,10 @@ class PredictiveParams(_Validated):
                            'estimate before it is used: only what changes slower than the '
                            'loop can act is cancelled (0: no filter)', lo=0.0, hi=60.0,
         source='assumption')
+    command_lag_s: float = _num(
+        0.05, unit='s', doc='the law low-passes its command to an actuator whose lag is shorter '
+                            'than this, by the difference (0: never)', lo=0.0, hi=1.0,
+        source='assumption')
     k_y: float = _num(0.0, unit='1/s', doc="damping of the model's lateral-velocity error",
                       lo=0.0, source='assumption')
     k_z: float = _num(0.0, unit='1/s', doc="damping of the model's yaw-rate error", lo=0.0,

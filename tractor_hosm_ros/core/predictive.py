@@ -28,12 +28,24 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
    the lumped uncertainty (:mod:`.observer`), used only beyond ``significance`` of its own
    standard deviation (the garrote ``d̂ max(0, 1 − (kσ/d̂)²)`` of the low-passed estimate),
    and only while the observer is healthy. It also enters the internal model, so the prediction includes it.
-5. **Do no harm.** The model-matching part is applied with a weight ``w ∈ [0, 1]`` that
-   rises with the uncorrected model's tracking error ``e_0 = x_0 − r``: ``w = clip(m − 1,
-   0, 1)`` with ``m`` the larger of ``|e_0,y|/engage_error_y_mps`` and
-   ``|e_0,z|/engage_error_z_rps``, peak-held and released with ``release_s``. Below those
-   floors the sensors' noise on the driver angle and the speed alone would inject errors of
-   the same order as the ones corrected (doc/study.md), so nothing is applied.
+5. **Do no harm.** The whole correction (model matching, disturbance and its trim) is
+   applied with a weight ``w ∈ [0, 1]`` that rises with the tracking error seen either in the
+   uncorrected model (``e_0 = x_0 − r``) or in the observer's estimate of the tractor
+   (``ê = x̂ − r``, low-passed like ``d̂``): ``w = clip(m − 1, 0, 1)`` with ``m`` the largest of
+   ``|e_0,y|``, ``|ê_y|`` over ``engage_error_y_mps`` and ``|e_0,z|``, ``|ê_z|`` over
+   ``engage_error_z_rps``, peak-held and released with ``release_s``. Below those floors the
+   sensors' noise on the driver angle and the speed alone would inject errors of the same
+   order as the ones corrected (doc/study.md), so nothing is applied. The disturbance is not
+   cancelled for its own sake: the lumped uncertainty also holds what the tractor's own tire
+   dynamics reject (after a friction drop at 7 km/h, 0.8 rad/s² of yaw uncertainty leaves
+   4e-4 rad/s of yaw-rate error), and cancelling that makes the tractor follow the nominal
+   model at the true implement's state, which tracks worse than no correction.
+6. **Command shaping.** Where an actuator responds faster than ``command_lag_s`` (its lag
+   shorter), the law low-passes its own command to that channel by the difference: the
+   correction then never steps the tractor faster than the sampling, the sensors' noise and
+   the prediction can follow (with instantaneous actuators the unshaped law injects yaw-rate
+   noise that outweighs the correction, doc/study.md). The shaping is not predicted (a lag
+   of a few periods, ``ωτ ≪ 1``).
 
 Everything is evaluated at the measured speed (filtered, :class:`.reference.SpeedFilter`) at
 every tick: the models, ``G``, the predictor and the reference are scheduled on ``v_x``. The
@@ -178,6 +190,11 @@ class PredictiveLaw:
             if p.disturbance_filter_s > 0 else 1.0
         self.k = (p.k_y, p.k_z)
         self.k_i = (p.k_i_y, p.k_i_z)
+        lags = (cfg.actuators.afs.lag_s, cfg.actuators.rtv.lag_s)
+        self.shaping = tuple(1.0 - math.exp(-self.h_s / (p.command_lag_s - lag))
+                             if p.command_lag_s > lag else 1.0 for lag in lags)
+        """Per channel ``(δ_c, M_z)``: the weight of the new request in the shaped command
+        (1: unshaped)."""
         lim = cfg.controller.limits
         self.afs_max = lim.afs_angle_max_deg * DEG
         self.mz_max = lim.yaw_moment_max_nm
@@ -210,6 +227,7 @@ class PredictiveLaw:
         self.d_used = np.zeros((n, 2))
         self.d_slow = np.zeros((n, 2))
         self.sigma_slow = np.zeros((n, 2))
+        self.error_slow = np.zeros((n, 2))
         self.integral = np.zeros((n, 2))
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (δ_d, v_x) of last tick
         self._a: np.ndarray | None = None
@@ -223,6 +241,7 @@ class PredictiveLaw:
         self.d_used = np.where(mask[:, None], 0.0, self.d_used)
         self.d_slow = np.where(mask[:, None], 0.0, self.d_slow)
         self.sigma_slow = np.where(mask[:, None], 0.0, self.sigma_slow)
+        self.error_slow = np.where(mask[:, None], 0.0, self.error_slow)
         self.integral = np.where(mask[:, None], 0.0, self.integral)
 
     # --- models -------------------------------------------------------------------------
@@ -304,17 +323,20 @@ class PredictiveLaw:
         self.d_slow = np.where(ok[:, None], self.d_slow + alpha * (d_now - self.d_slow), 0.0)
         self.sigma_slow = self.sigma_slow + alpha * (s_now - self.sigma_slow)
         self.d_used = garrote(self.d_slow, self.significance * self.sigma_slow)
-        # Integral trim of the observer's tracking error while a disturbance is cancelled
-        # (what the disturbance estimate's own bias leaves); it decays otherwise.
-        active = np.any(self.d_used != 0.0, axis=1)
         e_obs = np.stack((col(error[0]), col(error[1])), axis=-1)
-        self.integral = np.where(active[:, None], self.integral + self.h_s * e_obs,
-                                 self.integral * self.release)
-        # 3. Engagement from the uncorrected model's tracking error.
-        e0 = self.x_0[:, :2] - r_now
-        m = np.maximum(np.abs(e0[:, 0]) / self.floor[0], np.abs(e0[:, 1]) / self.floor[1])
+        # 3. Engagement from the tracking error of the uncorrected model and of the
+        # observer's estimate (low-passed like the disturbance).
+        self.error_slow = self.error_slow + alpha * (e_obs - self.error_slow)
+        e0 = np.abs(self.x_0[:, :2] - r_now)
+        seen = np.maximum(e0, np.abs(self.error_slow))
+        m = np.maximum(seen[:, 0] / self.floor[0], seen[:, 1] / self.floor[1])
         self.level = np.maximum(m, self.level * self.release)
         w = np.clip(self.level - 1.0, 0.0, 1.0)
+        # Integral trim of the observer's tracking error while a disturbance is cancelled
+        # (what the disturbance estimate's own bias leaves); it decays otherwise.
+        active = np.any(self.d_used != 0.0, axis=1) & (w > 0.0)
+        self.integral = np.where(active[:, None], self.integral + self.h_s * e_obs,
+                                 self.integral * self.release)
         # 4. Predict the model and the reference n_p periods ahead, the driver's angle held.
         n_p = self.actuators.horizon
         x, rr = self.x_m.copy(), r_now.copy()
@@ -350,8 +372,8 @@ class PredictiveLaw:
                                   r_dot[:, 1] - phi_z - self.k[1] * e_p[:, 1])
         fd = self.model.input_for(-self.d_used[:, 0] - self.k_i[0] * self.integral[:, 0],
                                   -self.d_used[:, 1] - self.k_i[1] * self.integral[:, 1])
-        force = w * ff[0] + fd[0]
-        mz = w * ff[1] + fd[1]
+        force = w * (ff[0] + fd[0])
+        mz = w * (ff[1] + fd[1])
         # 6. Within the actuators' reach: the commands closest to the wanted accelerations
         # (weighted least squares in (v̇_y, ω̇_t), box-constrained). When the yaw moment is
         # at its limit, the AFS force is the one that best serves both channels, not the one
@@ -370,7 +392,11 @@ class PredictiveLaw:
         ratio = np.clip((f_d + force) / d, -1.0, 1.0)
         alpha = np.where(np.abs(ratio) >= 1.0, np.copysign(alpha_max, ratio),
                          np.tan(np.arcsin(ratio) / c) / b)
-        return Request(alpha - alpha_d, mz, w, self.d_used[:, 0], self.d_used[:, 1])
+        # 8. Shaping: toward the request from the last command on the bus.
+        last = self.actuators.command
+        dc = last[0] + self.shaping[0] * (alpha - alpha_d - last[0])
+        mz = last[1] + self.shaping[1] * (mz - last[1])
+        return Request(dc, mz, w, self.d_used[:, 0], self.d_used[:, 1])
 
     def _allocate(self, want: np.ndarray, force_box: tuple[np.ndarray, np.ndarray],
                   mz_box: tuple[float, float], free: tuple[np.ndarray, np.ndarray]
