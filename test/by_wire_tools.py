@@ -323,17 +323,24 @@ def assert_rate_limited(records: list[Stamped], afs_rate: float, mz_rate: float,
                 f'{bound:.6g} (rate {rate:g}/s); commands {a} -> {b}')
 
 
-def assert_mirror_matches_bus(bus: FakeTractor, records: list[Stamped]) -> None:
-    """The stamped mirror carries exactly the values published on the two command topics."""
-    with bus.lock:
-        afs = [s.value for s in bus.bus.afs]
-        rtv = [s.value for s in bus.bus.rtv]
+def assert_mirror_matches_bus(bus: FakeTractor, records: list[Stamped],
+                              timeout_s: float = 10.0) -> None:
+    """The stamped mirror carries exactly the values published on the two command topics.
+
+    The three topics are delivered independently: the mirror of the last period can arrive
+    before that period's commands do, so the check waits (up to ``timeout_s``) for the
+    commands to catch up; a mirror that differs never matches and fails."""
     values = [(r.afs_angle_rad, r.yaw_moment_nm) for r in records]
-    pairs = list(zip(afs, rtv))
-    # find the records as a contiguous run of the received command pairs
     n = len(values)
-    assert n and any(pairs[i:i + n] == values for i in range(len(pairs) - n + 1)), \
-        'the stamped mirror differs from the commands on afs/steer_angle_cmd, rtv/yaw_moment_cmd'
+    assert n, 'no stamped commands'
+
+    def matched() -> bool:
+        with bus.lock:
+            pairs = list(zip([s.value for s in bus.bus.afs], [s.value for s in bus.bus.rtv]))
+        # the records as a contiguous run of the received command pairs
+        return any(pairs[i:i + n] == values for i in range(len(pairs) - n + 1))
+    bus.wait_for(matched, timeout_s, 'the stamped mirror to equal the commands on '
+                 'afs/steer_angle_cmd, rtv/yaw_moment_cmd')
 
 
 def start_patched_node(patch: str, name: str, *ros_args: str, env: dict[str, str],
