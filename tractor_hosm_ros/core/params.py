@@ -414,8 +414,8 @@ class PredictiveParams(_Validated):
     """The predictive model-matching law (``core/predictive.py``, doc/model.md §11)."""
 
     engage_error_y_mps: float = _num(
-        2.0e-3, unit='m/s', doc='the model-matching correction starts when the uncorrected '
-                                "model's |e_y| exceeds this (full at twice)", lo=0.0,
+        2.0e-3, unit='m/s', doc="the correction starts when the uncorrected model's or the "
+                                "observer's estimated |e_y| exceeds this (full at twice)", lo=0.0,
         lo_open=True, source='assumption')
     engage_error_z_rps: float = _num(
         1.0e-3, unit='rad/s', doc='likewise for |e_z|', lo=0.0, lo_open=True,
