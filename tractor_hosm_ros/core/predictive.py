@@ -38,8 +38,9 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
    order as the ones corrected (doc/study.md), so nothing is applied. The disturbance is not
    cancelled for its own sake: the lumped uncertainty also holds what the tractor's own tire
    dynamics reject (after a friction drop at 7 km/h, 0.8 rad/s² of yaw uncertainty leaves
-   4e-4 rad/s of yaw-rate error), and cancelling that makes the tractor follow the nominal
-   model at the true implement's state, which tracks worse than no correction.
+   4e-4 rad/s of yaw-rate error), and cancelling that anyway tracked 3.3–5.5× worse than no
+   correction (our reading: the tractor then follows the nominal model at the true
+   implement's state).
 6. **Command shaping.** Where an actuator responds faster than ``command_lag_s`` (its lag
    shorter), the law low-passes its own command to that channel by the difference: the
    correction then never steps the tractor faster than the sampling, the sensors' noise and
