@@ -19,7 +19,7 @@ import pathlib
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Iterator
 
 MAGIC = b'\x89MCAP0\r\n'
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, \
@@ -171,16 +171,23 @@ def _message(body: bytes) -> Message:
     return Message(cid, seq, log, pub, body[22:])
 
 
+def _records(data: bytes, pos: int, end: int, where: str
+             ) -> Iterator[tuple[int, bytes]]:
+    """``(opcode, body)`` of the records of ``data[pos:end]`` in order; ``ValueError`` when one
+    runs past ``end`` (``where``: what ends there, for the message)."""
+    while pos < end:
+        if pos + 9 > end:
+            raise ValueError(f'record header runs past {where}')
+        op, length = struct.unpack_from('<BQ', data, pos)
+        body_at = pos + 9
+        if body_at + length > end:
+            raise ValueError(f'record runs past {where}')
+        pos = body_at + length
+        yield op, data[body_at:pos]
+
+
 def _chunk_records(records: bytes, out: ScanResult, chunk_messages: list[Message]) -> None:
-    pos, n = 0, len(records)
-    while pos < n:
-        if pos + 9 > n:
-            raise ValueError('record header runs past the chunk')
-        op, length = struct.unpack_from('<BQ', records, pos)
-        body = records[pos + 9:pos + 9 + length]
-        if len(body) != length:
-            raise ValueError('record runs past the chunk')
-        pos += 9 + length
+    for op, body in _records(records, 0, len(records), 'the chunk'):
         if op == OP_SCHEMA:
             s = _schema(_Bytes(body))
             out.schemas[s.id] = s
@@ -302,23 +309,16 @@ def _summary_definitions(out: ScanResult, data: bytes, pos: int) -> None:
     """Schemas and channels of the summary section (after DataEnd) not seen in the data: a
     writer repeats them there, so the messages of good chunks stay readable when the chunk
     that first defined their channel is damaged."""
-    end = len(data) - 8 - 29  # the footer record
-    while pos + 9 <= end:
-        op, length = struct.unpack_from('<BQ', data, pos)
-        body_at = pos + 9
-        if body_at + length > end:
-            return
-        body = data[body_at:body_at + length]
-        pos = body_at + length
-        try:
+    try:
+        for op, body in _records(data, pos, len(data) - 8 - 29, 'the footer'):
             if op == OP_SCHEMA:
                 sch = _schema(_Bytes(body))
                 out.schemas.setdefault(sch.id, sch)
             elif op == OP_CHANNEL:
                 c = _channel(_Bytes(body))
                 out.channels.setdefault(c.id, c)
-        except (ValueError, struct.error, UnicodeDecodeError):
-            return
+    except (ValueError, struct.error, UnicodeDecodeError):
+        return
 
 
 def _footer(out: ScanResult, data: bytes) -> None:

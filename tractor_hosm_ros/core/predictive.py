@@ -141,7 +141,8 @@ class Request(NamedTuple):
     engagement: np.ndarray
     """The model-matching weight ``w``."""
     d_used_y: np.ndarray
-    """The disturbance estimate the law used (after the significance threshold)."""
+    """The disturbance estimate past the significance threshold (applied with the weight
+    ``engagement``)."""
     d_used_z: np.ndarray
 
 
