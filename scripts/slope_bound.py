@@ -89,7 +89,6 @@ class Case:
         self.psi_ref = np.concatenate(([0.0], np.cumsum(0.5 * (self.r_z[1:] + self.r_z[:-1])
                                                         * np.diff(t))))
         self.index = np.arange(0, t.size, max(1, int(round(step_s / (t[1] - t[0])))))
-        self.t = t
         self.columns = z
 
     def rates(self, v_y: float, w: float, theta: float, delta_f: float, mz: float,
@@ -111,7 +110,7 @@ class Case:
 
 def uncorrected_check(case: Case) -> tuple[float, float]:
     """RMS errors of the quasi-static run without correction, at the tractor's own heading."""
-    z, errs, guess = case.columns, [], np.zeros(3)
+    z, errs = case.columns, []
     for k in case.index:
         dd = float(z['delta_d_rad'][k])
         psi = float(z['heading_rad'][k])
@@ -119,8 +118,7 @@ def uncorrected_check(case: Case) -> tuple[float, float]:
               float(z['hitch_angle_rad'][k])]
         sol = least_squares(lambda u: case.rates(u[0], u[1], u[2], dd, 0.0, psi), x0,
                             xtol=1e-14, ftol=1e-14, gtol=1e-14)
-        guess = sol.x
-        errs.append((guess[0] - case.r_y[k], guess[1] - case.r_z[k]))
+        errs.append((sol.x[0] - case.r_y[k], sol.x[1] - case.r_z[k]))
     e = np.asarray(errs)
     return float(np.sqrt(np.mean(e[:, 0] ** 2))), float(np.sqrt(np.mean(e[:, 1] ** 2)))
 
