@@ -92,7 +92,7 @@
       hitch_angle_max_deg: 80.0       # assumption: plausible |hitch angle|
       road_wheel_angle_max_deg: 45.0  # assumption: plausible |road-wheel angle|
       estimate_y_max_mps2: 20.0       # assumption: plausible |chi_2,y|
-      estimate_z_max_rps2: 20.0       # assumption: plausible |chi_2,z|
+      estimate_z_max_rps2: 20.0       # assumption: plausible |chi_2,z| (and the implement's |chi_2,i|)
       limits:                         # the gate's own limits (same values as controller.limits)
         afs_angle_max_deg: 10.0          # assumption
         afs_rate_max_deg_s: 60.0         # assumption

@@ -92,7 +92,9 @@ class BusLoop:
         compute = law.compute
 
         def spy_compute(m, delta_d, r, r_dot, chi2=(0.0, 0.0), observer=None):
-            self.law_inputs.append((m, delta_d, r, r_dot, chi2))
+            # χ₂ as the gate saw it: the implement's channel is the observer's (0 otherwise)
+            d_i = 0.0 if observer is None else float(observer.d_i)
+            self.law_inputs.append((m, delta_d, r, r_dot, (*chi2, d_i)))
             self._computing = True
             return compute(m, delta_d, r, r_dot, chi2, observer)
         law.compute = spy_compute  # type: ignore[method-assign]
@@ -250,10 +252,12 @@ class BusLoop:
             e = est.estimate
             ctl.on_observer((est.v_x_mps, float(e.v_y[0]), float(e.yaw_rate[0])),
                             (float(e.nis[0]), float(e.sigma_d_y[0]), float(e.healthy[0]),
-                             float(e.sigma_d_z[0])), self._at(t + 1.5e-5))
-            chi2 = self._deliver('estimate', (float(e.d_y[0]), float(e.d_z[0])))
+                             float(e.sigma_d_z[0]), float(e.sigma_d_i[0])),
+                            self._at(t + 1.5e-5))
+            chi2 = self._deliver('estimate', (float(e.d_y[0]), float(e.d_z[0]),
+                                              float(e.d_i[0])))
         else:
-            chi2 = self._deliver('estimate', (est.chi2_y, est.chi2_z))
+            chi2 = self._deliver('estimate', (est.chi2_y, est.chi2_z, 0.0))
         if chi2 is None:
             return due
         return ctl.on_sample(ESTIMATE, chi2, self._at(t + 2e-5)) or due

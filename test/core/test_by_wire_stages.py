@@ -221,7 +221,7 @@ def test_estimator_state_leaving_the_plausible_range_restarts_it_unpublished() -
             break
     assert est.restarts['implausible_state'] == 1
     assert outs[-1] is None and len(outs) > 5
-    assert all(o is not None and check.accepts(ESTIMATE, (o[1], o[3]))
+    assert all(o is not None and check.accepts(ESTIMATE, (o[1], o[3], 0.0))
                and check.error_plausible(o[0], o[2]) for o in outs[:-1])
     assert est.stage.estimator.estimate[1::2] == (0.0, 0.0)
     # never told inactive: the quarantine ends after its own limit (a net for a lost message)
@@ -253,7 +253,7 @@ GOOD = {TRACTOR_TWIST: (1.944, 0.0, 0.0), IMPLEMENT_TWIST: (1.944, 0.0, 0.0),
 
 
 def feed_controller(ctl: ByWireController, t: float, skip=(), ref=(0.01, 0.02, 0.0, 0.0),
-                    estimate=(0.0, 0.0)) -> bool:
+                    estimate=(0.0, 0.0, 0.0)) -> bool:
     due = False
     for ch, values in GOOD.items():
         if ch not in skip:
@@ -263,7 +263,8 @@ def feed_controller(ctl: ByWireController, t: float, skip=(), ref=(0.01, 0.02, 0
         due |= ctl.on_reference_part('twist', ref[:2], t, t)
     if ctl.estimated and ESTIMATE not in skip:
         if ctl.predictive:  # the observer's state and uncertainty come first
-            ctl.on_observer((GOOD[TRACTOR_TWIST][0], ref[0], ref[1]), (1.0, 0.1, 1.0, 0.1), t)
+            ctl.on_observer((GOOD[TRACTOR_TWIST][0], ref[0], ref[1]),
+                            (1.0, 0.1, 1.0, 0.1, 0.1), t)
         due |= ctl.on_sample(ESTIMATE, estimate, t)
     return due
 

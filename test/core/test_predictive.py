@@ -25,10 +25,10 @@ from tractor_hosm_ros.core.resources import config_path
 from tractor_hosm_ros.core.tick import ClosedLoop
 
 H = 0.01
-# Command shaping off: the mechanisms below are checked on the unshaped request (the shaping
-# has its own test).
+# Command shaping and the angle's relaxation off: the mechanisms below are checked on the
+# unshaped request (the shaping has its own tests).
 PREDICTIVE = {'controller.mode': 'predictive', 'controller.period_s': H,
-              'predictive.command_lag_s': 0.0}
+              'predictive.command_lag_s': 0.0, 'predictive.relaxation_s': 0.0}
 
 
 @pytest.fixture(scope='module')
@@ -256,13 +256,17 @@ def test_command_shaping_is_a_first_order_lag_where_the_actuator_is_faster(paper
     ``1 − exp(−k h / command_lag_s)``; an actuator with a lag of its own beyond
     ``command_lag_s`` gets the request unshaped."""
     engaged = {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
-               'predictive.engage_error_y_mps': 1e-9, 'predictive.engage_error_z_rps': 1e-9}
+               'predictive.engage_error_y_mps': 1e-9, 'predictive.engage_error_z_rps': 1e-9,
+               'predictive.k_i_y': 0.0, 'predictive.k_i_z': 0.0}  # no trim: a held request
     assert paper.actuators.afs.lag_s == 0.0 and paper.actuators.rtv.lag_s == 0.0
     tau = 0.05
+    seen = (1e-3, 1e-3)  # an estimated error far beyond the floors: fully engaged
     raw = _held_requests(with_overrides(paper, {**engaged, 'predictive.command_lag_s': 0.0}),
-                         1)[0]
+                         1, error=seen)[0]
+    assert abs(raw.delta_c_rad[0]) > 1e-4 and abs(raw.yaw_moment_nm[0]) > 100.0
     shaped = _held_requests(with_overrides(paper, {**engaged,
-                                                   'predictive.command_lag_s': tau}), 30)
+                                                   'predictive.command_lag_s': tau}), 30,
+                            error=seen)
     for k, req in enumerate(shaped, start=1):
         share = 1.0 - math.exp(-k * H / tau)
         assert req.yaw_moment_nm[0] == pytest.approx(share * raw.yaw_moment_nm[0], rel=1e-9)
@@ -271,6 +275,131 @@ def test_command_shaping_is_a_first_order_lag_where_the_actuator_is_faster(paper
                                   'actuators.afs.lag_s': 0.08, 'actuators.rtv.lag_s': 0.08})
     law = PredictiveLaw(slow)
     assert law.shaping == (1.0, 1.0)
+
+
+def test_both_commands_are_relaxed_whatever_the_actuator_lag(paper):
+    """Without command shaping both commands approach the request as
+    ``1 − exp(−k h / relaxation_s)``; an actuator slower than ``command_lag_s`` (not shaped)
+    keeps that relaxation, and where the shaping is the slower the shaping holds."""
+    engaged = {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
+               'predictive.engage_error_y_mps': 1e-9, 'predictive.engage_error_z_rps': 1e-9,
+               'predictive.k_i_y': 0.0, 'predictive.k_i_z': 0.0}  # no trim: a held request
+    seen = (1e-3, 1e-3)  # fully engaged
+    raw = _held_requests(with_overrides(paper, engaged), 1, error=seen)[0]
+    tau = 0.05
+    relaxed = _held_requests(with_overrides(paper, {**engaged,
+                                                    'predictive.relaxation_s': tau}), 20,
+                             error=seen)
+    assert abs(raw.delta_c_rad[0]) > 1e-4 and abs(raw.yaw_moment_nm[0]) > 100.0
+    for k, req in enumerate(relaxed, start=1):
+        share = 1.0 - math.exp(-k * H / tau)
+        assert req.delta_c_rad[0] == pytest.approx(share * raw.delta_c_rad[0], rel=1e-9)
+        assert req.yaw_moment_nm[0] == pytest.approx(share * raw.yaw_moment_nm[0], rel=1e-9)
+    beta = 1.0 - math.exp(-H / tau)
+    slow = with_overrides(paper, {**engaged, 'predictive.command_lag_s': 0.05,
+                                  'predictive.relaxation_s': tau,
+                                  'actuators.afs.lag_s': 0.08, 'actuators.rtv.lag_s': 0.08})
+    assert PredictiveLaw(slow).shaping == (pytest.approx(beta), pytest.approx(beta))
+    shaped = with_overrides(paper, {**engaged, 'predictive.command_lag_s': 0.2,
+                                    'predictive.relaxation_s': tau})  # ideal actuators
+    assert PredictiveLaw(shaped).shaping == (pytest.approx(1.0 - math.exp(-H / 0.2)),) * 2
+
+
+def test_the_afs_angle_keeps_the_estimated_front_slip_below_the_grip_reserve(paper):
+    """The slip limit is the closed form of the tire's shape, ``tan(asin(1 − reserve)/C)/B``
+    (independent of its grip ``D``); a request for more front force than that slip gives is
+    cut where the front slip at the observer's estimate of the tractor reaches it, and
+    without that estimate the angle is not limited."""
+    reserve = 0.1
+    cfg = with_overrides(paper, {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
+                                 'predictive.engage_error_y_mps': 1e-9,
+                                 'predictive.engage_error_z_rps': 1e-9,
+                                 'predictive.k_i_y': 0.0, 'predictive.k_i_z': 0.0,
+                                 'predictive.front_grip_reserve': reserve})
+    tire = cfg.vehicle.front_tire
+    law = PredictiveLaw(cfg)
+    assert law.slip_limit == pytest.approx(math.tan(math.asin(1.0 - reserve) / tire.c) / tire.b,
+                                           rel=1e-12)
+    assert 0.45 * tire.alpha_max_rad < law.slip_limit < 0.55 * tire.alpha_max_rad
+    v, dd = 2.0, 0.03
+    tractor = (-0.05, 0.01)  # an estimated slide downhill: a front slip of its own
+    slip_d = dd - (tractor[0] + cfg.vehicle.l_f_t_m * tractor[1]) / v
+
+    def request(law, tractor):
+        law._last = None
+        return law.request(dd, v, (0.0, 0.0), (-6.0, 0.0), (0.01, 0.01), True, (1e-3, 1e-3),
+                           tractor=tractor)
+    free = request(PredictiveLaw(cfg), None)
+    assert slip_d + free.delta_c_rad[0] > law.slip_limit  # the request goes beyond it
+    cut = request(law, tractor)
+    # at the limit, short of it by the allocation's margin (REACH of the force increment)
+    assert 0.98 * law.slip_limit <= slip_d + cut.delta_c_rad[0] <= law.slip_limit
+    # with no reserve the limit is the peak slip itself
+    peak = PredictiveLaw(with_overrides(cfg, {'predictive.front_grip_reserve': 0.0}))
+    assert peak.slip_limit == tire.alpha_max_rad
+
+
+def _side_slope_run(paper, overrides: dict, seconds: float) -> dict[str, np.ndarray]:
+    """``side_slope_wet`` with its sensors and actuators (rtk_ins, typical), the by-wire
+    period: the true and the internal model's hitch angle and the AFS commands per tick."""
+    from tractor_hosm_ros.core.resources import scenario_path
+    from tractor_hosm_ros.core.scenarios import resolve
+
+    cfg = resolve('double_step.yaml', str(scenario_path('side_slope_wet')),
+                  {'controller.mode': 'predictive', 'controller.period_s': H,
+                   'scenario.duration_s': seconds, **overrides}).cfg
+    loop = ClosedLoop(cfg)
+    law = loop.controller.predictive
+    rows = []
+    for _ in range(round(seconds / H)):
+        rec = loop.tick()
+        rows.append((rec.x[3], law.x_m[0, 3], rec.command.delta_c_rad,
+                     rec.command.yaw_moment_nm))
+    a = np.array(rows)
+    return {'theta': a[:, 0], 'theta_model': a[:, 1], 'afs': a[:, 2], 'rtv': a[:, 3]}
+
+
+def test_the_internal_implement_follows_the_true_one_on_a_wet_side_slope(paper):
+    """The lumped uncertainty of the tractor's channels holds the hitch's reaction to the
+    slope's pull on the true implement; without the implement's own ``d̂_i`` the model's
+    implement is not in equilibrium behind the corrected tractor and spins (its hitch angle
+    off by hundreds of radians by the end of the run, measured). With it, the model's hitch
+    angle stays within 0.1 rad of the truth (measured 0.01 rad over the run)."""
+    run = _side_slope_run(paper, {}, 35.0)
+    assert np.max(np.abs(run['theta_model'] - run['theta'])) < 0.1
+    # the check can fail: the law with d̂_i left out (its significance never reached)
+    from tractor_hosm_ros.core import predictive
+
+    original = predictive.PredictiveLaw.request
+
+    def without_implement(self, *args, **kwargs):
+        kwargs['implement'] = (0.0, 0.0)
+        return original(self, *args, **kwargs)
+    predictive.PredictiveLaw.request = without_implement  # type: ignore[method-assign]
+    try:
+        bad = _side_slope_run(paper, {}, 35.0)
+    finally:
+        predictive.PredictiveLaw.request = original  # type: ignore[method-assign]
+    assert np.max(np.abs(bad['theta_model'] - bad['theta'])) > 1.0
+
+
+def _alternating_share(u: np.ndarray) -> float:
+    """Share of ticks whose command increment reverses the last one's sign."""
+    d = np.diff(u)
+    big = np.abs(d[1:]) > 1e-3 * np.max(np.abs(u))
+    return float(np.mean((d[1:] * d[:-1] < 0.0) & big))
+
+
+def test_the_commands_do_not_alternate_every_period_near_the_tires_peak(paper):
+    """On the wet side slope the front tire works in its nonlinear range and the angle the
+    law converts its force request to depends on the last angle commanded more than one for
+    one: unrelaxed, the AFS command reverses its increment on 97 % of the ticks (a 50 Hz
+    square wave on the bus, measured); relaxed over ``relaxation_s``, on a few per cent, and
+    so does the yaw moment."""
+    smooth = _side_slope_run(paper, {}, 10.0)
+    assert _alternating_share(smooth['afs']) < 0.2 and _alternating_share(smooth['rtv']) < 0.2
+    chattering = _side_slope_run(paper, {'predictive.relaxation_s': 0.0}, 10.0)
+    assert max(_alternating_share(chattering['afs']), _alternating_share(chattering['rtv'])) > 0.5
 
 
 def test_the_integral_trim_does_not_wind_up_while_nothing_is_applied(paper):

@@ -31,7 +31,7 @@ GOOD: dict[str, tuple[float, ...]] = {
     'hitch_angle': (0.01,),
     'road_wheel_angle': (0.02,),
     'reference': (0.09, 0.05, 0.01, -0.02),
-    'estimate': (0.01, -0.002),
+    'estimate': (0.01, -0.002, 0.003),
 }
 AFS_MAX = 10.0 * DEG
 AFS_RATE = 60.0 * DEG
@@ -359,7 +359,7 @@ def test_estimate_is_required_only_where_the_law_uses_it() -> None:
         gate.command(0.0, 0.0, 0.0)
     assert hosm.state is GateState.FAULT and hosm.status().stale_channels == (ESTIMATE,)
     assert sampled.state is GateState.ARMING
-    assert not sampled.observe(ESTIMATE, (math.nan, 0.0), 0.0)  # still checked and counted
+    assert not sampled.observe(ESTIMATE, (math.nan, 0.0, 0.0), 0.0)  # still checked and counted
     assert sampled.status().rejected[ESTIMATE]['non_finite'] == 1
 
 
@@ -372,6 +372,7 @@ def _bad_samples() -> list[tuple[str, tuple[Any, ...], str]]:
               'hitch_angle_rad': (81.0 * DEG, -90.0 * DEG),
               'road_wheel_angle_rad': (46.0 * DEG, -1e9),
               'chi2_y_mps2': (25.0, -1e300), 'chi2_z_rps2': (20.5, -30.0),
+              'chi2_i_rps2': (20.5, -30.0),
               'v_y_ref_mps': (10.5, -11.0), 'yaw_rate_ref_rps': (3.2, -4.0),
               'v_y_ref_rate_mps2': (25.0, -1e300), 'yaw_rate_ref_rate_rps2': (20.5, -30.0)}
     for ch in CHANNELS:
@@ -418,7 +419,7 @@ def test_plausible_range_ends_are_accepted() -> None:
         'implement_twist': [(-15.0, 10.0, -3.0), (25.0, -10.0, 3.0)],
         'hitch_angle': [(80.0 * DEG,), (-80.0 * DEG,)],
         'road_wheel_angle': [(45.0 * DEG,), (-45.0 * DEG,)],
-        'estimate': [(20.0, 20.0), (-20.0, -20.0)]}
+        'estimate': [(20.0, 20.0, 20.0), (-20.0, -20.0, -20.0)]}
     for ch, samples in ends.items():
         for values in samples:
             assert gate.observe(ch, values, 0.0), (ch, values)

@@ -309,7 +309,7 @@ class ByWireEstimator:
         self.stage.set_input(*self._nu[0])
         out = self.stage.update(e_y, e_z, self.period_s)
         self._t_usable = t_s
-        if not (self.check.accepts(ESTIMATE, (out.chi2_y, out.chi2_z))
+        if not (self.check.accepts(ESTIMATE, (out.chi2_y, out.chi2_z, 0.0))
                 and self.check.error_plausible(out.chi1_y, out.chi1_z)):
             # Not published: χ₂ of an update that drove χ₁ away may still look plausible.
             self._restart('implausible_state', e_y, e_z, t_s)
@@ -471,7 +471,8 @@ class ByWireObserver:
         self._delta_d = measured.road_wheel_angle
         self._t_usable = t_s
         v_y, w = float(est.v_y[0]), float(est.yaw_rate[0])
-        plausible = (self.check.accepts(ESTIMATE, (float(est.d_y[0]), float(est.d_z[0])))
+        plausible = (self.check.accepts(ESTIMATE, (float(est.d_y[0]), float(est.d_z[0]),
+                                                   float(est.d_i[0])))
                      and self.check.accepts(TRACTOR_TWIST, (measured.tractor_v_x, v_y, w)))
         if not plausible:
             self._restart('implausible_state', t_s)
@@ -606,10 +607,11 @@ class ByWireController:
 
     def on_observer(self, state: Iterable[float], sigma: Iterable[float], t_s: float) -> bool:
         """Predictive mode: the observer's state ``(v_x, v̂_y, ω̂_t)`` and uncertainty
-        ``(NIS, σ_dy, healthy, σ_dz)`` of the estimate that follows (estimator/tractor_twist
-        and estimator/chi2_std, published before estimator/chi2). Accepted if finite."""
+        ``(NIS, σ_dy, healthy, σ_dz, σ_di)`` of the estimate that follows
+        (estimator/tractor_twist and estimator/chi2_std, published before estimator/chi2).
+        Accepted if finite."""
         st, sg = tuple(float(v) for v in state), tuple(float(v) for v in sigma)
-        if len(st) != 3 or len(sg) != 4 or not all(math.isfinite(v) for v in st + sg):
+        if len(st) != 3 or len(sg) != 5 or not all(math.isfinite(v) for v in st + sg):
             return False
         self._observer = (st, sg, t_s)
         return True
@@ -641,7 +643,7 @@ class ByWireController:
                             s[HITCH_ANGLE][0][0])  # type: ignore[index]
             delta_d = s[ROAD_WHEEL_ANGLE][0][0]  # type: ignore[index]
             r_y, r_z, rd_y, rd_z = s[REFERENCE][0]  # type: ignore[index]
-            chi = s[ESTIMATE][0] if self.estimated else (0.0, 0.0)  # type: ignore[index]
+            chi = s[ESTIMATE][0] if self.estimated else (0.0, 0.0, 0.0)  # type: ignore[index]
             observer = None
             if self.predictive:  # the law runs only with its observer's estimate
                 observer, m = self._observer_estimate(m, s[ESTIMATE][1])  # type: ignore
@@ -671,7 +673,7 @@ class ByWireController:
         there is none within the estimate timeout)."""
         if self._observer is None:
             return None, m
-        (v_x, v_y, w), (nis, s_y, healthy, s_z), t_obs = self._observer
+        (v_x, v_y, w), (nis, s_y, healthy, s_z, s_i), t_obs = self._observer
         if not 0.0 <= t_estimate - t_obs <= self.estimate_timeout_s:
             return None, m
         chi = self.gate.last_sample(ESTIMATE)
@@ -679,7 +681,7 @@ class ByWireController:
         # One vehicle: floats where the batch has (N,) arrays (the law takes either).
         est = ObserverEstimate(*(np.asarray(v) for v in (
             v_y, w, m.implement_yaw_rate_rps, m.hitch_angle_rad, chi[0][0], chi[0][1],
-            math.nan, s_y, s_z, nis, healthy > 0.5)))
+            math.nan, s_y, s_z, nis, healthy > 0.5, chi[0][2], s_i)))
         return est, Measurement(v_y, w, m.implement_yaw_rate_rps, m.hitch_angle_rad, v_x)
 
     def follow_up(self, issued: Issued) -> FollowUp:

@@ -230,7 +230,8 @@ class Controller:
             raise ConfigError('controller.mode predictive needs the observer\'s estimate')
         req = law.request(delta_d_rad, m.v_x_mps, r, (observer.d_y, observer.d_z),
                           (observer.sigma_d_y, observer.sigma_d_z), observer.healthy,
-                          (e_y, e_z))
+                          (e_y, e_z), implement=(observer.d_i, observer.sigma_d_i),
+                          tractor=(m.v_y_mps, m.yaw_rate_rps))
         batched = self.xp.batched
         dc_req, mz_req = (req.delta_c_rad, req.yaw_moment_nm) if batched else \
             (float(req.delta_c_rad[0]), float(req.yaw_moment_nm[0]))

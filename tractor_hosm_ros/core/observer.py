@@ -144,6 +144,10 @@ class ObserverEstimate(NamedTuple):
     ``health_window_s`` (1 when the sensors match their noise model)."""
     healthy: np.ndarray
     """``nis`` below ``observer.health_limit`` and every value finite."""
+    d_i: np.ndarray
+    """Lumped uncertainty of the implement's ``ω̇_i`` (rad/s²)."""
+    sigma_d_i: np.ndarray
+    """Its standard deviation."""
 
 
 class LateralObserver:
@@ -342,7 +346,8 @@ class LateralObserver:
         return ObserverEstimate(s[:, 0].copy(), s[:, 1].copy(), s[:, 2].copy(),
                                 s[:, 3].copy(), s[:, 4].copy(), s[:, 5].copy(),
                                 sd[:, 0], sd[:, 4], sd[:, 5], self.nis.copy(),
-                                finite & (self.nis <= self.health_limit))
+                                finite & (self.nis <= self.health_limit), s[:, 6].copy(),
+                                sd[:, 6])
 
     def retire(self, mask: Any) -> None:
         """Zero the samples in ``mask`` (batch: diverged, no longer run)."""

@@ -435,6 +435,18 @@ class PredictiveParams(_Validated):
         0.05, unit='s', doc='the law low-passes its command to an actuator whose lag is shorter '
                             'than this, by the difference (0: never)', lo=0.0, hi=1.0,
         source='assumption')
+    relaxation_s: float = _num(
+        0.05, unit='s', doc='both commands move toward the law\'s request with at least this '
+                            'time constant, whatever the actuators\' lag: the request depends, '
+                            'through the prediction, on the commands last sent, and near the '
+                            'front tire\'s peak or its slip limit by more than one for one, '
+                            'so unrelaxed it alternates every period (0: never relaxed)',
+        lo=0.0, hi=1.0, source='assumption')
+    front_grip_reserve: float = _num(
+        0.1, unit='', doc="share of the front tire's peak force the AFS angle leaves unused: "
+                          "the front slip at the observer's estimate of the tractor is kept "
+                          'below the slip of the rest (0: up to the peak)', lo=0.0, hi=0.9,
+        source='assumption')
     k_y: float = _num(0.0, unit='1/s', doc="damping of the model's lateral-velocity error",
                       lo=0.0, source='assumption')
     k_z: float = _num(0.0, unit='1/s', doc="damping of the model's yaw-rate error", lo=0.0,
@@ -699,7 +711,8 @@ class SafetyParams(_Validated):
         20.0, unit='m/s^2', doc='plausible |chi_2,y| (lumped lateral uncertainty)', lo=0.0,
         hi=1.0e4, lo_open=True, source='assumption')
     estimate_z_max_rps2: float = _num(
-        20.0, unit='rad/s^2', doc='plausible |chi_2,z| (lumped yaw uncertainty)', lo=0.0,
+        20.0, unit='rad/s^2', doc="plausible |chi_2,z| (lumped yaw uncertainty) and the "
+                                  "implement's |chi_2,i|", lo=0.0,
         hi=1.0e4, lo_open=True, source='assumption')
     limits: LimitParams = _record(
         _gate_limits, doc="the gate's own output limits, independent of controller.limits",

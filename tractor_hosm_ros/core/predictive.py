@@ -27,7 +27,13 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
 4. **Disturbance feedback, only when it is significant.** ``d̂`` is the observer's estimate of
    the lumped uncertainty (:mod:`.observer`), used only beyond ``significance`` of its own
    standard deviation (the garrote ``d̂ max(0, 1 − (kσ/d̂)²)`` of the low-passed estimate),
-   and only while the observer is healthy. It also enters the internal model, so the prediction includes it.
+   and only while the observer is healthy. It also enters the internal model, so the
+   prediction includes it — the implement's channel ``d̂_i`` too, treated alike: the lumped
+   uncertainty of the tractor's channels holds the hitch's reaction to what moves the true
+   implement (its share of a side slope's gravity, its wet tires), and a nominal implement
+   behind a tractor so corrected is not in equilibrium with it (on ``side_slope_wet``
+   without ``d̂_i`` the model's implement spins: 270 rad of hitch angle by the end of the
+   run, doc/model.md §11).
 5. **Do no harm.** The whole correction (model matching, disturbance and its trim) is
    applied with a weight ``w ∈ [0, 1]`` that rises with the tracking error seen either in the
    uncorrected model (``e_0 = x_0 − r``) or in the observer's estimate of the tractor
@@ -46,7 +52,16 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
    correction then never steps the tractor faster than the sampling, the sensors' noise and
    the prediction can follow (with instantaneous actuators the unshaped law injects yaw-rate
    noise that outweighs the correction, doc/study.md). The shaping is not predicted (a lag
-   of a few periods, ``ωτ ≪ 1``).
+   of a few periods, ``ωτ ≪ 1``). Whatever the lag, both commands are relaxed over at least
+   ``relaxation_s``: the request depends, through the prediction, on the commands last
+   sent, and near the tire's peak (or the slip limit of 7) by more than one for one, so
+   unrelaxed it alternates every period (doc/model.md §11, item 8).
+7. **The front tire on the rising side of its curve.** The AFS angle (its range in the
+   allocation of step 6, and the angle itself) may not take the front slip at the
+   observer's estimate of the tractor (``v̂_y``, ``ω̂_t``, the measured driver angle) beyond
+   the slip at which the tire gives ``1 − front_grip_reserve`` of its peak force. That slip follows from the tire's shape (``B``, ``C``), not from its grip ``D``:
+   it holds on wet ground, where the nominal model's slip is not the tractor's and a front
+   tire steered past its peak slides (doc/model.md §11, item 9).
 
 Everything is evaluated at the measured speed (filtered, :class:`.reference.SpeedFilter`) at
 every tick: the models, ``G``, the predictor and the reference are scheduled on ``v_x``. The
@@ -163,7 +178,8 @@ def garrote(value: np.ndarray, width: np.ndarray) -> np.ndarray:
     large, certain disturbance by ``width``)."""
     with np.errstate(divide='ignore', invalid='ignore'):
         shrink = np.where(np.abs(value) > width, 1.0 - (width / value) ** 2, 0.0)
-    return value * np.maximum(shrink, 0.0)
+    out: np.ndarray = value * np.maximum(shrink, 0.0)
+    return out
 
 
 class PredictiveLaw:
@@ -193,8 +209,12 @@ class PredictiveLaw:
         self.k = (p.k_y, p.k_z)
         self.k_i = (p.k_i_y, p.k_i_z)
         lags = (cfg.actuators.afs.lag_s, cfg.actuators.rtv.lag_s)
-        self.shaping = tuple(1.0 - math.exp(-self.h_s / (p.command_lag_s - lag))
-                             if p.command_lag_s > lag else 1.0 for lag in lags)
+        shaping = [1.0 - math.exp(-self.h_s / (p.command_lag_s - lag))
+                   if p.command_lag_s > lag else 1.0 for lag in lags]
+        if p.relaxation_s > 0.0:
+            relax = 1.0 - math.exp(-self.h_s / p.relaxation_s)
+            shaping = [min(weight, relax) for weight in shaping]
+        self.shaping = tuple(shaping)
         """Per channel ``(δ_c, M_z)``: the weight of the new request in the shaped command
         (1: unshaped)."""
         lim = cfg.controller.limits
@@ -202,6 +222,10 @@ class PredictiveLaw:
         self.mz_max = lim.yaw_moment_max_nm
         tire = cfg.vehicle.front_tire
         self._tire = (tire.b, tire.c, tire.d_n, tire.alpha_max_rad)
+        reserve = p.front_grip_reserve
+        self.slip_limit = (math.tan(math.asin(1.0 - reserve) / tire.c) / tire.b
+                           if reserve > 0.0 else tire.alpha_max_rad)
+        """The front slip at ``1 − front_grip_reserve`` of the tire's peak force (rad)."""
         self._lf = cfg.vehicle.l_f_t_m
         self.actuators = ActuatorModel(cfg, n)
         self.reset()
@@ -226,9 +250,10 @@ class PredictiveLaw:
         self.x_m = np.zeros((n, 4))
         self.x_0 = np.zeros((n, 4))
         self.level = np.zeros(n)
-        self.d_used = np.zeros((n, 2))
-        self.d_slow = np.zeros((n, 2))
-        self.sigma_slow = np.zeros((n, 2))
+        self.d_used = np.zeros((n, 3))
+        """``(d_y, d_z, d_i)`` past the significance threshold."""
+        self.d_slow = np.zeros((n, 3))
+        self.sigma_slow = np.zeros((n, 3))
         self.error_slow = np.zeros((n, 2))
         self.integral = np.zeros((n, 2))
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (δ_d, v_x) of last tick
@@ -252,7 +277,8 @@ class PredictiveLaw:
                d: np.ndarray) -> np.ndarray:
         a = self.model.accelerations(x[:, 0], x[:, 1], x[:, 2], x[:, 3], delta_f, 0.0, mz,
                                      v_x)
-        return np.stack((a[0] + d[:, 0], a[1] + d[:, 1], a[2], x[:, 1] - x[:, 2]), axis=-1)
+        return np.stack((a[0] + d[:, 0], a[1] + d[:, 1], a[2] + d[:, 2], x[:, 1] - x[:, 2]),
+                        axis=-1)
 
     def _jacobian(self, x: np.ndarray, delta_f: np.ndarray, mz: np.ndarray,
                   v_x: np.ndarray) -> np.ndarray:
@@ -264,7 +290,7 @@ class PredictiveLaw:
                                  for sign in (1.0, -1.0)])  # (8N, 4)
         stacked = np.tile(x, (8, 1)) + shifts
         rates = self._rates(stacked, np.tile(delta_f, 8), np.tile(mz, 8), np.tile(v_x, 8),
-                            np.zeros((8 * n, 2))).reshape(4, 2, n, 4)
+                            np.zeros((8 * n, 3))).reshape(4, 2, n, 4)
         return np.transpose((rates[:, 0] - rates[:, 1]) / (2.0 * steps.T[:, :, None]),
                             (1, 2, 0))
 
@@ -286,13 +312,18 @@ class PredictiveLaw:
 
     def request(self, delta_d_rad: Any, v_x_mps: Any, r: tuple[Any, Any],
                 d_hat: tuple[Any, Any], sigma_d: tuple[Any, Any], healthy: Any,
-                error: tuple[Any, Any] = (0.0, 0.0)) -> Request:
+                error: tuple[Any, Any] = (0.0, 0.0),
+                implement: tuple[Any, Any] = (0.0, 0.0),
+                tractor: tuple[Any, Any] | None = None) -> Request:
         """The actuator commands wanted for this period (before the limiter).
 
         ``delta_d_rad``: the measured driver angle; ``v_x_mps``: the filtered measured
         speed; ``r``: the reference now; ``d_hat``, ``sigma_d``, ``healthy``: the
-        observer's disturbance estimate, its standard deviation and health. Call
-        :meth:`commit` with the limited commands afterwards.
+        observer's disturbance estimate ``(d_y, d_z)``, its standard deviation and health;
+        ``error``: the observer's tracking error; ``implement``: the observer's implement
+        uncertainty ``d_i`` and its standard deviation; ``tractor``: the observer's
+        ``(v̂_y, ω̂_t)``, for the front slip limit (none: no limit). Call :meth:`commit` with
+        the limited commands afterwards.
         """
         n = self.n
 
@@ -313,15 +344,15 @@ class PredictiveLaw:
                 'nij,nj->ni', phi, self._rates(self.x_m, dd_l + dc_a, mz_a, vx_l, self.d_used))
             zero = np.zeros(n)
             self.x_0 = self.x_0 + np.einsum(
-                'nij,nj->ni', phi, self._rates(self.x_0, dd_l, zero, vx_l, np.zeros((n, 2))))
+                'nij,nj->ni', phi, self._rates(self.x_0, dd_l, zero, vx_l, np.zeros((n, 3))))
         self._last = (dd, vx)
         # 2. The disturbance estimate, where it is significant and the observer healthy.
         # Low-pass first (only what changes slower than the loop can act is cancelled), then
         # the significance threshold on the filtered value with the filtered deviation.
         ok = np.broadcast_to(np.asarray(healthy, dtype=bool), (n,))
         alpha = self.d_filter
-        d_now = np.stack((col(d_hat[0]), col(d_hat[1])), axis=-1)
-        s_now = np.stack((col(sigma_d[0]), col(sigma_d[1])), axis=-1)
+        d_now = np.stack((col(d_hat[0]), col(d_hat[1]), col(implement[0])), axis=-1)
+        s_now = np.stack((col(sigma_d[0]), col(sigma_d[1]), col(implement[1])), axis=-1)
         self.d_slow = np.where(ok[:, None], self.d_slow + alpha * (d_now - self.d_slow), 0.0)
         self.sigma_slow = self.sigma_slow + alpha * (s_now - self.sigma_slow)
         self.d_used = garrote(self.d_slow, self.significance * self.sigma_slow)
@@ -336,7 +367,7 @@ class PredictiveLaw:
         w = np.clip(self.level - 1.0, 0.0, 1.0)
         # Integral trim of the observer's tracking error while a disturbance is cancelled
         # (what the disturbance estimate's own bias leaves); it decays otherwise.
-        active = np.any(self.d_used != 0.0, axis=1) & (w > 0.0)
+        active = np.any(self.d_used[:, :2] != 0.0, axis=1) & (w > 0.0)
         self.integral = np.where(active[:, None], self.integral + self.h_s * e_obs,
                                  self.integral * self.release)
         # 4. Predict the model and the reference n_p periods ahead, the driver's angle held.
@@ -383,20 +414,33 @@ class PredictiveLaw:
         b, c, d, alpha_max = self._tire
         alpha_d = dd - (x[:, 0] + self._lf * x[:, 1]) / vx
         f_d = d * np.sin(c * np.arctan(b * alpha_d))
-        lo_f = d * np.sin(c * np.arctan(b * np.clip(alpha_d - self.afs_max, -alpha_max,
+        # The corrective angle's range: the AFS limit and, with the observer's estimate of
+        # the tractor, the front tire kept on the rising side of its curve — the angle may
+        # not take the front slip there beyond the slip of (1 − reserve) of the peak force,
+        # and never has to move the other way to stay there (0 is always in the range). The
+        # tire's shape (B, C) sets that slip, not its grip: it holds on wet ground, where the
+        # model's slip is not the tractor's.
+        dc_lo, dc_hi = np.full(n, -self.afs_max), np.full(n, self.afs_max)
+        if tractor is not None and self.slip_limit < alpha_max:
+            slip_d = dd - (col(tractor[0]) + self._lf * col(tractor[1])) / vx
+            dc_hi = np.clip(self.slip_limit - slip_d, 0.0, self.afs_max)
+            dc_lo = np.clip(-self.slip_limit - slip_d, -self.afs_max, 0.0)
+        lo_f = d * np.sin(c * np.arctan(b * np.clip(alpha_d + dc_lo, -alpha_max,
                                                        alpha_max))) - f_d
-        hi_f = d * np.sin(c * np.arctan(b * np.clip(alpha_d + self.afs_max, -alpha_max,
+        hi_f = d * np.sin(c * np.arctan(b * np.clip(alpha_d + dc_hi, -alpha_max,
                                                        alpha_max))) - f_d
         want = np.stack(self.model.input_effect(force, mz), axis=-1)  # the accelerations
         force, mz = self._allocate(want, (REACH * lo_f, REACH * hi_f),
                                    (-REACH * self.mz_max, REACH * self.mz_max), (force, mz))
-        # 7. The corrective angle that gives Δ_f at the predicted state (nominal tire).
+        # 7. The corrective angle that gives Δ_f at the predicted state (nominal tire), in
+        # its range.
         ratio = np.clip((f_d + force) / d, -1.0, 1.0)
         alpha = np.where(np.abs(ratio) >= 1.0, np.copysign(alpha_max, ratio),
                          np.tan(np.arcsin(ratio) / c) / b)
-        # 8. Shaping: toward the request from the last command on the bus.
+        target = np.clip(alpha - alpha_d, dc_lo, dc_hi)
+        # 8. Shaping and relaxation: toward the request from the last command on the bus.
         last = self.actuators.command
-        dc = last[0] + self.shaping[0] * (alpha - alpha_d - last[0])
+        dc = last[0] + self.shaping[0] * (target - last[0])
         mz = last[1] + self.shaping[1] * (mz - last[1])
         return Request(dc, mz, w, self.d_used[:, 0], self.d_used[:, 1])
 

@@ -26,8 +26,11 @@ implement_twist     ``(v_x_mps, v_y_mps, yaw_rate_rps)`` of the implement   alwa
 hitch_angle         ``(hitch_angle_rad,)`` θ = ψ_t − ψ_i                     always
 road_wheel_angle    ``(road_wheel_angle_rad,)`` driver's δ_d                 always
 reference           ``(v_y_ref, yaw_rate_ref, v̇_y,ref, ω̇_ref)`` (SI)        always
-estimate            ``(chi2_y_mps2, chi2_z_rps2)`` the estimator's χ₂        if the law uses it
+estimate            ``(chi2_y_mps2, chi2_z_rps2, chi2_i_rps2)`` χ₂           if the law uses it
 ==================  ======================================================  =============
+
+(``chi2_i_rps2``: the observer's lumped uncertainty of the implement's yaw, ``d̂_i``; the
+super-twisting estimator has no such channel and sends 0.)
 
 A sample is **rejected** (not used, counted per channel and reason) when it is
 
@@ -35,7 +38,8 @@ A sample is **rejected** (not used, counted per channel and reason) when it is
 - ``non_finite``: a value is NaN or ±inf;
 - ``out_of_range``: a value is outside its plausible range (:class:`SafetyParams`; defaults
   v_x ∈ [−15, 25] m/s, |v_y| ≤ 10 m/s, |yaw rate| ≤ 3 rad/s for both bodies, |θ| ≤ 80°,
-  |δ_d| ≤ 45°, |χ₂,y| ≤ 20 m/s², |χ₂,z| ≤ 20 rad/s²; a bound itself is plausible);
+  |δ_d| ≤ 45°, |χ₂,y| ≤ 20 m/s², |χ₂,z| and the implement's |χ₂,i| ≤ 20 rad/s²; a bound
+  itself is plausible);
 - ``bad_time``: its time is not finite.
 
 Checks are made in that order and the first failing one is the reason. The value checks are
@@ -146,7 +150,7 @@ CHANNEL_VALUES: dict[str, tuple[str, ...]] = {
     HITCH_ANGLE: ('hitch_angle_rad',),
     ROAD_WHEEL_ANGLE: ('road_wheel_angle_rad',),
     REFERENCE: ('v_y_ref_mps', 'yaw_rate_ref_rps', 'v_y_ref_rate_mps2', 'yaw_rate_ref_rate_rps2'),
-    ESTIMATE: ('chi2_y_mps2', 'chi2_z_rps2'),
+    ESTIMATE: ('chi2_y_mps2', 'chi2_z_rps2', 'chi2_i_rps2'),
 }
 """Names (with units) of the values of each channel, in the order :meth:`observe` takes them."""
 
@@ -335,6 +339,7 @@ class InputCheck:
         wheel = p.road_wheel_angle_max_deg * DEG
         est = ((-p.estimate_y_max_mps2, p.estimate_y_max_mps2),
                (-p.estimate_z_max_rps2, p.estimate_z_max_rps2))
+        est_i = (-p.estimate_z_max_rps2, p.estimate_z_max_rps2)  # the implement's yaw
         self._bounds: dict[str, tuple[tuple[float, float], ...]] = {
             TRACTOR_TWIST: (vx, vy, wz),
             IMPLEMENT_TWIST: (vx, vy, wz),
@@ -342,7 +347,7 @@ class InputCheck:
             ROAD_WHEEL_ANGLE: ((-wheel, wheel),),
             # The reference is a tractor's motion too; its rates share the estimate's bounds.
             REFERENCE: (vy, wz) + est,
-            ESTIMATE: est,
+            ESTIMATE: est + (est_i,),
             TRACTOR_ACCEL: ((-p.a_y_max_mps2, p.a_y_max_mps2),),
         }
         # A tracking error e = x - r of a plausible motion x and a plausible reference r.

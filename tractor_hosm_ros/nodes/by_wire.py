@@ -93,7 +93,7 @@ class ByWireTick:
                 (topics.HITCH_ANGLE, Float64, HITCH_ANGLE, lambda m: (m.data,)),
                 (topics.ROAD_WHEEL, Float64, ROAD_WHEEL_ANGLE, lambda m: (m.data,)),
                 (topics.ESTIMATE_CHI2, AccelStamped, ESTIMATE,
-                 lambda m: (m.accel.linear.y, m.accel.angular.z))):
+                 lambda m: (m.accel.linear.y, m.accel.angular.z, m.accel.angular.y))):
             node.create_subscription(kind, topic, self._observer(channel, pick), SENSOR_QOS)
         node.create_subscription(
             AccelStamped, topics.REFERENCE_ACCEL,
@@ -146,7 +146,7 @@ class ByWireTick:
             return
         a = msg.accel
         self.stage.on_observer(_twist(state), (a.linear.x, a.linear.y, a.angular.x,
-                                               a.angular.z), self.now_s())
+                                               a.angular.z, a.angular.y), self.now_s())
 
     def _on_engage(self, request: Any, response: Any) -> Any:
         response.message = self.stage.request_engaged(request.data)

@@ -177,7 +177,7 @@ def observer_estimate(state, chi2, sigma, m: Measurement) -> tuple[ObserverEstim
     est = ObserverEstimate(state.linear.y, state.angular.z, m.implement_yaw_rate_rps,
                            m.hitch_angle_rad, chi2.linear.y, chi2.angular.z, math.nan,
                            sigma.linear.y, sigma.angular.z, sigma.linear.x,
-                           sigma.angular.x > 0.5)
+                           sigma.angular.x > 0.5, chi2.angular.y, sigma.angular.y)
     return est, Measurement(state.linear.y, state.angular.z, m.implement_yaw_rate_rps,
                             m.hitch_angle_rad, state.linear.x)
 

@@ -20,9 +20,10 @@ tractor/accel, implement/twist, reference/twist (stamped t_k), hitch_angle and
 driver/road_wheel_angle of tick k and, from k = 1 on, the commands of tick k − 1
 (afs/steer_angle_cmd, rtv/yaw_moment_cmd: its own model of the actuators turns them into the
 input it predicts with). It publishes estimator/chi2 (the observer's lumped uncertainty
-``d̂``, as χ₂), estimator/chi2_std (AccelStamped: linear.y, angular.z the standard deviations
-of ``d̂``; linear.x the normalised innovation squared of the noisiest channel, angular.x 1.0
-while the sensors match their noise model, else 0.0), estimator/tractor_twist (linear.x the
+``d̂``, as χ₂: linear.y ``d̂_y``, angular.z ``d̂_z``, angular.y the implement's ``d̂_i``),
+estimator/chi2_std (AccelStamped: linear.y, angular.z, angular.y the standard deviations of
+``d̂_y``, ``d̂_z``, ``d̂_i``; linear.x the normalised innovation squared of the noisiest channel,
+angular.x 1.0 while the sensors match their noise model, else 0.0), estimator/tractor_twist (linear.x the
 filtered speed, linear.y ``v̂_y``, angular.z ``ω̂_t``) and estimator/chi1 (``x̂ − r``), stamped
 t_k. It runs in this node because it is the chain's estimation stage: it feeds on the
 previous tick's input as the super-twisting estimator does, and a tractor with its own
@@ -159,6 +160,17 @@ class EstimatorNode(GraphNode):
             self.k += 1
 
 
+def observer_sigma(t_s: float, est, msg: AccelStamped) -> AccelStamped:
+    """estimator/chi2_std of an observer estimate: the standard deviations of ``d̂_y``,
+    ``d̂_z``, ``d̂_i`` (linear.y, angular.z, angular.y), the NIS (linear.x) and the health flag
+    (angular.x, 1.0 or 0.0)."""
+    sigma = accel(t_s, float(est.sigma_d_y[0]), float(est.sigma_d_z[0]), msg)
+    sigma.accel.linear.x = float(est.nis[0])
+    sigma.accel.angular.x = 1.0 if bool(est.healthy[0]) else 0.0
+    sigma.accel.angular.y = float(est.sigma_d_i[0])
+    return sigma
+
+
 class ObserverTick:
     """The observer of the predictive law in lockstep (``timing: tick``)."""
 
@@ -223,12 +235,10 @@ class ObserverTick:
             v_y, w = float(est.v_y[0]), float(est.yaw_rate[0])
             node = self.node
             # What the controller waits for first.
-            node.pub_chi2.publish(accel(t, float(est.d_y[0]), float(est.d_z[0]),
-                                        node.msg_chi2))
-            sigma = accel(t, float(est.sigma_d_y[0]), float(est.sigma_d_z[0]), self.msg_sigma)
-            sigma.accel.linear.x = float(est.nis[0])
-            sigma.accel.angular.x = 1.0 if bool(est.healthy[0]) else 0.0
-            self.pub_sigma.publish(sigma)
+            chi2 = accel(t, float(est.d_y[0]), float(est.d_z[0]), node.msg_chi2)
+            chi2.accel.angular.y = float(est.d_i[0])
+            node.pub_chi2.publish(chi2)
+            self.pub_sigma.publish(observer_sigma(t, est, self.msg_sigma))
             self.pub_state.publish(twist(t, float(self.stage.v_x_mps), v_y, w,
                                          msg=self.msg_state))
             node.pub_chi1.publish(twist(t, 0.0, v_y - r.linear.y, w - r.angular.z,
@@ -298,11 +308,10 @@ class ObserverByWire:
         e, stamp = out.estimate, msg.header.stamp
         state = twist(0.0, out.v_x_mps, float(e.v_y[0]), float(e.yaw_rate[0]),
                       msg=self.msg_state)
-        sigma = accel(0.0, float(e.sigma_d_y[0]), float(e.sigma_d_z[0]), self.msg_sigma)
-        sigma.accel.linear.x = float(e.nis[0])
-        sigma.accel.angular.x = 1.0 if bool(e.healthy[0]) else 0.0
+        sigma = observer_sigma(0.0, e, self.msg_sigma)
         node = self.node
         chi2 = accel(0.0, float(e.d_y[0]), float(e.d_z[0]), node.msg_chi2)
+        chi2.accel.angular.y = float(e.d_i[0])
         chi1 = twist(0.0, 0.0, *out.chi1, msg=node.msg_chi1)
         for m in (state, sigma, chi2, chi1):
             m.header.stamp = stamp
