@@ -382,8 +382,9 @@ def test_stop_ramps_to_exact_zero_at_the_rate_limits(mode) -> None:
         ctl.issue(lambda: t, law=True)
     lim = cfg.safety.limits
     assert ctl.gate.state is GateState.ENGAGED
-    # At the limit (the predictive law asks for at most 98 % of it: its reach).
-    assert abs(gate.output[1]) >= 0.98 * lim.yaw_moment_max_nm
+    # At the limit (the predictive law asks for at most 98 % of it, its reach, and its
+    # relaxed command approaches that exponentially: to within rounding after 300 periods).
+    assert abs(gate.output[1]) >= 0.98 * lim.yaw_moment_max_nm * (1.0 - 1e-12)
     ctl.stop()
     assert ctl.request_engaged(True).startswith('stopping')
     t_stop = t
