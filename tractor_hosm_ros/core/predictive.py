@@ -59,9 +59,10 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
 7. **The front tire on the rising side of its curve.** The AFS angle (its range in the
    allocation of step 6, and the angle itself) may not take the front slip at the
    observer's estimate of the tractor (``v̂_y``, ``ω̂_t``, the measured driver angle) beyond
-   the slip at which the tire gives ``1 − front_grip_reserve`` of its peak force. That slip follows from the tire's shape (``B``, ``C``), not from its grip ``D``:
-   it holds on wet ground, where the nominal model's slip is not the tractor's and a front
-   tire steered past its peak slides (doc/model.md §11, item 9).
+   the slip at which the tire gives ``1 − front_grip_reserve`` of its peak force. That slip
+   follows from the tire's shape (``B``, ``C``), not from its grip ``D``: it holds on wet
+   ground, where the nominal model's slip is not the tractor's and a front tire steered
+   past its peak slides (doc/model.md §11, item 9).
 
 Everything is evaluated at the measured speed (filtered, :class:`.reference.SpeedFilter`) at
 every tick: the models, ``G``, the predictor and the reference are scheduled on ``v_x``. The
@@ -413,7 +414,7 @@ class PredictiveLaw:
         # the unconstrained solution pairs with a yaw moment that is not available.
         b, c, d, alpha_max = self._tire
         alpha_d = dd - (x[:, 0] + self._lf * x[:, 1]) / vx
-        f_d = d * np.sin(c * np.arctan(b * alpha_d))
+        f_d = self._front_force(alpha_d)
         # The corrective angle's range: the AFS limit and, with the observer's estimate of
         # the tractor, the front tire kept on the rising side of its curve — the angle may
         # not take the front slip there beyond the slip of (1 − reserve) of the peak force,
@@ -425,10 +426,8 @@ class PredictiveLaw:
             slip_d = dd - (col(tractor[0]) + self._lf * col(tractor[1])) / vx
             dc_hi = np.clip(self.slip_limit - slip_d, 0.0, self.afs_max)
             dc_lo = np.clip(-self.slip_limit - slip_d, -self.afs_max, 0.0)
-        lo_f = d * np.sin(c * np.arctan(b * np.clip(alpha_d + dc_lo, -alpha_max,
-                                                       alpha_max))) - f_d
-        hi_f = d * np.sin(c * np.arctan(b * np.clip(alpha_d + dc_hi, -alpha_max,
-                                                       alpha_max))) - f_d
+        lo_f = self._front_force(np.clip(alpha_d + dc_lo, -alpha_max, alpha_max)) - f_d
+        hi_f = self._front_force(np.clip(alpha_d + dc_hi, -alpha_max, alpha_max)) - f_d
         want = np.stack(self.model.input_effect(force, mz), axis=-1)  # the accelerations
         force, mz = self._allocate(want, (REACH * lo_f, REACH * hi_f),
                                    (-REACH * self.mz_max, REACH * self.mz_max), (force, mz))
@@ -443,6 +442,12 @@ class PredictiveLaw:
         dc = last[0] + self.shaping[0] * (target - last[0])
         mz = last[1] + self.shaping[1] * (mz - last[1])
         return Request(dc, mz, w, self.d_used[:, 0], self.d_used[:, 1])
+
+    def _front_force(self, alpha: np.ndarray) -> np.ndarray:
+        """The nominal front tire's lateral force at slip ``alpha`` (N)."""
+        b, c, d, _ = self._tire
+        out: np.ndarray = d * np.sin(c * np.arctan(b * alpha))
+        return out
 
     def _allocate(self, want: np.ndarray, force_box: tuple[np.ndarray, np.ndarray],
                   mz_box: tuple[float, float], free: tuple[np.ndarray, np.ndarray]

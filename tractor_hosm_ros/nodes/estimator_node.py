@@ -22,12 +22,12 @@ driver/road_wheel_angle of tick k and, from k = 1 on, the commands of tick k −
 input it predicts with). It publishes estimator/chi2 (the observer's lumped uncertainty
 ``d̂``, as χ₂: linear.y ``d̂_y``, angular.z ``d̂_z``, angular.y the implement's ``d̂_i``),
 estimator/chi2_std (AccelStamped: linear.y, angular.z, angular.y the standard deviations of
-``d̂_y``, ``d̂_z``, ``d̂_i``; linear.x the normalised innovation squared of the noisiest channel,
-angular.x 1.0 while the sensors match their noise model, else 0.0), estimator/tractor_twist (linear.x the
-filtered speed, linear.y ``v̂_y``, angular.z ``ω̂_t``) and estimator/chi1 (``x̂ − r``), stamped
-t_k. It runs in this node because it is the chain's estimation stage: it feeds on the
-previous tick's input as the super-twisting estimator does, and a tractor with its own
-INS/observer can replace it on the same topics.
+``d̂_y``, ``d̂_z``, ``d̂_i``; linear.x the normalised innovation squared of the noisiest
+channel, angular.x 1.0 while the sensors match their noise model, else 0.0),
+estimator/tractor_twist (linear.x the filtered speed, linear.y ``v̂_y``, angular.z ``ω̂_t``)
+and estimator/chi1 (``x̂ − r``), stamped t_k. It runs in this node because it is the
+chain's estimation stage: it feeds on the previous tick's input as the super-twisting
+estimator does, and a tractor with its own INS/observer can replace it on the same topics.
 
 By wire (``ByWireObserver``) it updates once per reference message with the latest plausible
 value of each sensor (the safety gate's plausibility check; a repeated value is not fused)
@@ -160,6 +160,14 @@ class EstimatorNode(GraphNode):
             self.k += 1
 
 
+def observer_chi2(t_s: float, est, msg: AccelStamped) -> AccelStamped:
+    """estimator/chi2 of an observer estimate: ``d̂_y``, ``d̂_z``, ``d̂_i`` (linear.y,
+    angular.z, angular.y)."""
+    chi2 = accel(t_s, float(est.d_y[0]), float(est.d_z[0]), msg)
+    chi2.accel.angular.y = float(est.d_i[0])
+    return chi2
+
+
 def observer_sigma(t_s: float, est, msg: AccelStamped) -> AccelStamped:
     """estimator/chi2_std of an observer estimate: the standard deviations of ``d̂_y``,
     ``d̂_z``, ``d̂_i`` (linear.y, angular.z, angular.y), the NIS (linear.x) and the health flag
@@ -235,9 +243,7 @@ class ObserverTick:
             v_y, w = float(est.v_y[0]), float(est.yaw_rate[0])
             node = self.node
             # What the controller waits for first.
-            chi2 = accel(t, float(est.d_y[0]), float(est.d_z[0]), node.msg_chi2)
-            chi2.accel.angular.y = float(est.d_i[0])
-            node.pub_chi2.publish(chi2)
+            node.pub_chi2.publish(observer_chi2(t, est, node.msg_chi2))
             self.pub_sigma.publish(observer_sigma(t, est, self.msg_sigma))
             self.pub_state.publish(twist(t, float(self.stage.v_x_mps), v_y, w,
                                          msg=self.msg_state))
@@ -310,8 +316,7 @@ class ObserverByWire:
                       msg=self.msg_state)
         sigma = observer_sigma(0.0, e, self.msg_sigma)
         node = self.node
-        chi2 = accel(0.0, float(e.d_y[0]), float(e.d_z[0]), node.msg_chi2)
-        chi2.accel.angular.y = float(e.d_i[0])
+        chi2 = observer_chi2(0.0, e, node.msg_chi2)
         chi1 = twist(0.0, 0.0, *out.chi1, msg=node.msg_chi1)
         for m in (state, sigma, chi2, chi1):
             m.header.stamp = stamp
