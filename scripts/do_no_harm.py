@@ -65,6 +65,9 @@ def variants(names: list[str], out: pathlib.Path) -> list[tuple[str, str, str, p
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--seeds', type=int, default=20, help='noise seeds per cell (default 20)')
+    ap.add_argument('--first-seed', type=int, default=1,
+                    help='first noise seed (default 1: seeds 1..SEEDS; another value checks '
+                         'seeds the table was not made with)')
     ap.add_argument('--scenario', action='append', default=None,
                     help='shipped scenario(s) (default: all), repeatable')
     ap.add_argument('--jobs', type=int, default=default_jobs(), help='worker processes')
@@ -74,9 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     shipped = scenario_names()
     names = args.scenario or sorted(shipped)
     unknown = [n for n in names if n not in shipped]
-    if unknown or args.seeds < 1:
+    if unknown or args.seeds < 1 or args.first_seed < 0:
         print(f'error: unknown scenario {", ".join(unknown)} (known: {", ".join(shipped)})'
-              if unknown else 'error: --seeds must be at least 1', file=sys.stderr)
+              if unknown else 'error: --seeds must be at least 1 and --first-seed at least 0',
+              file=sys.stderr)
         return 2
     bw = load_config(config_path('by_wire.yaml')).controller
     law = (bw.mode, bw.period_s)
@@ -86,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'{len(rows)} variants x (none, {law[0]} {law[1] * 1e3:g} ms), {args.seeds} '
               f'seeds, {args.jobs} jobs', file=sys.stderr, flush=True)
         spec = StudySpec(scenarios=tuple(str(p) for *_, p in rows),
-                         controllers=(('none', 0.001), law), seeds=args.seeds)
+                         controllers=(('none', 0.001), law), seeds=args.seeds,
+                         first_seed=args.first_seed)
 
         def progress(done, total, cell, elapsed):
             print(f'  [{done:3d}/{total}] {pathlib.Path(cell.scenario).stem} {cell.label}: '
@@ -112,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
                     'law': law[0], 'period_s': law[1], 'ratios': r.tolist(),
                     'verdict': cell.verdict()})
         print(table[-1], flush=True)
-    summary = (f'{len(rows)} variants, {args.seeds} noise seeds each, law {law[0]} at '
+    last = args.first_seed + args.seeds - 1
+    summary = (f'{len(rows)} variants, {args.seeds} noise seeds each '
+               f'({args.first_seed}–{last}), law {law[0]} at '
                f'{law[1] * 1e3:g} ms against none; ratio p95 > 1 in '
                f'{len(worst_harm)} variants' + (f' ({", ".join(worst_harm)})' if worst_harm
                                                 else '')
@@ -122,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     write_table(md, text.rstrip('\n'), BEGIN, END)
     js = pathlib.Path(args.json)
     js.parent.mkdir(parents=True, exist_ok=True)
-    js.write_text(json.dumps({'seeds': args.seeds, 'variants': doc}, indent=1),
+    js.write_text(json.dumps({'seeds': args.seeds, 'first_seed': args.first_seed,
+                              'variants': doc}, indent=1),
                   encoding='utf-8')
     print(summary)
     print(f'table: {md}\nJSON: {js}')

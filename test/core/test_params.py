@@ -185,6 +185,16 @@ def test_string_for_number_is_refused(tmp_path: pathlib.Path) -> None:
         from_mapping(Config, {'controller': {'k_p_y': True}})
 
 
+def test_front_grip_backstop_may_not_exceed_the_planned_reserve() -> None:
+    with pytest.raises(ConfigError, match=r'front_grip_backstop \(0\.2\) must not exceed '
+                                          r'front_grip_reserve \(0\.1\)'):
+        from_mapping(Config, {'predictive': {'front_grip_backstop': 0.2,
+                                             'front_grip_reserve': 0.1}})
+    ok = from_mapping(Config, {'predictive': {'front_grip_backstop': 0.1,
+                                              'front_grip_reserve': 0.1}})
+    assert ok.predictive.front_grip_backstop == ok.predictive.front_grip_reserve == 0.1
+
+
 def test_number_for_string_is_refused() -> None:
     with pytest.raises(ConfigError, match=r'controller\.mode = 3 must be a string'):
         from_mapping(Config, {'controller': {'mode': 3}})

@@ -305,43 +305,81 @@ def test_both_commands_are_relaxed_whatever_the_actuator_lag(paper):
     assert PredictiveLaw(shaped).shaping == (pytest.approx(1.0 - math.exp(-H / 0.2)),) * 2
 
 
-def test_the_afs_angle_keeps_the_estimated_front_slip_below_the_grip_reserve(paper):
-    """The slip limit is the closed form of the tire's shape, ``tan(asin(1 − reserve)/C)/B``
-    (independent of its grip ``D``); a request for more front force than that slip gives is
-    cut where the front slip at the observer's estimate of the tractor reaches it, and
-    without that estimate the angle is not limited."""
-    reserve = 0.1
+def _slip_case(paper, **overrides):
+    """A law at rest asked for far more front force than the tire gives, with an estimated
+    slide downhill (a front slip of the tractor's own); the driver-only front slip there."""
     cfg = with_overrides(paper, {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
                                  'predictive.engage_error_y_mps': 1e-9,
                                  'predictive.engage_error_z_rps': 1e-9,
                                  'predictive.k_i_y': 0.0, 'predictive.k_i_z': 0.0,
-                                 'predictive.front_grip_reserve': reserve})
-    tire = cfg.vehicle.front_tire
-    law = PredictiveLaw(cfg)
-    assert law.slip_limit == pytest.approx(math.tan(math.asin(1.0 - reserve) / tire.c) / tire.b,
-                                           rel=1e-12)
-    assert 0.45 * tire.alpha_max_rad < law.slip_limit < 0.55 * tire.alpha_max_rad
+                                 **{f'predictive.{k}': v for k, v in overrides.items()}})
     v, dd = 2.0, 0.03
-    tractor = (-0.05, 0.01)  # an estimated slide downhill: a front slip of its own
+    tractor = (-0.05, 0.01)
     slip_d = dd - (tractor[0] + cfg.vehicle.l_f_t_m * tractor[1]) / v
 
-    def request(law, tractor):
+    def request(law, estimate):
         law._last = None
         return law.request(dd, v, (0.0, 0.0), (-6.0, 0.0), (0.01, 0.01), True, (1e-3, 1e-3),
-                           tractor=tractor)
+                           tractor=estimate).delta_c_rad[0]
+    return cfg, slip_d, tractor, request
+
+
+def test_the_grip_slips_are_the_closed_form_of_the_tires_shape(paper):
+    """``tan(asin(1 − r)/C)/B``, independent of the grip ``D``; with no reserve the peak."""
+    cfg, *_ = _slip_case(paper, front_grip_reserve=0.1, front_grip_backstop=0.05)
+    tire = cfg.vehicle.front_tire
+    law = PredictiveLaw(cfg)
+    for slip, r in ((law.slip_limit, 0.1), (law.slip_backstop, 0.05)):
+        assert slip == pytest.approx(math.tan(math.asin(1.0 - r) / tire.c) / tire.b, rel=1e-12)
+    assert 0.45 * tire.alpha_max_rad < law.slip_limit < 0.55 * tire.alpha_max_rad
+    assert law.slip_limit < law.slip_backstop < tire.alpha_max_rad
+    wet = PredictiveLaw(with_overrides(cfg, {'vehicle.front_tire.d_n': 1000.0}))
+    assert wet.slip_limit == law.slip_limit
+    peak = PredictiveLaw(with_overrides(cfg, {'predictive.front_grip_reserve': 0.0,
+                                              'predictive.front_grip_backstop': 0.0}))
+    assert peak.slip_limit == peak.slip_backstop == tire.alpha_max_rad
+
+
+def test_the_afs_angle_never_takes_the_estimated_front_slip_past_the_backstop(paper):
+    """Whatever the plan, the angle is cut where the front slip at the observer's estimate
+    of the tractor now reaches the backstop's slip; without that estimate it is not limited.
+    (Plan and backstop at the same reserve: the plan's offset has not converged in one tick,
+    so the backstop is the limit that binds.)"""
+    cfg, slip_d, tractor, request = _slip_case(paper, front_grip_reserve=0.1,
+                                               front_grip_backstop=0.1)
+    law = PredictiveLaw(cfg)
     free = request(PredictiveLaw(cfg), None)
-    assert slip_d + free.delta_c_rad[0] > law.slip_limit  # the request goes beyond it
+    assert slip_d + free > law.slip_backstop  # the request goes beyond it
     cut = request(law, tractor)
     # at the limit, short of it by the allocation's margin (REACH of the force increment)
-    assert 0.98 * law.slip_limit <= slip_d + cut.delta_c_rad[0] <= law.slip_limit
-    # with no reserve the limit is the peak slip itself
-    peak = PredictiveLaw(with_overrides(cfg, {'predictive.front_grip_reserve': 0.0}))
-    assert peak.slip_limit == tire.alpha_max_rad
+    assert 0.98 * law.slip_backstop <= slip_d + cut <= law.slip_backstop
+
+
+def test_the_plan_keeps_the_predicted_front_slip_below_the_reserve(paper):
+    """The allocation plans with the slip predicted for when the command acts: the internal
+    model's, corrected by the low-passed offset of the observer's from it. At rest with that
+    offset converged (and no horizon: ideal actuators), the predicted slip is the observed
+    one, and the planned angle stops at the reserve's slip, inside the backstop's; with the
+    offset still at zero the plan sees only the model's slip and plans further."""
+    cfg, slip_d, tractor, request = _slip_case(paper, front_grip_reserve=0.1,
+                                               front_grip_backstop=0.0)
+    law = PredictiveLaw(cfg)
+    assert law.actuators.horizon == 0 and law.slip_backstop == cfg.vehicle.front_tire.alpha_max_rad
+    dd = 0.03
+    law.slip_offset[:] = slip_d - dd  # the model at rest: its driver-only slip is δ_d
+    planned = request(law, tractor)
+    assert law.slip_offset[0] == pytest.approx(slip_d - dd, abs=1e-15)  # a fixed point
+    assert 0.98 * law.slip_limit <= slip_d + planned <= law.slip_limit
+    fresh = PredictiveLaw(cfg)
+    unconverged = request(fresh, tractor)
+    assert 0.0 < fresh.slip_offset[0] < slip_d - dd
+    assert slip_d + unconverged > law.slip_limit
 
 
 def _side_slope_run(paper, overrides: dict, seconds: float) -> dict[str, np.ndarray]:
     """``side_slope_wet`` with its sensors and actuators (rtk_ins, typical), the by-wire
-    period: the true and the internal model's hitch angle and the AFS commands per tick."""
+    period: per tick the true and the internal model's hitch angle, the commands and the
+    true yaw-rate error against the ideal tractor of the true inputs."""
     from tractor_hosm_ros.core.resources import scenario_path
     from tractor_hosm_ros.core.scenarios import resolve
 
@@ -354,9 +392,10 @@ def _side_slope_run(paper, overrides: dict, seconds: float) -> dict[str, np.ndar
     for _ in range(round(seconds / H)):
         rec = loop.tick()
         rows.append((rec.x[3], law.x_m[0, 3], rec.command.delta_c_rad,
-                     rec.command.yaw_moment_nm))
+                     rec.command.yaw_moment_nm, rec.x[1] - rec.r_true[1]))
     a = np.array(rows)
-    return {'theta': a[:, 0], 'theta_model': a[:, 1], 'afs': a[:, 2], 'rtv': a[:, 3]}
+    return {'theta': a[:, 0], 'theta_model': a[:, 1], 'afs': a[:, 2], 'rtv': a[:, 3],
+            'e_z': a[:, 4]}
 
 
 def test_the_internal_implement_follows_the_true_one_on_a_wet_side_slope(paper):
@@ -391,15 +430,45 @@ def _alternating_share(u: np.ndarray) -> float:
 
 
 def test_the_commands_do_not_alternate_every_period_near_the_tires_peak(paper):
-    """On the wet side slope the front tire works in its nonlinear range and the angle the
-    law converts its force request to depends on the last angle commanded more than one for
-    one: unrelaxed, the AFS command reverses its increment on 97 % of the ticks (a 50 Hz
-    square wave on the bus, measured); relaxed over ``relaxation_s``, on a few per cent, and
-    so does the yaw moment."""
+    """On the wet side slope the front tire works in its nonlinear range, and where the
+    allocation sits on a slip edge that moves with the tractor's estimate (the plan at the
+    observed slip) the request depends on the last commands more than one for one:
+    unrelaxed, both commands then reverse their increment on about half the ticks (a 50 Hz
+    square wave on the bus, measured). Relaxed over ``relaxation_s`` and planned at the
+    predicted slip, on under one per cent; each of the two alone removes most of it."""
     smooth = _side_slope_run(paper, {}, 10.0)
-    assert _alternating_share(smooth['afs']) < 0.2 and _alternating_share(smooth['rtv']) < 0.2
-    chattering = _side_slope_run(paper, {'predictive.relaxation_s': 0.0}, 10.0)
-    assert max(_alternating_share(chattering['afs']), _alternating_share(chattering['rtv'])) > 0.5
+    assert _alternating_share(smooth['afs']) < 0.05 and _alternating_share(smooth['rtv']) < 0.05
+    unrelaxed = _side_slope_run(paper, {'predictive.relaxation_s': 0.0}, 10.0)
+    assert max(_alternating_share(unrelaxed['afs']), _alternating_share(unrelaxed['rtv'])) < 0.2
+    chattering = _side_slope_run(paper, {'predictive.relaxation_s': 0.0,
+                                         'predictive.slip_offset_filter_s': 1e-3}, 10.0)
+    assert min(_alternating_share(chattering['afs']), _alternating_share(chattering['rtv'])) > 0.3
+
+
+def _band_rms(u: np.ndarray, t0_s: float, band_hz: tuple[float, float]) -> float:
+    """RMS of the part of ``u`` (from ``t0_s`` on, its mean removed) in a frequency band."""
+    x = u[round(t0_s / H):]
+    x = x - x.mean()
+    f = np.fft.rfftfreq(len(x), H)
+    inside = (f >= band_hz[0]) & (f <= band_hz[1])
+    return float(np.sqrt(2.0 * np.sum(np.abs(np.fft.rfft(x)[inside]) ** 2)) / len(x))
+
+
+def test_planning_at_the_predicted_slip_removes_the_limit_cycle_on_a_wet_slope(paper):
+    """Planned at the observed front slip, the allocation re-chose the yaw moment from a
+    slip edge that moves with the tractor, at the nominal tire's stiffness (three times the
+    wet tire's), and the loop through the tractor and 0.2 s of actuator delay ran at a gain
+    near one: a 1.6 Hz limit cycle that held most of the yaw-rate error after the onset.
+    Planning at the predicted slip, whose correction by the observer is low-passed, closes
+    no such loop: the yaw-rate error between 1.4 and 2.4 Hz is a quarter (measured). The
+    offset filter made instantaneous gives back the observed slip (plus the model's
+    predicted change). The slower loop through the disturbance estimate, near 1 Hz, is
+    another matter (doc/model.md §11, item 4)."""
+    planned = _side_slope_run(paper, {}, 20.0)
+    observed = _side_slope_run(paper, {'predictive.slip_offset_filter_s': 1e-3}, 20.0)
+    quiet = _band_rms(planned['e_z'], 8.0, (1.4, 2.4))
+    cycling = _band_rms(observed['e_z'], 8.0, (1.4, 2.4))
+    assert quiet < 0.5 * cycling, (quiet, cycling)
 
 
 def test_the_integral_trim_does_not_wind_up_while_nothing_is_applied(paper):

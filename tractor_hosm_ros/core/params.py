@@ -443,10 +443,20 @@ class PredictiveParams(_Validated):
                             'so unrelaxed it alternates every period (0: never relaxed)',
         lo=0.0, hi=1.0, source='assumption')
     front_grip_reserve: float = _num(
-        0.1, unit='', doc="share of the front tire's peak force the AFS angle leaves unused: "
-                          "the front slip at the observer's estimate of the tractor is kept "
-                          'below the slip of the rest (0: up to the peak)', lo=0.0, hi=0.9,
-        source='assumption')
+        0.1, unit='', doc="share of the front tire's peak force the law plans to leave unused: "
+                          'the allocation keeps the front slip predicted for when the command '
+                          'acts below the slip of the rest (0: up to the peak)', lo=0.0,
+        hi=0.9, source='assumption')
+    front_grip_backstop: float = _num(
+        0.07, unit='', doc="share of the front tire's peak force the AFS angle itself never "
+                           "uses: the front slip at the observer's estimate of the tractor now "
+                           'is kept below the slip of the rest (at most front_grip_reserve; '
+                           '0: up to the peak)', lo=0.0, hi=0.9, source='assumption')
+    slip_offset_filter_s: float = _num(
+        4.0, unit='s', doc="time constant of the low-pass filter on the difference between "
+                           "the front slip at the observer's estimate and at the internal "
+                           'model, which corrects the predicted slip the law plans with',
+        lo=0.0, lo_open=True, hi=60.0, source='assumption')
     k_y: float = _num(0.0, unit='1/s', doc="damping of the model's lateral-velocity error",
                       lo=0.0, source='assumption')
     k_z: float = _num(0.0, unit='1/s', doc="damping of the model's yaw-rate error", lo=0.0,
@@ -456,6 +466,13 @@ class PredictiveParams(_Validated):
                                                'cancelled', lo=0.0, source='assumption')
     k_i_z: float = _num(4.0, unit='1/s^2', doc="integral trim of the observer's yaw-rate error, "
                                                'likewise', lo=0.0, source='assumption')
+
+    def _check(self) -> None:
+        if self.front_grip_backstop > self.front_grip_reserve:
+            raise ConfigError(f'PredictiveParams: front_grip_backstop '
+                              f'({self.front_grip_backstop:g}) must not exceed '
+                              f'front_grip_reserve ({self.front_grip_reserve:g}): the angle '
+                              'would be cut before the plan reached its own limit')
 
 
 @dataclass(frozen=True)

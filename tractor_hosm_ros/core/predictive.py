@@ -56,13 +56,18 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
    ``relaxation_s``: the request depends, through the prediction, on the commands last
    sent, and near the tire's peak (or the slip limit of 7) by more than one for one, so
    unrelaxed it alternates every period (doc/model.md §11, item 8).
-7. **The front tire on the rising side of its curve.** The AFS angle (its range in the
-   allocation of step 6, and the angle itself) may not take the front slip at the
-   observer's estimate of the tractor (``v̂_y``, ``ω̂_t``, the measured driver angle) beyond
-   the slip at which the tire gives ``1 − front_grip_reserve`` of its peak force. That slip
-   follows from the tire's shape (``B``, ``C``), not from its grip ``D``: it holds on wet
-   ground, where the nominal model's slip is not the tractor's and a front tire steered
-   past its peak slides (doc/model.md §11, item 9).
+7. **The front tire on the rising side of its curve.** Two limits, each the slip at which
+   the tire gives a share of its peak force; that slip follows from the tire's shape
+   (``B``, ``C``), not from its grip ``D``, so it holds on wet ground, where the nominal
+   model's slip is not the tractor's and a front tire steered past its peak slides
+   (doc/model.md §11, item 9). The *backstop*: the AFS angle itself may not take the front
+   slip at the observer's estimate of the tractor now (``v̂_y``, ``ω̂_t``, the measured
+   driver angle) beyond the slip of ``1 − front_grip_backstop``. The *plan*: the
+   allocation's range for the angle keeps the slip predicted for when the command acts —
+   the internal model's at the predicted state, plus the observer's offset from the model
+   low-passed over ``slip_offset_filter_s`` — below the slip of ``1 − front_grip_reserve``
+   (and within the backstop). Planned at the observed slip, the loop through the tractor
+   and the actuators' delay cycled at 1.6 Hz on a wet slope.
 
 Everything is evaluated at the measured speed (filtered, :class:`.reference.SpeedFilter`) at
 every tick: the models, ``G``, the predictor and the reference are scheduled on ``v_x``. The
@@ -223,13 +228,23 @@ class PredictiveLaw:
         self.mz_max = lim.yaw_moment_max_nm
         tire = cfg.vehicle.front_tire
         self._tire = (tire.b, tire.c, tire.d_n, tire.alpha_max_rad)
-        reserve = p.front_grip_reserve
-        self.slip_limit = (math.tan(math.asin(1.0 - reserve) / tire.c) / tire.b
-                           if reserve > 0.0 else tire.alpha_max_rad)
-        """The front slip at ``1 − front_grip_reserve`` of the tire's peak force (rad)."""
+        self.slip_limit = self._grip_slip(p.front_grip_reserve)
+        """The front slip at ``1 − front_grip_reserve`` of the tire's peak force (rad): the
+        limit of the predicted slip the allocation plans with."""
+        self.slip_backstop = self._grip_slip(p.front_grip_backstop)
+        """The front slip at ``1 − front_grip_backstop`` of the peak force (rad): the limit of
+        the slip at the observer's estimate now, which the angle itself never passes."""
+        self.offset_filter = 1.0 - math.exp(-self.h_s / p.slip_offset_filter_s)
         self._lf = cfg.vehicle.l_f_t_m
         self.actuators = ActuatorModel(cfg, n)
         self.reset()
+
+    def _grip_slip(self, reserve: float) -> float:
+        """The front slip at which the tire gives ``1 − reserve`` of its peak force (rad):
+        ``tan(asin(1 − reserve)/C)/B``, the tire's shape alone (``reserve`` 0: the peak)."""
+        tire = self.cfg.vehicle.front_tire
+        return (math.tan(math.asin(1.0 - reserve) / tire.c) / tire.b if reserve > 0.0
+                else tire.alpha_max_rad)
 
     def restart(self) -> None:
         """Start a new engagement: nothing engaged, no integral trim, the rate limiter's
@@ -257,6 +272,9 @@ class PredictiveLaw:
         self.sigma_slow = np.zeros((n, 3))
         self.error_slow = np.zeros((n, 2))
         self.integral = np.zeros((n, 2))
+        self.slip_offset = np.zeros(n)
+        """The low-passed front slip at the observer's estimate minus the internal model's
+        (rad)."""
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (δ_d, v_x) of last tick
         self._a: np.ndarray | None = None
 
@@ -271,6 +289,7 @@ class PredictiveLaw:
         self.sigma_slow = np.where(mask[:, None], 0.0, self.sigma_slow)
         self.error_slow = np.where(mask[:, None], 0.0, self.error_slow)
         self.integral = np.where(mask[:, None], 0.0, self.integral)
+        self.slip_offset = np.where(mask, 0.0, self.slip_offset)
 
     # --- models -------------------------------------------------------------------------
 
@@ -416,23 +435,39 @@ class PredictiveLaw:
         alpha_d = dd - (x[:, 0] + self._lf * x[:, 1]) / vx
         f_d = self._front_force(alpha_d)
         # The corrective angle's range: the AFS limit and, with the observer's estimate of
-        # the tractor, the front tire kept on the rising side of its curve — the angle may
-        # not take the front slip there beyond the slip of (1 − reserve) of the peak force,
-        # and never has to move the other way to stay there (0 is always in the range). The
-        # tire's shape (B, C) sets that slip, not its grip: it holds on wet ground, where the
-        # model's slip is not the tractor's.
+        # the tractor, the front tire kept on the rising side of its curve. The tire's shape
+        # (B, C) sets the slips, not its grip: they hold on wet ground, where the model's
+        # slip is not the tractor's. Two ranges (0 always in both: the angle never has to
+        # move the other way to stay there):
+        # - the backstop: the angle may not take the front slip at the observer's estimate
+        #   now beyond the slip of (1 − backstop) of the peak force;
+        # - the plan, within it: the allocation keeps the slip predicted for when the
+        #   command acts (the internal model's, corrected by the low-passed offset of the
+        #   observer's from the model's) below the slip of (1 − reserve). Planning at the
+        #   observed slip instead closes a loop through the tractor and the actuators' delay
+        #   that the allocation's trade of yaw moment for the nominal tire's force drives at
+        #   a gain near 1: a 1.6 Hz limit cycle on a wet slope (doc/model.md §11, item 9).
         dc_lo, dc_hi = np.full(n, -self.afs_max), np.full(n, self.afs_max)
-        if tractor is not None and self.slip_limit < alpha_max:
+        if tractor is not None:
             slip_d = dd - (col(tractor[0]) + self._lf * col(tractor[1])) / vx
-            dc_hi = np.clip(self.slip_limit - slip_d, 0.0, self.afs_max)
-            dc_lo = np.clip(-self.slip_limit - slip_d, -self.afs_max, 0.0)
-        lo_f = self._front_force(np.clip(alpha_d + dc_lo, -alpha_max, alpha_max)) - f_d
-        hi_f = self._front_force(np.clip(alpha_d + dc_hi, -alpha_max, alpha_max)) - f_d
+            slip_m = dd - (self.x_m[:, 0] + self._lf * self.x_m[:, 1]) / vx
+            self.slip_offset = self.slip_offset + self.offset_filter * (
+                slip_d - slip_m - self.slip_offset)
+            if self.slip_backstop < alpha_max:
+                dc_hi = np.clip(self.slip_backstop - slip_d, 0.0, self.afs_max)
+                dc_lo = np.clip(-self.slip_backstop - slip_d, -self.afs_max, 0.0)
+        plan_lo, plan_hi = dc_lo, dc_hi
+        if tractor is not None and self.slip_limit < alpha_max:
+            slip_p = alpha_d + self.slip_offset
+            plan_hi = np.minimum(np.clip(self.slip_limit - slip_p, 0.0, self.afs_max), dc_hi)
+            plan_lo = np.maximum(np.clip(-self.slip_limit - slip_p, -self.afs_max, 0.0), dc_lo)
+        lo_f = self._front_force(np.clip(alpha_d + plan_lo, -alpha_max, alpha_max)) - f_d
+        hi_f = self._front_force(np.clip(alpha_d + plan_hi, -alpha_max, alpha_max)) - f_d
         want = np.stack(self.model.input_effect(force, mz), axis=-1)  # the accelerations
         force, mz = self._allocate(want, (REACH * lo_f, REACH * hi_f),
                                    (-REACH * self.mz_max, REACH * self.mz_max), (force, mz))
         # 7. The corrective angle that gives Δ_f at the predicted state (nominal tire), in
-        # its range.
+        # the backstop's range.
         ratio = np.clip((f_d + force) / d, -1.0, 1.0)
         alpha = np.where(np.abs(ratio) >= 1.0, np.copysign(alpha_max, ratio),
                          np.tan(np.arcsin(ratio) / c) / b)
