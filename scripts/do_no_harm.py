@@ -13,7 +13,7 @@ Writes a Markdown table (between ``<!-- do-no-harm:begin -->`` and ``<!-- do-no-
 -->`` if the file has them) and a JSON file with every seed's ratio; prints one line per
 variant as it completes. Exit status 0 when it ran (a harm is a result), 2 for bad arguments.
 
-    python scripts/do_no_harm.py --seeds 20 --markdown doc/results/do_no_harm.md
+    python scripts/do_no_harm.py --seeds 20 --jobs 2 --markdown doc/study.md --json out/do_no_harm.json
 """
 
 from __future__ import annotations

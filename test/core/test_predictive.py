@@ -434,8 +434,9 @@ def test_the_commands_do_not_alternate_every_period_near_the_tires_peak(paper):
     allocation sits on a slip edge that moves with the tractor's estimate (the plan at the
     observed slip) the request depends on the last commands more than one for one:
     unrelaxed, both commands then reverse their increment on about half the ticks (a 50 Hz
-    square wave on the bus, measured). Relaxed over ``relaxation_s`` and planned at the
-    predicted slip, on under one per cent; each of the two alone removes most of it."""
+    square wave on the bus; over these 10 s 45 % and 52 %, measured). Planned at the
+    predicted slip, unrelaxed, on 7 % and 17 %; relaxed over ``relaxation_s`` too, on under
+    one per cent (0.7 % and 0.9 %)."""
     smooth = _side_slope_run(paper, {}, 10.0)
     assert _alternating_share(smooth['afs']) < 0.05 and _alternating_share(smooth['rtv']) < 0.05
     unrelaxed = _side_slope_run(paper, {'predictive.relaxation_s': 0.0}, 10.0)

@@ -445,13 +445,14 @@ class PredictiveParams(_Validated):
     front_grip_reserve: float = _num(
         0.1, unit='', doc="share of the front tire's peak force the law plans to leave unused: "
                           'the allocation keeps the front slip predicted for when the command '
-                          'acts below the slip of the rest (0: up to the peak)', lo=0.0,
-        hi=0.9, source='assumption')
+                          'acts below the slip of the rest (0: up to the peak; at least '
+                          'front_grip_backstop)', lo=0.0, hi=0.9, source='assumption')
     front_grip_backstop: float = _num(
-        0.07, unit='', doc="share of the front tire's peak force the AFS angle itself never "
-                           "uses: the front slip at the observer's estimate of the tractor now "
-                           'is kept below the slip of the rest (at most front_grip_reserve; '
-                           '0: up to the peak)', lo=0.0, hi=0.9, source='assumption')
+        0.07, unit='', doc="share of the front tire's peak force the law's AFS angle never "
+                           "uses: the angle it asks for keeps the front slip at the observer's "
+                           'estimate of the tractor now below the slip of the rest (at most '
+                           'front_grip_reserve; 0: up to the peak)', lo=0.0, hi=0.9,
+        source='assumption')
     slip_offset_filter_s: float = _num(
         4.0, unit='s', doc="time constant of the low-pass filter on the difference between "
                            "the front slip at the observer's estimate and at the internal "

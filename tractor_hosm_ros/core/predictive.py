@@ -54,20 +54,21 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
    noise that outweighs the correction, doc/study.md). The shaping is not predicted (a lag
    of a few periods, ``ωτ ≪ 1``). Whatever the lag, both commands are relaxed over at least
    ``relaxation_s``: the request depends, through the prediction, on the commands last
-   sent, and near the tire's peak (or the slip limit of 7) by more than one for one, so
-   unrelaxed it alternates every period (doc/model.md §11, item 8).
+   sent, and near the tire's peak (or a slip limit of 7 set on the observed slip) by more
+   than one for one, so unrelaxed it alternates every period (doc/model.md §11, item 8).
 7. **The front tire on the rising side of its curve.** Two limits, each the slip at which
    the tire gives a share of its peak force; that slip follows from the tire's shape
    (``B``, ``C``), not from its grip ``D``, so it holds on wet ground, where the nominal
    model's slip is not the tractor's and a front tire steered past its peak slides
-   (doc/model.md §11, item 9). The *backstop*: the AFS angle itself may not take the front
-   slip at the observer's estimate of the tractor now (``v̂_y``, ``ω̂_t``, the measured
-   driver angle) beyond the slip of ``1 − front_grip_backstop``. The *plan*: the
-   allocation's range for the angle keeps the slip predicted for when the command acts —
-   the internal model's at the predicted state, plus the observer's offset from the model
-   low-passed over ``slip_offset_filter_s`` — below the slip of ``1 − front_grip_reserve``
-   (and within the backstop). Planned at the observed slip, the loop through the tractor
-   and the actuators' delay cycled at 1.6 Hz on a wet slope.
+   (doc/model.md §11, item 9). The *backstop*: the AFS angle the law asks for (before the
+   relaxation of 6) may not take the front slip at the observer's estimate of the tractor
+   now (``v̂_y``, ``ω̂_t``, the measured driver angle) beyond the slip of
+   ``1 − front_grip_backstop``. The *plan*: the allocation's range for the angle keeps the
+   slip predicted for when the command acts — the internal model's at the predicted state,
+   plus the observer's offset from the model low-passed over ``slip_offset_filter_s`` —
+   below the slip of ``1 − front_grip_reserve`` (and within the backstop). Planned at the
+   observed slip, the loop through the tractor and the actuators' delay cycled at 1.6 Hz on
+   a wet slope.
 
 Everything is evaluated at the measured speed (filtered, :class:`.reference.SpeedFilter`) at
 every tick: the models, ``G``, the predictor and the reference are scheduled on ``v_x``. The
@@ -233,7 +234,8 @@ class PredictiveLaw:
         limit of the predicted slip the allocation plans with."""
         self.slip_backstop = self._grip_slip(p.front_grip_backstop)
         """The front slip at ``1 − front_grip_backstop`` of the peak force (rad): the limit of
-        the slip at the observer's estimate now, which the angle itself never passes."""
+        the slip at the observer's estimate now, which the angle the law asks for never
+        passes."""
         self.offset_filter = 1.0 - math.exp(-self.h_s / p.slip_offset_filter_s)
         self._lf = cfg.vehicle.l_f_t_m
         self.actuators = ActuatorModel(cfg, n)
@@ -342,7 +344,8 @@ class PredictiveLaw:
         observer's disturbance estimate ``(d_y, d_z)``, its standard deviation and health;
         ``error``: the observer's tracking error; ``implement``: the observer's implement
         uncertainty ``d_i`` and its standard deviation; ``tractor``: the observer's
-        ``(v̂_y, ω̂_t)``, for the front slip limit (none: no limit). Call :meth:`commit` with
+        ``(v̂_y, ω̂_t)``, for the front slip limits (none: no limit, and the slip offset
+        of the plan held). Call :meth:`commit` with
         the limited commands afterwards.
         """
         n = self.n
