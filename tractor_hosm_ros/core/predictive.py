@@ -345,8 +345,7 @@ class PredictiveLaw:
         ``error``: the observer's tracking error; ``implement``: the observer's implement
         uncertainty ``d_i`` and its standard deviation; ``tractor``: the observer's
         ``(v̂_y, ω̂_t)``, for the front slip limits (none: no limit, and the slip offset
-        of the plan held). Call :meth:`commit` with
-        the limited commands afterwards.
+        of the plan held). Call :meth:`commit` with the limited commands afterwards.
         """
         n = self.n
 
@@ -450,20 +449,19 @@ class PredictiveLaw:
         #   observed slip instead closes a loop through the tractor and the actuators' delay
         #   that the allocation's trade of yaw moment for the nominal tire's force drives at
         #   a gain near 1: a 1.6 Hz limit cycle on a wet slope (doc/model.md §11, item 9).
-        dc_lo, dc_hi = np.full(n, -self.afs_max), np.full(n, self.afs_max)
+        dc_lo: float | np.ndarray = -self.afs_max
+        dc_hi: float | np.ndarray = self.afs_max
+        plan_lo, plan_hi = dc_lo, dc_hi
         if tractor is not None:
             slip_d = dd - (col(tractor[0]) + self._lf * col(tractor[1])) / vx
             slip_m = dd - (self.x_m[:, 0] + self._lf * self.x_m[:, 1]) / vx
             self.slip_offset = self.slip_offset + self.offset_filter * (
                 slip_d - slip_m - self.slip_offset)
             if self.slip_backstop < alpha_max:
-                dc_hi = np.clip(self.slip_backstop - slip_d, 0.0, self.afs_max)
-                dc_lo = np.clip(-self.slip_backstop - slip_d, -self.afs_max, 0.0)
-        plan_lo, plan_hi = dc_lo, dc_hi
-        if tractor is not None and self.slip_limit < alpha_max:
-            slip_p = alpha_d + self.slip_offset
-            plan_hi = np.minimum(np.clip(self.slip_limit - slip_p, 0.0, self.afs_max), dc_hi)
-            plan_lo = np.maximum(np.clip(-self.slip_limit - slip_p, -self.afs_max, 0.0), dc_lo)
+                dc_lo, dc_hi = plan_lo, plan_hi = self._angle_range(self.slip_backstop, slip_d)
+            if self.slip_limit < alpha_max:
+                lo, hi = self._angle_range(self.slip_limit, alpha_d + self.slip_offset)
+                plan_lo, plan_hi = np.maximum(lo, dc_lo), np.minimum(hi, dc_hi)
         lo_f = self._front_force(np.clip(alpha_d + plan_lo, -alpha_max, alpha_max)) - f_d
         hi_f = self._front_force(np.clip(alpha_d + plan_hi, -alpha_max, alpha_max)) - f_d
         want = np.stack(self.model.input_effect(force, mz), axis=-1)  # the accelerations
@@ -480,6 +478,12 @@ class PredictiveLaw:
         dc = last[0] + self.shaping[0] * (target - last[0])
         mz = last[1] + self.shaping[1] * (mz - last[1])
         return Request(dc, mz, w, self.d_used[:, 0], self.d_used[:, 1])
+
+    def _angle_range(self, limit: float, slip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The corrective angles within the AFS limit that keep ``slip + δ_c`` within
+        ``±limit``, and never exclude ``δ_c = 0`` (rad)."""
+        return (np.clip(-limit - slip, -self.afs_max, 0.0),
+                np.clip(limit - slip, 0.0, self.afs_max))
 
     def _front_force(self, alpha: np.ndarray) -> np.ndarray:
         """The nominal front tire's lateral force at slip ``alpha`` (N)."""
