@@ -1,11 +1,14 @@
 """The study of every scenario × controller over noise seeds: where each law helps, harms or
 fails under real sensing and actuation (doc/study.md).
 
-Each *cell* of the study is one scenario and one controller run on ``N`` noise seeds at once
-(the vectorised closed loop of :mod:`..core.montecarlo`; seed ``j`` is the single run with
-``sensors.seed = first_seed + j``). Every cell of a scenario sees the same true plants: the
-configuration's (the paper's perturbed plant) or, with a plant spread, ``N`` plants drawn once
-for the whole study. Every metric is the true state's against the ideal tractor driven by the
+A study is a grid: every *variant* (a scenario, optionally with a sensor and an actuator
+preset in place of its own and with values of varied parameters, the cross product of them)
+times every controller. Each *cell*, one variant and one controller, runs the same list of
+runs: true plants and noise seeds (run ``j`` is the single run with ``sensors.seed`` its seed,
+on its plant). The plants are the configuration's (the paper's perturbed plant) for every
+seed, or with a plant spread one drawn plant per seed, or ``--plants N`` drawn plants each on
+``seeds`` consecutive seeds; the same plants for every cell. Cells run in chunks of runs on the
+engine of :mod:`.study_engine` (this process or Dask workers), each chunk stored once done. Every metric is the true state's against the ideal tractor driven by the
 true inputs (:mod:`..core.metrics`), never what the controller measures.
 
 A controller's *ratio* to no correction, per seed ``j``, is
@@ -28,22 +31,42 @@ This module imports no ROS and no matplotlib (the figure is :func:`.studies.plot
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
-import os
 import pathlib
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from ..core.errors import ConfigError
-from ..core.montecarlo import FACTOR_NAMES, draw_factors, simulate_batch
+from ..core.montecarlo import FACTOR_NAMES, draw_factors
 from ..core.params import Config, to_mapping, with_overrides
-from ..core.scenarios import resolve
-from .geometry import implement_off_tracking_m
+from ..core.presets import PRESETS
+from ..core.scenarios import closest, load_scenario_config, read_scenario, resolve
 from .metrics import json_safe
+from .study_engine import (
+    POSE_COLUMNS,
+    POSE_INTERVAL_S,
+    STUDY_METRICS,
+    CellStore,
+    Chunk,
+    Progress,
+    Task,
+    chunks_of,
+    concatenate,
+    default_workers,
+    run_task,
+    run_tasks,
+    source_digest,
+)
+
+__all__ = ['DEFAULT_CONTROLLERS', 'POSE_COLUMNS', 'POSE_INTERVAL_S', 'STUDY_METRICS', 'Cell',
+           'StudyPlan', 'StudyResult', 'StudySpec', 'Variant', 'default_workers',
+           'describe', 'markdown_table', 'parameter_axis', 'plan_study', 'run_cell', 'run_study',
+           'study_document', 'variants', 'write_table']
 
 #: The study's controllers: (mode, control period in s). The continuous laws at the paper's
 #: 1 ms, the bus laws (sampled-data, predictive) at the 10 ms bus period they are designed for.
@@ -51,48 +74,8 @@ DEFAULT_CONTROLLERS: tuple[tuple[str, float], ...] = (
     ('none', 0.001), ('pi', 0.001), ('hosm', 0.001), ('sampled', 0.010),
     ('predictive', 0.010))
 
-#: Metrics of a cell, per seed, with their units (those of the batch, then the study's own).
-STUDY_METRICS: dict[str, str] = {
-    'rms_e_y_mps': 'm/s', 'max_abs_e_y_mps': 'm/s', 'rms_e_z_rps': 'rad/s',
-    'max_abs_e_z_rps': 'rad/s', 'max_abs_hitch_angle_rad': 'rad',
-    'max_abs_off_tracking_m': 'm', 'peak_afs_angle_rad': 'rad', 'rms_afs_angle_rad': 'rad',
-    'peak_yaw_moment_nm': 'N m', 'rms_yaw_moment_nm': 'N m', 'saturated_tick_share': '',
-}
-
-#: Pose columns recorded for the off-tracking, and the interval between recorded ticks (s).
-POSE_COLUMNS = ('x_m', 'y_m', 'heading_rad', 'hitch_angle_rad')
-POSE_INTERVAL_S = 0.01
-
 HOLD_SHARE = 0.5
 """A median share of ticks at a limit above this is a loop held at its limits."""
-
-
-@dataclass(frozen=True)
-class StudySpec:
-    """What to run: scenarios, controllers, seeds and the true plants."""
-
-    scenarios: tuple[str, ...]
-    controllers: tuple[tuple[str, float], ...] = DEFAULT_CONTROLLERS
-    seeds: int = 20
-    first_seed: int = 1
-    plant_spread: float = 0.0
-    """0: every seed on the configuration's true plant; > 0: one plant per seed, each factor
-    uniform in ``[1 − spread, 1 + spread]`` (doc/model.md §8)."""
-    plant_seed: int = 0
-    config: str = 'double_step.yaml'
-    overrides: Mapping[str, Any] = field(default_factory=dict)
-    """Applied after each scenario (``--set``)."""
-
-    def check(self) -> None:
-        """Raise :class:`ConfigError` for a spec that cannot run."""
-        if not self.scenarios:
-            raise ConfigError('the study needs at least one scenario')
-        if not self.controllers:
-            raise ConfigError('the study needs at least one controller')
-        if self.seeds < 1:
-            raise ConfigError(f'the study needs at least one noise seed, got {self.seeds}')
-        if len(set(self.controllers)) != len(self.controllers):
-            raise ConfigError('a controller is listed twice')
 
 
 @dataclass
@@ -112,6 +95,8 @@ class Cell:
     ratio_y: np.ndarray | None = None
     ratio_z: np.ndarray | None = None
     ratio: np.ndarray | None = None
+    dims: dict[str, Any] = field(default_factory=dict)
+    """The variant's dimensions: scenario, sensors, actuators and each varied parameter."""
 
     @property
     def label(self) -> str:
@@ -137,7 +122,8 @@ class Cell:
         verdict."""
         ok = ~self.diverged
         out: dict[str, Any] = {
-            'scenario': self.scenario, 'controller': self.mode, 'period_s': self.period_s,
+            'scenario': self.scenario, 'variant': dict(self.dims), 'controller': self.mode,
+            'period_s': self.period_s,
             'seeds': int(self.seeds.size), 'diverged': int(self.diverged.sum()),
             'diverged_share': float(self.diverged.mean()), 'verdict': self.verdict(),
             'wall_time_s': self.wall_time_s, 'metrics': {}}
@@ -175,7 +161,8 @@ def _percentile_sorted(v: np.ndarray, q: float) -> float:
 
 @dataclass
 class StudyResult:
-    """Every cell, keyed ``(scenario, mode)``, in the spec's order."""
+    """Every cell, keyed ``(variant label, mode)``, in the grid's order (a variant without
+    presets or varied parameters is labelled with its scenario's name)."""
 
     spec: StudySpec
     cells: dict[tuple[str, str], Cell]
@@ -183,18 +170,173 @@ class StudyResult:
     configs: dict[str, Config]
     factors: np.ndarray
     wall_time_s: float
+    reused: int = 0
+    """Tasks read from the cells folder instead of run."""
+    tasks: int = 0
 
     def cell(self, scenario: str, mode: str) -> Cell:
         return self.cells[(scenario, mode)]
 
 
-# --- running ----------------------------------------------------------------------------------
+# --- the grid -------------------------------------------------------------------------------
+
+Axis = tuple[str, tuple[tuple[Any, Mapping[str, Any]], ...]]
+"""A varied dimension: its name and its values, each a label and the overrides it sets."""
+
+
+def parameter_axis(name: str, values: tuple[Any, ...]) -> Axis:
+    """The axis of ``--vary NAME=V1,V2``: one parameter, one value per point."""
+    return name, tuple((v, {name: v}) for v in values)
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """What to run: scenarios × sensor presets × actuator presets × varied parameters (the
+    variants) × controllers, on seeds and true plants."""
+
+    scenarios: tuple[str, ...]
+    controllers: tuple[tuple[str, float], ...] = DEFAULT_CONTROLLERS
+    seeds: int = 20
+    """Noise seeds per cell (with ``plants``: per plant)."""
+    first_seed: int = 1
+    plant_spread: float = 0.0
+    """0: every seed on the configuration's true plant; > 0: drawn plants, each factor
+    uniform in ``[1 − spread, 1 + spread]`` (doc/model.md §8)."""
+    plant_seed: int = 0
+    config: str = 'double_step.yaml'
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    """Applied after each scenario (``--set``)."""
+    sensors: tuple[str | None, ...] = (None,)
+    """Sensor presets in place of each scenario's own (``None``: its own)."""
+    actuators: tuple[str | None, ...] = (None,)
+    """Actuator presets in place of each scenario's own (``None``: its own)."""
+    vary: tuple[Axis, ...] = ()
+    """Varied dimensions, applied after ``overrides``; the study runs their cross product."""
+    plants: int | None = None
+    """``None``: one plant per seed (the configuration's, or drawn with a spread); ``N``: ``N``
+    drawn plants, plant ``i`` on the seeds ``first_seed + i·seeds + k``."""
+    engine: str | None = None
+    """The core's simulation engine (``None``: its default); part of every cell's key."""
+    chunk: int = 50
+    """Runs per task at most: a cell of more runs is split."""
+
+    def check(self) -> None:
+        """Raise :class:`ConfigError` for a spec that cannot run."""
+        if not self.scenarios:
+            raise ConfigError('the study needs at least one scenario')
+        if not self.controllers:
+            raise ConfigError('the study needs at least one controller')
+        if self.seeds < 1:
+            raise ConfigError(f'the study needs at least one noise seed, got {self.seeds}')
+        if len(set(self.controllers)) != len(self.controllers):
+            raise ConfigError('a controller is listed twice')
+        if len({m for m, _ in self.controllers}) != len(self.controllers):
+            raise ConfigError('a controller mode is listed with two periods')
+        if self.plants is not None and not self.plant_spread > 0.0:
+            raise ConfigError('--plants N draws N true plants: it needs --plant-spread > 0')
+        if self.chunk < 1:
+            raise ConfigError(f'a task needs at least one run, got chunk {self.chunk}')
+        for name, values in self.vary:
+            if not values:
+                raise ConfigError(f'the varied parameter {name} has no values')
+
+    @property
+    def runs_per_cell(self) -> int:
+        return self.seeds * (self.plants or 1)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One point of the grid without the controller: its label (the cells' key), its
+    dimensions and its configuration."""
+
+    label: str
+    dims: dict[str, Any]
+    cfg: Config
+    description: str
+
+
+def variant_label(scenario: str, sensors: str | None, actuators: str | None,
+                  values: tuple[tuple[str, Any], ...]) -> str:
+    """``scenario``, then ``/sensors/actuators`` when presets replace the scenario's own,
+    then ``name=value`` of each varied dimension."""
+    label = scenario
+    if sensors is not None or actuators is not None:
+        label += f'/{sensors or "own"}/{actuators or "own"}'
+    return ' '.join([label, *(f'{name}={value}' for name, value in values)])
+
+
+def _scenario_with_presets(scenario: str, sensors: str | None,
+                           actuators: str | None) -> Any:
+    from ..core.resources import scenario_path
+
+    sc = read_scenario(scenario_path(scenario))
+    presets = dict(sc.presets)
+    for kind, name in (('sensors', sensors), ('actuators', actuators)):
+        if name is not None:
+            if name not in PRESETS[kind]:
+                raise ConfigError(f'unknown {kind} preset {name!r}'
+                                  f'{closest(name, tuple(PRESETS[kind]))} (known: '
+                                  f'{", ".join(PRESETS[kind])})')
+            presets[kind] = name
+    return replace(sc, presets=presets)
+
+
+def variants(spec: StudySpec) -> list[Variant]:
+    """Every distinct variant of ``spec`` in grid order (scenario, sensors, actuators, then the
+    varied dimensions); a variant whose configuration equals an earlier one's but for the
+    scenario's name is left out (it would give the same numbers).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown scenario, preset or parameter, or a bad value (before anything runs).
+    """
+    from ..core.resources import config_path
+
+    base = config_path(spec.config).resolve()
+    out: list[Variant] = []
+    seen: set[str] = set()
+    axes = [[(name, label, ov) for label, ov in values] for name, values in spec.vary]
+    for scenario in spec.scenarios:
+        for sensors in spec.sensors:
+            for actuators in spec.actuators:
+                sc = _scenario_with_presets(scenario, sensors, actuators)
+                for point in itertools.product(*axes):
+                    overrides = dict(spec.overrides)
+                    for _, _, ov in point:
+                        overrides.update(ov)
+                    cfg = load_scenario_config(sc, base, overrides)
+                    mapping = to_mapping(cfg)
+                    mapping['scenario'] = {k: v for k, v in mapping['scenario'].items()
+                                           if k != 'name'}
+                    same = json.dumps(mapping, sort_keys=True, default=str)
+                    if same in seen:
+                        continue
+                    seen.add(same)
+                    values = tuple((name, label) for name, label, _ in point)
+                    dims = {'scenario': scenario, 'sensors': sensors or sc.presets.get(
+                        'sensors'), 'actuators': actuators or sc.presets.get('actuators'),
+                        **dict(values)}
+                    out.append(Variant(variant_label(scenario, sensors, actuators, values),
+                                       dims, cfg, sc.description))
+    return out
+
 
 def scenario_config(spec: StudySpec, scenario: str) -> tuple[Config, str]:
     """The configuration of ``scenario`` with the spec's overrides, and its description."""
     res = resolve(spec.config, scenario, dict(spec.overrides))
     description = res.scenario.description if res.scenario is not None else ''
     return res.cfg, description
+
+
+def study_runs(spec: StudySpec, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """``(factors (R, 7), seeds (R,))`` of every cell's runs (see :class:`StudySpec`)."""
+    if spec.plants is not None:
+        plants = draw_factors(spec.plants, spec.plant_spread, spec.plant_seed)
+        return (np.repeat(plants, spec.seeds, axis=0),
+                spec.first_seed + np.arange(spec.plants * spec.seeds))
+    return study_factors(spec, cfg), spec.first_seed + np.arange(spec.seeds)
 
 
 def study_factors(spec: StudySpec, cfg: Config) -> np.ndarray:
@@ -206,100 +348,107 @@ def study_factors(spec: StudySpec, cfg: Config) -> np.ndarray:
     return np.tile(np.asarray(row, dtype=float), (spec.seeds, 1))
 
 
+@dataclass
+class StudyPlan:
+    """Every cell of a study as its tasks: ``cells[(variant, mode)]`` lists task keys."""
+
+    spec: StudySpec
+    variants: list[Variant]
+    factors: np.ndarray
+    seeds: np.ndarray
+    tasks: dict[str, Task]
+    cells: dict[tuple[str, str], list[str]]
+
+    @property
+    def runs(self) -> int:
+        return sum(t.runs for t in self.tasks.values())
+
+
+def plan_study(spec: StudySpec) -> StudyPlan:
+    """Resolve every variant and cut every cell into tasks; nothing runs.
+
+    Raises
+    ------
+    ConfigError
+        For a bad spec, scenario, preset, parameter or value.
+    """
+    spec.check()
+    found = variants(spec)
+    factors, seeds = study_runs(spec, found[0].cfg)
+    source = source_digest()
+    tasks: dict[str, Task] = {}
+    cells: dict[tuple[str, str], list[str]] = {}
+    for v in found:
+        # Per variant its own factors when they come from its configuration (its implement
+        # may differ, its perturbation factors do not); a drawn set is shared.
+        f = factors if spec.plant_spread > 0.0 else study_factors(spec, v.cfg)
+        for mode, period in spec.controllers:
+            cfg = with_overrides(v.cfg, {'controller.mode': mode, 'controller.period_s': period})
+            keys = []
+            for part in chunks_of(seeds.size, spec.chunk):
+                task = Task(cfg, f[part], seeds[part], spec.engine)
+                key = task.key(source)
+                tasks[key] = task
+                keys.append(key)
+            cells[(v.label, mode)] = keys
+    return StudyPlan(spec, found, factors, seeds, tasks, cells)
+
+
 def run_cell(cfg: Config, scenario: str, mode: str, period_s: float, factors: np.ndarray,
-             seeds: np.ndarray) -> Cell:
-    """Run one cell: ``cfg`` with the controller set, on every seed at once."""
+             seeds: np.ndarray, engine: str | None = None) -> Cell:
+    """Run one cell in this process: ``cfg`` with the controller set, every seed at once."""
     cfg = with_overrides(cfg, {'controller.mode': mode, 'controller.period_s': period_s})
-    every = max(1, round(POSE_INTERVAL_S / period_s))
-    batch = simulate_batch(cfg, factors, seeds=seeds, record=POSE_COLUMNS, record_every=every)
-    metrics = {name: np.asarray(batch.metrics[name], dtype=float)
-               for name in STUDY_METRICS if name in batch.metrics}
-    off = np.full(batch.n_samples, np.nan)
-    cols = batch.columns or {}
-    for j in np.flatnonzero(~batch.diverged):
-        pose = {name: cols[name][:, j] for name in POSE_COLUMNS}
-        off[j] = float(np.max(np.abs(implement_off_tracking_m(pose, cfg))))
-    metrics['max_abs_off_tracking_m'] = off
-    metrics = {name: metrics[name] for name in STUDY_METRICS}
-    return Cell(scenario, mode, period_s, np.asarray(seeds), batch.diverged.copy(),
-                batch.divergence_t_s.copy(), list(batch.messages), metrics, batch.wall_time_s)
+    return _cell(scenario, mode, period_s, {},
+                 run_task(Task(cfg, np.asarray(factors), np.asarray(seeds), engine)))
 
 
-def _run_job(job: tuple[Config, str, str, float, np.ndarray, np.ndarray]) -> Cell:
-    return run_cell(*job)
+def _cell(label: str, mode: str, period_s: float, dims: dict[str, Any], c: Chunk) -> Cell:
+    return Cell(label, mode, period_s, c.seeds, c.diverged, c.divergence_t_s, c.messages,
+                {name: c.metrics[name] for name in STUDY_METRICS}, c.wall_time_s, dims=dims)
 
 
-def default_jobs() -> int:
-    """Worker processes: the CPUs this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+def run_study(spec: StudySpec, client: Any = None, cells_dir: str | pathlib.Path | None = None,
+              progress: Callable[[Progress], None] | None = None,
+              plan: StudyPlan | None = None) -> StudyResult:
+    """Run every cell of ``spec``: in this process (``client`` ``None``) or on the Dask
+    cluster of ``client``; finished tasks are read from and written to ``cells_dir``.
 
-
-def run_study(spec: StudySpec, jobs: int = 1,
-              progress: Callable[[int, int, Cell, float], None] | None = None) -> StudyResult:
-    """Run every cell of ``spec`` (``jobs`` worker processes; 1: in this process).
-
-    ``progress(done, total, cell, elapsed_s)`` is called as each cell finishes.
+    ``progress`` is called after every task (:class:`~.study_engine.Progress`).
 
     Raises
     ------
     ConfigError
         For a bad spec, scenario or override (before anything runs).
+    TaskFailed, SchedulerError
+        From :func:`~.study_engine.run_tasks` (the finished tasks are stored).
     """
-    spec.check()
-    configs: dict[str, Config] = {}
-    descriptions: dict[str, str] = {}
-    for name in spec.scenarios:
-        configs[name], descriptions[name] = scenario_config(spec, name)
-    seeds = spec.first_seed + np.arange(spec.seeds)
-    factors = study_factors(spec, next(iter(configs.values())))
-    # Per scenario its own factors when they come from its configuration (its implement may
-    # differ, its perturbation factors do not); a drawn set is shared.
-    work = []
-    for name, cfg in configs.items():
-        f = factors if spec.plant_spread > 0.0 else study_factors(spec, cfg)
-        for mode, period in spec.controllers:
-            work.append((cfg, name, mode, period, f, seeds))
-    # Longest first (ticks × samples): the workers finish together.
-    work.sort(key=lambda j: -j[0].scenario.duration_s / j[3])
+    plan = plan or plan_study(spec)
     start = time.perf_counter()
+    chunks, reused = run_tasks(plan.tasks, CellStore(cells_dir), client, progress)
+    periods = dict(spec.controllers)
     cells: dict[tuple[str, str], Cell] = {}
-
-    def done(cell: Cell) -> None:
-        cells[(cell.scenario, cell.mode)] = cell
-        if progress is not None:
-            progress(len(cells), len(work), cell, time.perf_counter() - start)
-
-    if jobs <= 1:
-        for job in work:
-            done(_run_job(job))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(_run_job, job) for job in work]
-            try:
-                for fut in as_completed(futures):
-                    done(fut.result())
-            except BaseException:
-                for fut in futures:
-                    fut.cancel()
-                raise
-    ordered = {(s, m): cells[(s, m)] for s in spec.scenarios for m, _ in spec.controllers}
-    _add_ratios(ordered, spec)
-    return StudyResult(spec, ordered, descriptions, configs, factors,
-                       time.perf_counter() - start)
+    for v in plan.variants:
+        for mode, _ in spec.controllers:
+            parts = [chunks[k] for k in plan.cells[(v.label, mode)]]
+            cells[(v.label, mode)] = _cell(v.label, mode, periods[mode], v.dims,
+                                           concatenate(parts))
+    _add_ratios(cells, spec)
+    return StudyResult(spec, cells, {v.label: v.description for v in plan.variants},
+                       {v.label: v.cfg for v in plan.variants}, plan.factors,
+                       time.perf_counter() - start, reused=reused, tasks=len(plan.tasks))
 
 
 def _add_ratios(cells: dict[tuple[str, str], Cell], spec: StudySpec) -> None:
+    """The ratio to no correction of every cell whose variant has a ``none`` cell (the
+    module docstring): the one definition every table of the studies uses."""
     modes = [m for m, _ in spec.controllers]
     if 'none' not in modes:
         return
     with np.errstate(divide='ignore', invalid='ignore'):
-        for s in spec.scenarios:
-            ref = cells[(s, 'none')]
+        for label in dict.fromkeys(v for v, _ in cells):
+            ref = cells[(label, 'none')]
             for m in modes:
-                c = cells[(s, m)]
+                c = cells[(label, m)]
                 ry = c.metrics['rms_e_y_mps'] / ref.metrics['rms_e_y_mps']
                 rz = c.metrics['rms_e_z_rps'] / ref.metrics['rms_e_z_rps']
                 bad = c.diverged | ~np.isfinite(ry) | ~np.isfinite(rz)
@@ -354,32 +503,48 @@ def markdown_table(result: StudyResult) -> str:
 def describe(result: StudyResult) -> str:
     """The settings of a study in one paragraph (for the table's caption)."""
     spec = result.spec
-    plants = (f'{spec.seeds} plants with every factor uniform in [{1 - spread:.2f}, '
+    n_plants = spec.plants or spec.seeds
+    plants = (f'{n_plants} plants with every factor uniform in [{1 - spread:.2f}, '
               f'{1 + spread:.2f}] (seed {spec.plant_seed})'
               if (spread := spec.plant_spread) > 0 else "the configuration's true plant")
     ctrl = ', '.join(f'{m} at {p * 1e3:g} ms' for m, p in spec.controllers)
-    return (f'{len(spec.scenarios)} scenarios × {len(spec.controllers)} controllers ({ctrl}) '
-            f'on {spec.config}, noise seeds {spec.first_seed}–{spec.first_seed + spec.seeds - 1}'
-            f' ({spec.seeds} per cell), {plants}'
+    last = spec.first_seed + spec.runs_per_cell - 1
+    per = f'{spec.seeds} per plant, ' if spec.plants else ''
+    grid = [f'{len(spec.scenarios)} scenarios']
+    grid += [f'{len(x)} {kind} presets' for kind, x in (('sensor', spec.sensors),
+                                                       ('actuator', spec.actuators))
+             if x != (None,)]
+    grid += [f'{len(values)} values of {name}' for name, values in spec.vary]
+    return (f'{" × ".join(grid)} ({len(result.descriptions)} distinct variants) × '
+            f'{len(spec.controllers)} controllers ({ctrl}) '
+            f'on {spec.config}, noise seeds {spec.first_seed}–{last}'
+            f' ({per}{spec.runs_per_cell} runs per cell), {plants}'
             + (f', overrides {dict(spec.overrides)}' if spec.overrides else '')
+            + (f', engine {spec.engine}' if spec.engine else '')
             + f'; wall time {result.wall_time_s:.0f} s')
 
 
 def study_document(result: StudyResult) -> dict[str, Any]:
-    """The JSON document: settings, every cell's summary and its per-seed values."""
+    """The JSON document: settings, every cell's summary and its per-run values (the timings
+    are under ``wall_time_s`` keys only)."""
     spec = result.spec
+    any_cell = next(iter(result.cells.values()))
     return json_safe({
         'study': {
             'scenarios': list(spec.scenarios),
+            'sensors': list(spec.sensors), 'actuators': list(spec.actuators),
+            'vary': {name: [label for label, _ in values] for name, values in spec.vary},
             'controllers': [{'mode': m, 'period_s': p} for m, p in spec.controllers],
-            'seeds': [int(s) for s in spec.first_seed + np.arange(spec.seeds)],
-            'plant_spread': spec.plant_spread, 'plant_seed': spec.plant_seed,
-            'config': spec.config, 'overrides': dict(spec.overrides),
-            'ratio': 'per seed max(RMS e_y / RMS e_y(none), RMS e_z / RMS e_z(none)); '
+            'seeds': [int(s) for s in any_cell.seeds],
+            'plants': spec.plants, 'plant_spread': spec.plant_spread,
+            'plant_seed': spec.plant_seed, 'config': spec.config,
+            'overrides': dict(spec.overrides), 'engine': spec.engine or 'default',
+            'ratio': 'per run max(RMS e_y / RMS e_y(none), RMS e_z / RMS e_z(none)); '
                      'a diverged run counts as infinite (null in JSON)',
             'wall_time_s': result.wall_time_s,
         },
         'factor_names': list(FACTOR_NAMES),
+        'factors': result.factors.tolist(),
         'scenarios': {name: {'description': result.descriptions[name],
                              'config': to_mapping(cfg)}
                       for name, cfg in result.configs.items()},
