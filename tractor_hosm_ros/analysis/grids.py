@@ -21,7 +21,7 @@ for all of them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from ..core.params import load_config
@@ -57,6 +57,9 @@ class Grid:
     summary: str
     defaults: Callable[[str], dict[str, Any]]
     table: Callable[[StudyResult], str]
+    axes: dict[str, Callable[[str, tuple[float, ...]], Axis]] = field(default_factory=dict)
+    """The grid's own varied dimensions: ``--vary NAME=V1,V2`` of one of them replaces its
+    values (built from the base configuration file and the values)."""
 
     @property
     def markers(self) -> tuple[str, str]:
@@ -133,7 +136,7 @@ def _robustness_table(result: StudyResult) -> str:
 
 # --- the estimator under noise ----------------------------------------------------------------
 
-def noise_axis(values: tuple[float, ...] = NOISE_MPS) -> Axis:
+def noise_axis(config: str, values: tuple[float, ...] = NOISE_MPS) -> Axis:
     """σ on the measured lateral velocity, σ/10 rad/s on the yaw rate."""
     return 'sigma_v_y_mps', tuple(
         (s, {'sensors.tractor_v_y.noise_std': s, 'sensors.tractor_yaw_rate.noise_std': s / 10.0})
@@ -153,7 +156,7 @@ def gain_axis(config: str, scales: tuple[float, ...] = GAIN_SCALES) -> Axis:
 def _hosm_noise(config: str) -> dict[str, Any]:
     return {'scenarios': ('paper',), 'controllers': (('none', 0.001), ('hosm', 0.001)),
             'seeds': 5, 'overrides': {'scenario.duration_s': 15.0},
-            'vary': (noise_axis(), gain_axis(config))}
+            'vary': (noise_axis(config), gain_axis(config))}
 
 
 def _hosm_noise_table(result: StudyResult) -> str:
@@ -213,6 +216,8 @@ GRIDS: dict[str, Grid] = {g.name: g for g in (
     Grid('robustness', 'the by-wire default and none on 1000 true plants (+-10 %) per scenario '
          'where correction matters', _robustness, _robustness_table),
     Grid('hosm-noise', 'hosm at 1 ms under measurement noise: 5 noise levels x 5 estimator gain '
-         'scales, 5 seeds, 15 s', _hosm_noise, _hosm_noise_table),
+         'scales, 5 seeds, 15 s (--vary sigma_v_y_mps=... or gain_scale=... picks others)',
+         _hosm_noise, _hosm_noise_table,
+         {'sigma_v_y_mps': noise_axis, 'gain_scale': gain_axis}),
 )}
 """The named grids, by name."""

@@ -274,6 +274,8 @@ def run_tasks(tasks: Mapping[str, Task], store: CellStore, client: Any = None,
 
 def _run_on_cluster(client: Any, tasks: dict[str, Task], arrived: Callable[[str, Chunk], None],
                     failures: list[str], report: Callable[[], None]) -> None:
+    from concurrent.futures import CancelledError
+
     from distributed import wait
 
     if not tasks:
@@ -282,6 +284,10 @@ def _run_on_cluster(client: Any, tasks: dict[str, Task], arrived: Callable[[str,
     futures = {client.submit(run_task, task, key=f'study-{key}', pure=False, retries=0): key
                for key, task in tasks.items()}
     pending = set(futures)
+
+    def lost() -> SchedulerError:
+        return SchedulerError(f'lost the Dask scheduler at {address} ({len(pending)} of '
+                              f'{len(tasks)} cells unfinished; the finished ones are kept)')
     lost_since: float | None = None
     try:
         while pending:
@@ -289,24 +295,22 @@ def _run_on_cluster(client: Any, tasks: dict[str, Task], arrived: Callable[[str,
                 done, _ = wait(list(pending), timeout=0.5, return_when='FIRST_COMPLETED')
             except TimeoutError:
                 done = set()
+            except CancelledError:
+                raise lost() from None
             if client.status != 'running':
                 lost_since = lost_since or time.monotonic()
                 if client.status in ('closed', 'closing') or \
                         time.monotonic() - lost_since > 10.0:
-                    raise SchedulerError(f'lost the Dask scheduler at {address} '
-                                         f'({len(pending)} cells unfinished; the finished '
-                                         'ones are kept)')
+                    raise lost()
             else:
                 lost_since = None
             for fut in done:
+                if fut.status == 'cancelled':
+                    raise lost()
                 pending.discard(fut)
                 key = futures[fut]
                 if fut.status == 'finished':
                     arrived(key, fut.result())
-                elif fut.status == 'cancelled':
-                    raise SchedulerError(f'lost the Dask scheduler at {address} '
-                                         f'({len(pending) + 1} cells unfinished; the '
-                                         'finished ones are kept)')
                 else:
                     err = fut.exception()
                     failures.append(f'{type(err).__name__}: {err}'.splitlines()[0])

@@ -226,8 +226,19 @@ def build_spec(args: argparse.Namespace) -> Any:
     for name in names:
         if names.count(name) > 1:
             raise ConfigError(f'--vary {name} is given twice (list all its values in one)')
-    spec['vary'] = tuple(spec.get('vary', ())) + tuple(parameter_axis(n, v)
-                                                      for n, v in args.vary)
+    own = GRIDS[args.grid].axes if args.grid else {}
+    vary = list(spec.get('vary', ()))
+    for name, values in args.vary:
+        if name in own:
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                       for v in values):
+                raise ConfigError(f'--vary {name}: the values must be numbers, got '
+                                  f'{", ".join(map(str, values))}')
+            vary = [own[name](args.config, tuple(float(v) for v in values))
+                    if axis[0] == name else axis for axis in vary]
+        else:
+            vary.append(parameter_axis(name, values))
+    spec['vary'] = tuple(vary)
     spec['config'] = args.config
     return StudySpec(**spec)
 
