@@ -13,24 +13,30 @@ import numpy as np
 import pytest
 
 from tractor_hosm_ros.analysis.geometry import implement_off_tracking_m
+from dataclasses import replace
+
 from tractor_hosm_ros.analysis.study import (
     STUDY_METRICS,
     Cell,
     StudySpec,
     _add_ratios,
     _quantiles,
+    parameter_axis,
+    plan_study,
     run_cell,
     run_study,
     scenario_config,
     study_factors,
+    study_runs,
+    variants,
 )
-from tractor_hosm_ros.core.montecarlo import sample_config
+from tractor_hosm_ros.core.montecarlo import draw_factors, sample_config
 from tractor_hosm_ros.core.simulate import simulate
 
 SHORT = {'scenario.duration_s': 1.5}
 
 
-def run_cli(*args: str, cwd: pathlib.Path | None = None) -> subprocess.CompletedProcess:
+def run_cli(*args: str, cwd: pathlib.Path | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'study', *args],
                           capture_output=True, text=True, cwd=cwd, timeout=600)
 
@@ -115,13 +121,72 @@ def test_verdicts(cell: Cell, verdict: str) -> None:
     assert keyed[('s', 'pi')].verdict() == verdict
 
 
-def test_worker_processes_give_the_same_study() -> None:
-    spec = StudySpec(('paper_rtk',), (('none', 0.001), ('pi', 0.001)), seeds=2,
+def test_chunks_of_a_cell_give_the_cell() -> None:
+    # A cell cut into tasks of one run is the cell run at once: a run's numbers do not depend
+    # on the runs it is batched with.
+    spec = StudySpec(('paper_rtk',), (('none', 0.001), ('pi', 0.001)), seeds=3,
                      overrides={'scenario.duration_s': 0.5})
-    one, two = run_study(spec, jobs=1), run_study(spec, jobs=2)
+    one, split = run_study(spec), run_study(replace(spec, chunk=1))
+    assert split.tasks == 6 and one.tasks == 2
     for key, cell in one.cells.items():
         for name, values in cell.metrics.items():
-            np.testing.assert_array_equal(values, two.cells[key].metrics[name])
+            np.testing.assert_array_equal(values, split.cells[key].metrics[name])
+        np.testing.assert_array_equal(cell.ratio, split.cells[key].ratio)
+
+
+def test_a_rerun_reuses_every_cell_and_a_change_runs_again(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from tractor_hosm_ros.analysis import study_engine
+
+    spec = StudySpec(('paper_rtk',), (('none', 0.001), ('pi', 0.001)), seeds=2,
+                     overrides={'scenario.duration_s': 0.3})
+    first = run_study(spec, cells_dir=tmp_path)
+    assert (first.reused, first.tasks) == (0, 2) and len(list(tmp_path.glob('*.npz'))) == 2
+    again = run_study(spec, cells_dir=tmp_path)
+    assert again.reused == 2
+    for key, cell in first.cells.items():
+        for name, values in cell.metrics.items():
+            np.testing.assert_array_equal(values, again.cells[key].metrics[name])
+    # A parameter, a seed or the engine changes the key of what it touches.
+    assert run_study(replace(spec, overrides={'scenario.duration_s': 0.31}),
+                     cells_dir=tmp_path).reused == 0
+    assert run_study(replace(spec, first_seed=2), cells_dir=tmp_path).reused == 0
+    plan = plan_study(spec)
+    task = next(iter(plan.tasks.values()))
+    assert replace(task, engine='other').key('x') != task.key('x')
+    # So does the package's source, whatever its version string says.
+    monkeypatch.setattr(study_engine, '_DIGEST', 'f' * 64)
+    assert run_study(spec, cells_dir=tmp_path).reused == 0
+
+
+def test_presets_and_varied_parameters_make_the_cross_product_of_variants() -> None:
+    spec = StudySpec(('mu_drop', 'paper', 'paper_rtk'), (('none', 0.001),), seeds=1,
+                     sensors=('ideal', 'rtk_ins'), actuators=('typical',),
+                     vary=(parameter_axis('scenario.v_x_kmh', (5.0, 9.0)),),
+                     overrides={'scenario.duration_s': 0.2})
+    found = variants(spec)
+    # paper and paper_rtk differ only in their presets: with the presets replaced they are
+    # one variant (the first name kept).
+    assert [v.label for v in found] == [
+        'mu_drop/ideal/typical scenario.v_x_kmh=5.0', 'mu_drop/ideal/typical scenario.v_x_kmh=9.0',
+        'mu_drop/rtk_ins/typical scenario.v_x_kmh=5.0',
+        'mu_drop/rtk_ins/typical scenario.v_x_kmh=9.0',
+        'paper/ideal/typical scenario.v_x_kmh=5.0', 'paper/ideal/typical scenario.v_x_kmh=9.0',
+        'paper/rtk_ins/typical scenario.v_x_kmh=5.0',
+        'paper/rtk_ins/typical scenario.v_x_kmh=9.0']
+    v = found[3]
+    assert v.cfg.scenario.v_x_kmh == 9.0 and v.dims['sensors'] == 'rtk_ins'
+    assert v.cfg.sensors.tractor_v_y.noise_std == pytest.approx(0.03)  # the rtk_ins preset
+    assert v.cfg.actuators == found[0].cfg.actuators
+
+
+def test_plants_each_on_their_own_seeds() -> None:
+    spec = StudySpec(('paper',), (('none', 0.001),), seeds=2, first_seed=5, plants=3,
+                     plant_spread=0.1, plant_seed=4)
+    factors, seeds = study_runs(spec, variants(spec)[0].cfg)
+    drawn = draw_factors(3, 0.1, 4)
+    np.testing.assert_array_equal(factors, np.repeat(drawn, 2, axis=0))
+    assert list(seeds) == [5, 6, 7, 8, 9, 10]
 
 
 def test_command_writes_table_json_figure_and_keeps_the_doc_around_the_markers(
@@ -131,11 +196,13 @@ def test_command_writes_table_json_figure_and_keeps_the_doc_around_the_markers(
                    '<!-- study-table:end -->\nafter\n')
     # 1.5 s: the first steering step starts at 1 s, before it nothing is to be tracked.
     out = run_cli('--scenario', 'paper_rtk,paper', '--controller', 'none,pi', '--seeds', '2',
-                  '--set', 'scenario.duration_s=1.5', '--jobs', '1',
+                  '--set', 'scenario.duration_s=1.5', '--workers', '1',
+                  '--cells', str(tmp_path / 'cells'),
                   '--json', str(tmp_path / 's.json'), '--markdown', str(doc),
                   '--png', str(tmp_path / 's.png'))
     assert out.returncode == 0, out.stderr
-    assert '[ 4/4] paper x pi 1 ms' in out.stderr and 'left)' in out.stderr  # progress
+    assert 'cells 4/4' in out.stderr and 'runs/s, 0 failed' in out.stderr  # progress
+    assert 'reused 0 of 4 cells' in out.stdout
     text = doc.read_text()
     assert text.startswith('# Study\n\nbefore\n<!-- study-table:begin -->\n| scenario |')
     assert text.endswith('<!-- study-table:end -->\nafter\n') and 'old' not in text
@@ -151,16 +218,29 @@ def test_command_writes_table_json_figure_and_keeps_the_doc_around_the_markers(
 @pytest.mark.parametrize('args, message', [
     (('--scenario', 'papr'), "unknown scenario 'papr'; did you mean paper?"),
     (('--controller', 'lqr'), "unknown controller 'lqr'"),
+    (('--sensors', 'rtk'), "unknown sensors preset 'rtk'; did you mean rtk_ins?"),
+    (('--actuators', 'typical,quick'), "unknown actuators preset 'quick'"),
     (('--seeds', '0'), "'0' must be an integer >= 1"),
     (('--plant-spread', '1.5'), '--plant-spread must be a fraction in [0, 1), got 1.5'),
     (('--set', 'controller.kp=1'), 'unknown parameter controller.kp; did you mean'),
+    (('--vary', 'estimator.lambda2_q=1,2'), 'unknown parameter estimator.lambda2_q'),
+    (('--vary', 'scenario.v_x_kmh='), "--vary 'scenario.v_x_kmh=': empty value"),
+    (('--vary', 'scenario.v_x_kmh=5,,7'), "empty value in '5,,7'"),
+    (('--vary', 'scenario.v_x_kmh'), 'is not of the form NAME=V1,V2,...'),
+    (('--vary', 'scenario.v_x_kmh=-3'), 'scenario.v_x_kmh'),
+    (('--cluster', 'localhost:8786'), "bad scheduler address 'localhost:8786'"),
+    (('--cluster', 'tcp://127.0.0.1:99999'), 'bad scheduler address'),
+    (('--grid', 'do-no-harm', '--scenario', 'mu_drop', '--vary', 'gain_scale=1'),
+     'unknown parameter gain_scale'),
+    (('--grid', 'hosm-noise', '--vary', 'gain_scale=big'), 'the values must be numbers'),
 ])
-def test_bad_input_is_one_line(args: tuple[str, ...], message: str,
-                               tmp_path: pathlib.Path) -> None:
+def test_bad_input_is_one_line_before_anything_runs(args: tuple[str, ...], message: str,
+                                                    tmp_path: pathlib.Path) -> None:
     out = run_cli(*args, '--seeds' if '--seeds' not in args else '--quiet',
                   *(('1',) if '--seeds' not in args else ()), '--json', str(tmp_path / 'j'),
-                  '--no-png')
+                  '--cells', str(tmp_path / 'cells'), '--no-png')
     assert out.returncode == 2, out.stderr
     # One line says what is wrong (argparse puts its usage before it).
     last = out.stderr.strip().splitlines()[-1]
     assert message in last and 'Traceback' not in out.stderr
+    assert 'reused' not in out.stdout and not (tmp_path / 'cells').exists()

@@ -77,7 +77,7 @@ def plot_study(path: pathlib.Path, result: Any) -> pathlib.Path:
     from matplotlib.figure import Figure
 
     spec = result.spec
-    scenarios = list(spec.scenarios)
+    scenarios = list(result.descriptions)  # the variants, in the grid's order
     controllers = list(spec.controllers)
     corrected = [(m, p) for m, p in controllers if m != 'none']
     fig = Figure(figsize=(13, 4.2 + 0.45 * len(scenarios) + 4.2), layout='constrained')
@@ -130,7 +130,7 @@ def plot_study(path: pathlib.Path, result: Any) -> pathlib.Path:
         axe.set_title(f"({'bc'[col]}) {label.split(' (')[0]}: median, bar to p95; a missing "
                       'point: every seed diverged', fontsize=10)
         axe.legend(fontsize=8)
-    fig.suptitle(f'{spec.seeds} noise seeds per cell; true state against the ideal tractor '
+    fig.suptitle(f'{spec.runs_per_cell} runs per cell; true state against the ideal tractor '
                  'of the true inputs', fontsize=11)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
