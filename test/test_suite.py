@@ -29,7 +29,7 @@ def test_timeout_and_markers_are_configured() -> None:
     assert float(ini['faulthandler_timeout']) > float(ini['timeout'])
     assert '--strict-markers' in ini['addopts']
     declared = {line.split(':')[0].strip() for line in ini['markers'].strip().splitlines()}
-    assert declared == {'ros', 'slow'}
+    assert declared == {'ros', 'slow', 'cluster'}
 
 
 def test_a_hung_test_fails_with_a_traceback_and_the_run_goes_on(tmp_path) -> None:

@@ -280,8 +280,7 @@ def cmd_study(args: argparse.Namespace) -> int:
           f'{len(spec.controllers)} controllers = {cells} cells of {spec.runs_per_cell} runs '
           f'({plan.runs} runs in {len(plan.tasks)} tasks), on {where}', flush=True)
     print(f'reused {stored} of {len(plan.tasks)} cells (from {args.cells})', flush=True)
-    client = cluster = None
-    bar = _Bar(len(plan.tasks), stored, args.quiet)
+    client = cluster = bar = None
     try:
         if stored < len(plan.tasks):
             from ..analysis import study_engine
@@ -290,9 +289,11 @@ def cmd_study(args: argparse.Namespace) -> int:
                 client = study_engine.connect(args.cluster)
             else:
                 cluster, client = study_engine.start_local_cluster(workers)
+        bar = _Bar(len(plan.tasks), stored, args.quiet)
         result = run_study(spec, client, args.cells, bar.update, plan)
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         _close(client, cluster)
     table = (GRIDS[args.grid].table if args.grid else markdown_table)(result)
     markers = GRIDS[args.grid].markers if args.grid else MARKERS
