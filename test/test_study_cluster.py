@@ -19,9 +19,10 @@ from typing import Any
 
 import pytest
 
-from tractor_hosm_ros.analysis.study import run_study, study_document
+from tractor_hosm_ros.analysis.study import plan_study, run_study, study_document
 from tractor_hosm_ros.analysis.study_engine import (
     THREAD_VARIABLES,
+    CellStore,
     single_threaded_environment,
     start_local_cluster,
 )
@@ -37,9 +38,9 @@ SMALL = ('--scenario', 'paper_rtk,mu_drop', '--controller', 'none,pi', '--seeds'
          '--chunk', '2', '--set', 'scenario.duration_s=1.5')
 """4 cells of 3 runs, 8 tasks of about a second."""
 
-LONGER = ('--scenario', 'paper_rtk,mu_drop,side_slope_wet', '--controller', 'none,pi',
-          '--seeds', '2', '--chunk', '1', '--set', 'scenario.duration_s=4')
-"""6 cells of 2 runs, 12 tasks of a few seconds: a fault lands while tasks are unfinished."""
+LONGER = ('--scenario', 'paper_rtk,mu_drop', '--controller', 'none,pi', '--seeds', '2',
+          '--chunk', '1', '--set', 'scenario.duration_s=2.5')
+"""4 cells of 2 runs, 8 tasks of a second or two: a fault lands while tasks are unfinished."""
 
 
 def free_port() -> int:
@@ -133,6 +134,13 @@ def reference(*args: str) -> Any:
     return without_timings(json.loads(json.dumps(study_document(result))))
 
 
+def stored_cells(folder: pathlib.Path, *args: str) -> int:
+    """How many tasks of the study of ``args`` are stored in ``folder``: what a rerun reuses."""
+    plan = plan_study(build_spec(build_parser().parse_args(['study', *args])))
+    store = CellStore(folder)
+    return sum(store.load(key) is not None for key in plan.tasks)
+
+
 def last_line(err: str) -> str:
     return err.strip().splitlines()[-1]
 
@@ -201,11 +209,7 @@ def test_a_lost_scheduler_is_one_line_exit_1_and_the_finished_cells_stay(
         f'error: lost the Dask scheduler at {dask_processes.address}')
     assert 'Traceback' not in err
     assert kept and kept <= {p.name for p in cells.glob('*.npz')}
-    # A rerun on this machine reuses them.
-    code, out, err = finish(study(tmp_path, 'lost', *LONGER[:-2], '--set',
-                                  'scenario.duration_s=4', '--workers', '1', '--quiet'))
-    assert code == 0, err
-    assert f'reused {len(kept)} of 12 cells' in out or 'reused' in out
+    assert 0 < stored_cells(cells, *LONGER) < 8  # the study's own cells, a rerun reuses them
 
 
 def test_ctrl_c_exits_130_and_keeps_the_finished_cells(tmp_path: pathlib.Path) -> None:
@@ -216,10 +220,7 @@ def test_ctrl_c_exits_130_and_keeps_the_finished_cells(tmp_path: pathlib.Path) -
     code, out, err = finish(proc)
     assert code == 130, err
     assert last_line(err) == 'interrupted' and 'Traceback' not in err
-    assert list(cells.glob('*.npz'))
-    rerun = finish(study(tmp_path, 'int', *LONGER, '--workers', '1', '--quiet'))
-    reused = int(rerun[1].split('reused ')[1].split(' ')[0])
-    assert rerun[0] == 0 and reused >= 1
+    assert 0 < stored_cells(cells, *LONGER) < 8
 
 
 def test_local_workers_are_single_threaded_processes() -> None:

@@ -356,7 +356,7 @@ def start_local_cluster(workers: int) -> tuple[Any, Any]:
     return cluster, Client(cluster)
 
 
-def connect(address: str, timeout_s: float = 15.0) -> Any:
+def connect(address: str, timeout_s: float = 10.0) -> Any:
     """A client of the running scheduler at ``address``.
 
     Raises
