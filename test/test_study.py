@@ -215,6 +215,15 @@ def test_command_writes_table_json_figure_and_keeps_the_doc_around_the_markers(
     assert (tmp_path / 's.png').stat().st_size > 10_000
 
 
+def test_help_explains_the_grid_the_engine_and_the_named_grids() -> None:
+    out = run_cli('-h')
+    assert out.returncode == 0, out.stderr
+    text = ' '.join(out.stdout.split())
+    for option in ('--grid', '--sensors', '--actuators', '--vary', '--plants', '--workers',
+                   '--cluster', '--cells', '--jobs', 'do-no-harm', 'robustness', 'hosm-noise'):
+        assert option in text, option
+
+
 @pytest.mark.parametrize('args, message', [
     (('--scenario', 'papr'), "unknown scenario 'papr'; did you mean paper?"),
     (('--controller', 'lqr'), "unknown controller 'lqr'"),

@@ -102,12 +102,13 @@ def dask_processes(tmp_path: pathlib.Path) -> Iterator[DaskProcesses]:
             log.close()
 
 
-def study(tmp_path: pathlib.Path, name: str, *args: str) -> subprocess.Popen[str]:
+def study(tmp_path: pathlib.Path, name: str, *args: str,
+          new_session: bool = False) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'study', *args,
          '--cells', str(tmp_path / f'{name}_cells'), '--json', str(tmp_path / f'{name}.json'),
          '--markdown', str(tmp_path / f'{name}.md'), '--no-png'],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=new_session)
 
 
 def finish(proc: subprocess.Popen[str]) -> tuple[int, str, str]:
@@ -214,9 +215,10 @@ def test_a_lost_scheduler_is_one_line_exit_1_and_the_finished_cells_stay(
 
 def test_ctrl_c_exits_130_and_keeps_the_finished_cells(tmp_path: pathlib.Path) -> None:
     cells = tmp_path / 'int_cells'
-    proc = study(tmp_path, 'int', *LONGER, '--workers', '1')
+    proc = study(tmp_path, 'int', *LONGER, '--workers', '1', new_session=True)
     wait_for(lambda: list(cells.glob('*.npz')), 'a finished cell')
-    proc.send_signal(signal.SIGINT)
+    # As a terminal's Ctrl-C does: to the whole process group, the local workers too.
+    os.killpg(proc.pid, signal.SIGINT)
     code, out, err = finish(proc)
     assert code == 130, err
     assert last_line(err) == 'interrupted' and 'Traceback' not in err

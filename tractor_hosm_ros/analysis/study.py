@@ -8,8 +8,9 @@ runs: true plants and noise seeds (run ``j`` is the single run with ``sensors.se
 on its plant). The plants are the configuration's (the paper's perturbed plant) for every
 seed, or with a plant spread one drawn plant per seed, or ``--plants N`` drawn plants each on
 ``seeds`` consecutive seeds; the same plants for every cell. Cells run in chunks of runs on the
-engine of :mod:`.study_engine` (this process or Dask workers), each chunk stored once done. Every metric is the true state's against the ideal tractor driven by the
-true inputs (:mod:`..core.metrics`), never what the controller measures.
+engine of :mod:`.study_engine` (this process or Dask workers), each chunk stored once done.
+Every metric is the true state's against the ideal tractor driven by the true inputs
+(:mod:`..core.metrics`), never what the controller measures.
 
 A controller's *ratio* to no correction, per seed ``j``, is
 

@@ -23,6 +23,7 @@ import hashlib
 import json
 import os
 import pathlib
+import signal
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping
@@ -310,7 +311,13 @@ def _run_on_cluster(client: Any, tasks: dict[str, Task], arrived: Callable[[str,
                 pending.discard(fut)
                 key = futures[fut]
                 if fut.status == 'finished':
-                    arrived(key, fut.result())
+                    chunk = fut.result()
+                    if chunk.source != source_digest():
+                        failures.append('a worker runs other package sources than this '
+                                        'machine (install the same commit on every machine)')
+                        report()
+                    else:
+                        arrived(key, chunk)
                 else:
                     err = fut.exception()
                     failures.append(f'{type(err).__name__}: {err}'.splitlines()[0])
@@ -348,11 +355,17 @@ def start_local_cluster(workers: int) -> tuple[Any, Any]:
     from distributed import Client, LocalCluster
 
     env = single_threaded_environment()
-    with dask.config.set({'distributed.nanny.pre-spawn-environ':
-                          {**dask.config.get('distributed.nanny.pre-spawn-environ', {}), **env}}):
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR,
-                               host='127.0.0.1', env=env)
+    # Ctrl-C in a terminal reaches the whole process group: the workers ignore it (they
+    # inherit the ignored signal) and this process ends them, so one line says "interrupted".
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with dask.config.set({'distributed.nanny.pre-spawn-environ': {
+                **dask.config.get('distributed.nanny.pre-spawn-environ', {}), **env}}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR,
+                                   host='127.0.0.1', env=env)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return cluster, Client(cluster)
 
 

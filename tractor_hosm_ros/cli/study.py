@@ -23,9 +23,9 @@ from .args import BUS_LAWS, CONTROLLERS, int_at_least, override, positive_float
 HELP = ('every study: scenarios x presets x parameters x controllers over seeds and plants, '
         'ratio to no correction, on Dask workers')
 DESCRIPTION = (
-    'One command for every study. Run every scenario (default: all shipped ones, doc/conditions.md) with every controller '
-    '(default none, pi and hosm at 1 ms, sampled and predictive at 10 ms) on N noise seeds '
-    '(default 20), all '
+    'One command for every study. Run every scenario (default: all shipped ones, '
+    'doc/conditions.md) with every controller (default none, pi and hosm at 1 ms, sampled '
+    'and predictive at 10 ms) on N noise seeds (default 20), all '
     "seeds of a cell at once. Every metric is the true state's against the ideal tractor driven "
     'by the true inputs: RMS and max of e_y and e_z, peak hitch angle, implement off-tracking '
     "(its axle's lateral offset from the tractor's path), actuator use (peak AFS angle, RMS "
@@ -34,8 +34,8 @@ DESCRIPTION = (
     'a diverged run counts as infinite. Verdicts, the first that applies: diverges (a run '
     'diverged), at limits (the median run is held at an actuator limit more than half the '
     'time), harms (median ratio > 1), mixed (median <= 1 < p95), helps (p95 <= 1). '
-    'Prints each scenario\'s rows as it completes, progress to stderr; writes the Markdown '
-    'table, a JSON file with every seed and a figure.\n\n'
+    'One progress bar on stderr (cells done / total, runs per second, time left, failed '
+    'cells); writes the Markdown table, a JSON file with every run and a figure.\n\n'
     'The grid: --sensors and --actuators put presets in place of each scenario\'s own, --vary '
     'NAME=V1,V2 (repeatable) runs the cross product of parameter values, --plants N runs N '
     'drawn true plants; --grid NAME gives the defaults of a named study (do-no-harm, '
@@ -103,7 +103,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     grid = p.add_argument_group('the grid')
     grid.add_argument('--grid', choices=tuple(GRIDS), metavar='NAME',
                       help='a named study, its defaults under the options given: '
-                           + '; '.join(f'{g.name}: {g.summary}' for g in GRIDS.values()))
+                           + '; '.join(f'{g.name}: {g.summary}' for g in GRIDS.values())
+                           .replace('%', '%%'))
     grid.add_argument('--scenario', action='append', type=_list('scenario', scenario_names()),
                       metavar='NAME[,NAME]',
                       help='scenario(s): shipped names or files; repeatable or a comma list '
