@@ -34,9 +34,9 @@ pytestmark = [pytest.mark.cluster, pytest.mark.slow]
 DEADLINE_S = 300.0
 """Guards every wait against a hang; the conditions are met in seconds."""
 
-SMALL = ('--scenario', 'paper_rtk,mu_drop', '--controller', 'none,pi', '--seeds', '3',
-         '--chunk', '2', '--set', 'scenario.duration_s=1.5')
-"""4 cells of 3 runs, 8 tasks of about a second."""
+SMALL = ('--scenario', 'paper_rtk,mu_drop', '--controller', 'none,pi', '--seeds', '2',
+         '--chunk', '1', '--set', 'scenario.duration_s=1.2')
+"""4 cells of 2 runs, 8 tasks of a fraction of a second."""
 
 LONGER = ('--scenario', 'paper_rtk,mu_drop', '--controller', 'none,pi', '--seeds', '2',
           '--chunk', '1', '--set', 'scenario.duration_s=2.5')
@@ -200,7 +200,7 @@ def test_a_lost_scheduler_is_one_line_exit_1_and_the_finished_cells_stay(
         tmp_path: pathlib.Path, dask_processes: DaskProcesses) -> None:
     cells = tmp_path / 'lost_cells'
     proc = study(tmp_path, 'lost', *LONGER, '--cluster', dask_processes.address, '--quiet')
-    wait_for(lambda: list(cells.glob('*.npz')), 'a finished cell')
+    wait_for(lambda: stored_cells(cells, *LONGER), 'a finished cell')
     dask_processes.scheduler.send_signal(signal.SIGKILL)
     dask_processes.scheduler.wait()
     kept = {p.name for p in cells.glob('*.npz')}
@@ -216,7 +216,7 @@ def test_a_lost_scheduler_is_one_line_exit_1_and_the_finished_cells_stay(
 def test_ctrl_c_exits_130_and_keeps_the_finished_cells(tmp_path: pathlib.Path) -> None:
     cells = tmp_path / 'int_cells'
     proc = study(tmp_path, 'int', *LONGER, '--workers', '1', new_session=True)
-    wait_for(lambda: list(cells.glob('*.npz')), 'a finished cell')
+    wait_for(lambda: stored_cells(cells, *LONGER), 'a finished cell')
     # As a terminal's Ctrl-C does: to the whole process group, the local workers too.
     os.killpg(proc.pid, signal.SIGINT)
     code, out, err = finish(proc)

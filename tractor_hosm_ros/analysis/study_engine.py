@@ -198,13 +198,18 @@ class CellStore:
         if self.folder is None:
             return
         self.folder.mkdir(parents=True, exist_ok=True)
-        tmp = self.folder / f'.{key}.{os.getpid()}.tmp.npz'
-        np.savez(tmp, seeds=chunk.seeds, diverged=chunk.diverged,
-                 divergence_t_s=chunk.divergence_t_s,
-                 messages=np.asarray(chunk.messages, dtype=str),
-                 wall_time_s=np.float64(chunk.wall_time_s), source=np.str_(chunk.source),
-                 **{f'metric_{name}': v for name, v in chunk.metrics.items()})
-        os.replace(tmp, self.path(key))
+        tmp = self.folder / f'.{key}.{os.getpid()}.tmp'
+        try:
+            with open(tmp, 'wb') as f:
+                np.savez(f, seeds=chunk.seeds, diverged=chunk.diverged,
+                         divergence_t_s=chunk.divergence_t_s,
+                         messages=np.asarray(chunk.messages, dtype=str),
+                         wall_time_s=np.float64(chunk.wall_time_s),
+                         source=np.str_(chunk.source),
+                         **{f'metric_{name}': v for name, v in chunk.metrics.items()})
+            os.replace(tmp, self.path(key))
+        finally:
+            tmp.unlink(missing_ok=True)
 
 
 # --- running ----------------------------------------------------------------------------------
