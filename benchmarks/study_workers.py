@@ -5,9 +5,9 @@ workers.
 1. Speedup: the same small study (transport_40kmh, rtk_ins sensors, typical actuators, the five
    laws, ``--plants P --chunk C``) with ``--workers 1`` and ``--workers 2`` in turn, A B A B,
    each in a fresh cells folder (nothing reused), wall time of the whole command.
-2. Time per run: one study with the default chunk (50 runs per task) on 50 plants; each cell's
-   compute time (the sum of its tasks' batch wall times, from the JSON) over its runs and over
-   the simulated seconds, per law.
+2. Time per run: one study with one task per law (``--chunk`` = the plants); each cell's
+   CPU time (its tasks' worker CPU time over the batch, from the JSON: on a shared machine the
+   wall time counts the other jobs too) over its runs and over the simulated seconds, per law.
 3. Projection: every law's runs of the full grid (1000 plants × 60 variants; the variants' mean
    duration from the shipped scenarios: 31 s) at its measured cost per simulated second, on N
    workers at the parallel efficiency measured in 1.
@@ -64,11 +64,11 @@ def mean_variant_duration_s() -> float:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--plants', type=int, default=10, help='plants of the speedup study')
-    ap.add_argument('--chunk', type=int, default=5, help='runs per task of the speedup study')
+    ap.add_argument('--plants', type=int, default=4, help='plants of the speedup study')
+    ap.add_argument('--chunk', type=int, default=2, help='runs per task of the speedup study')
     ap.add_argument('--pairs', type=int, default=2, help='A B pairs of the speedup study')
-    ap.add_argument('--cost-plants', type=int, default=50,
-                    help='plants of the time-per-run study (one task of 50 per law)')
+    ap.add_argument('--cost-plants', type=int, default=20,
+                    help='plants of the time-per-run study (one task per law)')
     ap.add_argument('--doc', default=None, help='Markdown file to write the block into')
     args = ap.parse_args(argv)
     small = ('--plants', str(args.plants), '--chunk', str(args.chunk))
@@ -83,11 +83,12 @@ def main(argv: list[str] | None = None) -> int:
         speedup = statistics.median(ratios)
         load = os.getloadavg()
         cost_json = root / 'cost.json'
-        cost_wall = study(2, root / 'cost_cells', cost_json, '--plants', str(args.cost_plants))
+        cost_wall = study(2, root / 'cost_cells', cost_json, '--plants', str(args.cost_plants),
+                          '--chunk', str(args.cost_plants))
         doc = json.loads(cost_json.read_text())
     duration = doc['scenarios'][next(iter(doc['scenarios']))]['config']['scenario'][
         'duration_s']
-    per_run = {c['controller']: c['wall_time_s'] / c['seeds'] for c in doc['cells']}
+    per_run = {c['controller']: c['cpu_time_s'] / c['seeds'] for c in doc['cells']}
     per_sim_s = {m: t / duration for m, t in per_run.items()}
     mean_s = mean_variant_duration_s()
     runs_per_law = 1000 * DO_NO_HARM_VARIANTS
@@ -115,8 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{', '.join(f'{r:.2f}' for r in ratios)}), parallel efficiency {efficiency:.0%}; the "
         'wall time includes starting the LocalCluster (a few seconds).',
         '',
-        f'**Time per run** (one task of {args.cost_plants} runs per law, the default chunk; '
-        f'compute time of the task over its runs; {cost_wall:.0f} s wall time on 2 workers):',
+        f'**Time per run** (one task of {args.cost_plants} runs per law; CPU time of the task '
+        f'over its runs; {cost_wall:.0f} s wall time on 2 workers):',
         '',
         '| law | period | s per run of 15 s | s per simulated second per run |',
         '|---|---|---|---|',
@@ -134,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         '',
         'A projection from this machine\'s per-core cost, not a measurement on 10 or 100 '
         'machines: a faster core, or the compiled engine, divides it. The grid is '
-        f'{n_runs // 50} tasks of 50 runs, enough to keep 100 workers busy.',
+        f'{n_runs // 50} tasks of 50 runs (the default chunk), enough to keep 100 workers busy; '
+        f'the cost per run was measured at {args.cost_plants} runs per task.',
     ]
     block = '\n'.join(lines)
     print(block)

@@ -117,9 +117,10 @@ def finish(proc: subprocess.Popen[str]) -> tuple[int, str, str]:
 
 
 def without_timings(doc: Any) -> Any:
-    """The document with every ``wall_time_s`` (and the caption's wall time) left out."""
+    """The document with every timing (``wall_time_s``, ``cpu_time_s``) left out."""
     if isinstance(doc, dict):
-        return {k: without_timings(v) for k, v in doc.items() if k != 'wall_time_s'}
+        return {k: without_timings(v) for k, v in doc.items()
+                if k not in ('wall_time_s', 'cpu_time_s')}
     if isinstance(doc, list):
         return [without_timings(v) for v in doc]
     return doc

@@ -98,6 +98,8 @@ class Cell:
     ratio: np.ndarray | None = None
     dims: dict[str, Any] = field(default_factory=dict)
     """The variant's dimensions: scenario, sensors, actuators and each varied parameter."""
+    cpu_time_s: float = 0.0
+    """CPU time of its tasks (``wall_time_s``: their wall time)."""
 
     @property
     def label(self) -> str:
@@ -127,7 +129,7 @@ class Cell:
             'period_s': self.period_s,
             'seeds': int(self.seeds.size), 'diverged': int(self.diverged.sum()),
             'diverged_share': float(self.diverged.mean()), 'verdict': self.verdict(),
-            'wall_time_s': self.wall_time_s, 'metrics': {}}
+            'wall_time_s': self.wall_time_s, 'cpu_time_s': self.cpu_time_s, 'metrics': {}}
         for name, values in self.metrics.items():
             v = values[ok]
             v = v[np.isfinite(v)]
@@ -405,7 +407,8 @@ def run_cell(cfg: Config, scenario: str, mode: str, period_s: float, factors: np
 
 def _cell(label: str, mode: str, period_s: float, dims: dict[str, Any], c: Chunk) -> Cell:
     return Cell(label, mode, period_s, c.seeds, c.diverged, c.divergence_t_s, c.messages,
-                {name: c.metrics[name] for name in STUDY_METRICS}, c.wall_time_s, dims=dims)
+                {name: c.metrics[name] for name in STUDY_METRICS}, c.wall_time_s, dims=dims,
+                cpu_time_s=c.cpu_time_s)
 
 
 def run_study(spec: StudySpec, client: Any = None, cells_dir: str | pathlib.Path | None = None,

@@ -108,6 +108,8 @@ class Chunk:
     wall_time_s: float
     source: str = ''
     """:func:`source_digest` of the process that ran it."""
+    cpu_time_s: float = 0.0
+    """CPU time of the process that ran it, over the batch (the cost on a shared machine)."""
 
 
 def run_task(task: Task) -> Chunk:
@@ -115,6 +117,7 @@ def run_task(task: Task) -> Chunk:
     cfg = task.cfg
     every = max(1, round(POSE_INTERVAL_S / cfg.controller.period_s))
     extra = {} if task.engine is None else {'engine': task.engine}
+    cpu = time.process_time()
     batch = simulate_batch(cfg, task.factors, seeds=task.seeds, record=POSE_COLUMNS,
                            record_every=every, **extra)
     n = batch.n_samples
@@ -128,7 +131,7 @@ def run_task(task: Task) -> Chunk:
     metrics['max_abs_off_tracking_m'] = off
     return Chunk(np.asarray(task.seeds, dtype=np.int64), batch.diverged.copy(),
                  batch.divergence_t_s.copy(), list(batch.messages), metrics,
-                 batch.wall_time_s, source_digest())
+                 batch.wall_time_s, source_digest(), time.process_time() - cpu)
 
 
 def concatenate(chunks: list[Chunk]) -> Chunk:
@@ -141,7 +144,8 @@ def concatenate(chunks: list[Chunk]) -> Chunk:
                  [m for c in chunks for m in c.messages],
                  {name: np.concatenate([c.metrics[name] for c in chunks])
                   for name in STUDY_METRICS},
-                 sum(c.wall_time_s for c in chunks), chunks[0].source)
+                 sum(c.wall_time_s for c in chunks), chunks[0].source,
+                 sum(c.cpu_time_s for c in chunks))
 
 
 # --- what determines a result -----------------------------------------------------------------
@@ -190,7 +194,8 @@ class CellStore:
                 return Chunk(z['seeds'], z['diverged'], z['divergence_t_s'],
                              [str(m) for m in z['messages']],
                              {name: z[f'metric_{name}'] for name in STUDY_METRICS},
-                             float(z['wall_time_s']), str(z['source']))
+                             float(z['wall_time_s']), str(z['source']),
+                             float(z['cpu_time_s']))
         except (OSError, KeyError, ValueError):
             return None
 
@@ -205,6 +210,7 @@ class CellStore:
                          divergence_t_s=chunk.divergence_t_s,
                          messages=np.asarray(chunk.messages, dtype=str),
                          wall_time_s=np.float64(chunk.wall_time_s),
+                         cpu_time_s=np.float64(chunk.cpu_time_s),
                          source=np.str_(chunk.source),
                          **{f'metric_{name}': v for name, v in chunk.metrics.items()})
             os.replace(tmp, self.path(key))
