@@ -67,11 +67,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--plants', type=int, default=4, help='plants of the speedup study')
     ap.add_argument('--chunk', type=int, default=2, help='runs per task of the speedup study')
     ap.add_argument('--pairs', type=int, default=2, help='A B pairs of the speedup study')
-    ap.add_argument('--cost-plants', type=int, default=20,
+    ap.add_argument('--duration', type=float, default=5.0,
+                    help='simulated seconds of the speedup study (default 5)')
+    ap.add_argument('--cost-plants', type=int, default=10,
                     help='plants of the time-per-run study (one task per law)')
     ap.add_argument('--doc', default=None, help='Markdown file to write the block into')
     args = ap.parse_args(argv)
-    small = ('--plants', str(args.plants), '--chunk', str(args.chunk))
+    small = ('--plants', str(args.plants), '--chunk', str(args.chunk), '--set',
+             f'scenario.duration_s={args.duration:g}')
     with tempfile.TemporaryDirectory() as tmp:
         root = pathlib.Path(tmp)
         times: dict[int, list[float]] = {1: [], 2: []}
@@ -103,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         '',
         f'**1 against 2 local workers**: `tractor-hosm study --scenario transport_40kmh '
         f'--sensors rtk_ins --actuators typical --controller {LAWS} --plants {args.plants} '
-        f'--seeds 1 --chunk {args.chunk} --workers N` ({small_runs} runs of 15 s in '
+        f'--seeds 1 --chunk {args.chunk} --set scenario.duration_s={args.duration:g} '
+        f'--workers N` ({small_runs} runs of {args.duration:g} s in '
         f'{5 * -(-args.plants // args.chunk)} tasks), each run in a fresh cells folder, '
         f'{args.pairs} pairs in turn:',
         '',
