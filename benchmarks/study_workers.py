@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     mean_s = mean_variant_duration_s()
     runs_per_law = 1000 * DO_NO_HARM_VARIANTS
     total_cpu_s = sum(runs_per_law * mean_s * c for c in per_sim_s.values())
-    efficiency = speedup / 2.0
+    efficiency = min(1.0, speedup / 2.0)  # above 1 is the machine's noise, not a gain
     n_runs = runs_per_law * len(per_sim_s)
     small_runs = args.plants * 5
     lines = [
@@ -117,8 +117,10 @@ def main(argv: list[str] | None = None) -> int:
           for w, ts in times.items()),
         '',
         f'Speedup 2 workers over 1: {speedup:.2f} (median of the pairs: '
-        f"{', '.join(f'{r:.2f}' for r in ratios)}), parallel efficiency {efficiency:.0%}; the "
-        'wall time includes starting the LocalCluster (a few seconds).',
+        f"{', '.join(f'{r:.2f}' for r in ratios)}); the wall time includes starting the "
+        'LocalCluster (a few seconds). The other jobs of the shared machine load it unevenly, '
+        'so single pairs scatter widely; the projection takes the efficiency as '
+        f'{efficiency:.0%} (the measured speedup over 2, at most 100 %).',
         '',
         f'**Time per run** (one task of {args.cost_plants} runs per law; CPU time of the task '
         f'over its runs; {cost_wall:.0f} s wall time on 2 workers):',

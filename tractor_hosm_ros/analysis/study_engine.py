@@ -373,7 +373,7 @@ def start_local_cluster(workers: int) -> tuple[Any, Any]:
         with dask.config.set({'distributed.nanny.pre-spawn-environ': {
                 **dask.config.get('distributed.nanny.pre-spawn-environ', {}), **env}}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR,
+                                   dashboard_address=':0', silence_logs=logging.ERROR,
                                    host='127.0.0.1', env=env)
     finally:
         signal.signal(signal.SIGINT, previous)
