@@ -32,6 +32,7 @@ GOOD: dict[str, tuple[float, ...]] = {
     'road_wheel_angle': (0.02,),
     'reference': (0.09, 0.05, 0.01, -0.02),
     'estimate': (0.01, -0.002, 0.003),
+    'tractor_accel': (0.2,),
 }
 AFS_MAX = 10.0 * DEG
 AFS_RATE = 60.0 * DEG
@@ -374,7 +375,8 @@ def _bad_samples() -> list[tuple[str, tuple[Any, ...], str]]:
               'chi2_y_mps2': (25.0, -1e300), 'chi2_z_rps2': (20.5, -30.0),
               'chi2_i_rps2': (20.5, -30.0),
               'v_y_ref_mps': (10.5, -11.0), 'yaw_rate_ref_rps': (3.2, -4.0),
-              'v_y_ref_rate_mps2': (25.0, -1e300), 'yaw_rate_ref_rate_rps2': (20.5, -30.0)}
+              'v_y_ref_rate_mps2': (25.0, -1e300), 'yaw_rate_ref_rate_rps2': (20.5, -30.0),
+              'a_y_mps2': (30.5, -1e9)}
     for ch in CHANNELS:
         good = GOOD[ch]
         for i, name in enumerate(CHANNEL_VALUES[ch]):
@@ -661,7 +663,7 @@ def test_status_key_values_are_strings_with_a_fixed_key_set() -> None:
     assert d['tractor_twist.age_s'] == '0.000000'
     assert d['ticks_engaged'] == str(gate.status().ticks_engaged)
     assert int(d['ticks_engaged']) > 0
-    assert len(kv) == 11 + len(CHANNELS) * (2 + len(REASONS))
+    assert len(kv) == 15 + len(CHANNELS) * (2 + len(REASONS))
 
 
 def test_level_values_are_those_of_diagnostic_status() -> None:

@@ -688,6 +688,21 @@ class SafetyParams(_Validated):
         0.2, unit='s', doc='estimator output older than this is stale (fault; only where the '
                            'law uses the estimate)', lo=0.0, hi=10.0, lo_open=True,
         source='assumption')
+    tractor_accel_timeout_s: float = _num(
+        0.2, unit='s', doc='tractor lateral specific force older than this is stale (fault; '
+                           'only where the law needs it: predictive)', lo=0.0, hi=10.0,
+        lo_open=True, source='assumption')
+    latch_faults: int = _int(
+        3, unit='', doc='this many counted faults (implausible or inconsistent data, a stage '
+                        'restart) within latch_window_s latch the gate disengaged until the '
+                        'engage service re-engages it', lo=1, hi=1000)
+    latch_window_s: float = _num(
+        30.0, unit='s', doc='window of the counted faults that latch the gate', lo=0.0,
+        hi=3600.0, lo_open=True, source='assumption')
+    health_clear_ratio: float = _num(
+        0.75, unit='', doc="a degraded observer is consistent again once its health average is "
+                           'back below this fraction of observer.health_limit (hysteresis)',
+        lo=0.0, hi=1.0, lo_open=True, source='assumption')
     hold_s: float = _num(
         0.5, unit='s', doc='every engagement condition must hold this long before the law '
                            "output is used again (the estimator re-converges meanwhile)",

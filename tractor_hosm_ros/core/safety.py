@@ -27,6 +27,7 @@ hitch_angle         ``(hitch_angle_rad,)`` θ = ψ_t − ψ_i                   
 road_wheel_angle    ``(road_wheel_angle_rad,)`` driver's δ_d                 always
 reference           ``(v_y_ref, yaw_rate_ref, v̇_y,ref, ω̇_ref)`` (SI)        always
 estimate            ``(chi2_y_mps2, chi2_z_rps2, chi2_i_rps2)`` χ₂           if the law uses it
+tractor_accel       ``(a_y_mps2,)`` lateral specific force                   ``predictive``
 ==================  ======================================================  =============
 
 (``chi2_i_rps2``: the observer's lumped uncertainty of the implement's yaw, ``d̂_i``; the
@@ -50,31 +51,52 @@ sample of each channel and its time are kept; a later sample replaces it whateve
 
 States
 ------
-Evaluated at every :meth:`SafetyGate.command`, in this order of precedence:
+At every :meth:`SafetyGate.command` the gate evaluates the first true one of these
+conditions (:data:`CONDITIONS`, in this order of precedence) and moves by the row of
+:data:`TRANSITIONS` for its current state and that condition. The table is the one
+specification of the state machine: the decision code only looks it up (and a figure of it
+can be drawn from it, :func:`transition_table_markdown`).
 
-``FAULT`` (level ERROR)
-    any of: a required channel is *stale* — no accepted sample yet, or its last accepted
-    sample is older than the channel's timeout (``age > timeout``), or stamped after the
-    command time (``age < 0``: the clocks disagree, so its freshness is unknown); the law's
-    request is not finite (``law_fault``; it is then taken as zero and counted); the command
-    time is not finite or earlier than the previous command's (``clock_fault``). So the gate
-    starts in ``FAULT`` until every required channel has reported, and a disengaged gate
-    with a dead sensor still reports ERROR.
-``DISENGAGED`` (level OK)
-    engagement is not requested (:meth:`SafetyGate.request_engaged`), or the tractor is
-    outside the law's speed range: the last accepted ``v_x`` fell below ``min_speed_mps`` and
-    has not yet come back to ``min_speed_mps + speed_hysteresis_mps``, or it rose above
-    ``max_speed_mps`` and has not yet come back to ``max_speed_mps − speed_hysteresis_mps``.
-    The comparison is on signed ``v_x``, so reversing disengages too: the law's model assumes
+``fault``
+    a required channel is *stale* — no accepted sample yet, or its last accepted sample is
+    older than the channel's timeout (``age > timeout``), or stamped after the command time
+    (``age < 0``: the clocks disagree, so its freshness is unknown); the law's request is not
+    finite (``law_fault``; it is then taken as zero and counted); the command time is not
+    finite or earlier than the previous command's (``clock_fault``); or the estimator reports
+    its sensors inconsistent with its model (``inconsistent``, :meth:`SafetyGate.
+    observe_consistency`: the predictive law's observer, degraded). So the gate starts in
+    ``FAULT`` until every required channel has reported, and a disengaged gate with a dead
+    sensor still reports ERROR.
+``latched``
+    ``latch_faults`` *counted* faults (below) within ``latch_window_s``: engagement is no
+    longer requested until the engage service asks again (:meth:`SafetyGate.
+    request_engaged`, which also forgets the counted faults).
+``not_requested``
+    engagement is not requested.
+``out_of_speed_range``
+    the last accepted ``v_x`` fell below ``min_speed_mps`` and has not yet come back to
+    ``min_speed_mps + speed_hysteresis_mps``, or it rose above ``max_speed_mps`` and has not
+    yet come back to ``max_speed_mps − speed_hysteresis_mps`` (:class:`SpeedRange`). The
+    comparison is on signed ``v_x``, so reversing disengages too: the law's model assumes
     forward travel (doc/model.md §2).
-``ARMING`` (level OK)
+``arming``
     every condition above is good, but not yet continuously for ``hold_s``.
-``ENGAGED`` (level OK)
+``held``
     every condition has been good at every command since a first good command at
     ``t_good`` and ``t_s − t_good >= hold_s``; the law's request is used.
 
+**Counted faults.** An entry into ``FAULT`` from ``ARMING`` or ``ENGAGED`` (a row marked
+``counts``) is counted towards the latch when its cause is implausible or inconsistent data
+or a stage that stopped: ``law_fault``, ``clock_fault``, ``inconsistent``, a required channel
+stale after its last sample was *rejected* (implausible), or the estimate stale while every
+other required channel is fresh (the estimator restarted or stopped). A channel that merely
+falls silent, a stop (the speed range), an engagement request and the start-up are not
+counted. So the gate never cycles ``ENGAGED``/``FAULT`` for good: the ``latch_faults``-th
+counted fault leaves it ``DISENGAGED`` (level WARN, the reason in its message) until an
+explicit re-engagement.
+
 Level WARN replaces OK while any channel has rejected a sample within its timeout before the
-last command.
+last command, and while the gate is latched.
 
 Output
 ------
@@ -121,6 +143,7 @@ from __future__ import annotations
 import enum
 import math
 import numbers
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -137,11 +160,11 @@ ROAD_WHEEL_ANGLE = 'road_wheel_angle'
 REFERENCE = 'reference'
 ESTIMATE = 'estimate'
 TRACTOR_ACCEL = 'tractor_accel'
-"""Not a gate channel (the law does not use it): the predictive observer's lateral specific
-force, judged by the same :class:`InputCheck`."""
+"""The predictive observer's lateral specific force: required (a law input that never arrives
+keeps the gate in ``FAULT`` naming it) only where the law needs it."""
 
 CHANNELS: tuple[str, ...] = (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL_ANGLE,
-                             REFERENCE, ESTIMATE)
+                             REFERENCE, ESTIMATE, TRACTOR_ACCEL)
 """Every input channel, in the order of :meth:`GateStatus.as_key_values`."""
 
 CHANNEL_VALUES: dict[str, tuple[str, ...]] = {
@@ -151,6 +174,7 @@ CHANNEL_VALUES: dict[str, tuple[str, ...]] = {
     ROAD_WHEEL_ANGLE: ('road_wheel_angle_rad',),
     REFERENCE: ('v_y_ref_mps', 'yaw_rate_ref_rps', 'v_y_ref_rate_mps2', 'yaw_rate_ref_rate_rps2'),
     ESTIMATE: ('chi2_y_mps2', 'chi2_z_rps2', 'chi2_i_rps2'),
+    TRACTOR_ACCEL: ('a_y_mps2',),
 }
 """Names (with units) of the values of each channel, in the order :meth:`observe` takes them."""
 
@@ -176,12 +200,72 @@ class GateState(enum.StrEnum):
     ENGAGED = 'ENGAGED'
 
 
+CONDITIONS: tuple[str, ...] = ('fault', 'latched', 'not_requested', 'out_of_speed_range',
+                               'arming', 'held')
+"""The conditions a command is judged by, in order of precedence (module docstring)."""
+
+
+class Transition(NamedTuple):
+    """One row of the gate's state machine: in ``state``, when ``condition`` is the first
+    true one of :data:`CONDITIONS`, go to ``next_state``."""
+
+    state: 'GateState'
+    condition: str
+    next_state: 'GateState'
+    reason: str
+    """What the row means, for diagnostics and the drawn figure."""
+    reinitialise: bool = False
+    """The estimator and the law's integrators start afresh (first command of a run)."""
+    counts: bool = False
+    """An entry into ``FAULT`` that counts towards the latch (if its cause does)."""
+
+
+def _transitions() -> tuple[Transition, ...]:
+    f, d, a, e = GateState.FAULT, GateState.DISENGAGED, GateState.ARMING, GateState.ENGAGED
+    rows = []
+    for src in (f, d, a, e):
+        run = src in (a, e)  # the law is about to act, or acts: its faults count
+        rows += [
+            Transition(src, 'fault', f, 'an input is stale, implausible or inconsistent, or '
+                                        'the law or the clock failed', counts=run),
+            Transition(src, 'latched', d, 'repeated faults: off until re-engaged'),
+            Transition(src, 'not_requested', d, 'engagement not requested'),
+            Transition(src, 'out_of_speed_range', d, 'v_x outside the validated range'),
+            Transition(src, 'arming', a, 'inputs good, waiting for hold_s',
+                       reinitialise=not run),
+            Transition(src, 'held', e, 'inputs good for hold_s', reinitialise=not run),
+        ]
+    return tuple(rows)
+
+
 class Level(enum.IntEnum):
     """Severity, with the byte values of ``diagnostic_msgs/DiagnosticStatus``."""
 
     OK = 0
     WARN = 1
     ERROR = 2
+
+
+TRANSITIONS: tuple[Transition, ...] = _transitions()
+"""The gate's state machine: one row per state and condition (complete, no duplicates)."""
+
+_NEXT: dict[tuple[GateState, str], Transition] = {(r.state, r.condition): r for r in TRANSITIONS}
+
+
+def decide(state: GateState, condition: str) -> Transition:
+    """The row of :data:`TRANSITIONS` for ``state`` and the first true ``condition``."""
+    return _NEXT[(state, condition)]
+
+
+def transition_table_markdown() -> str:
+    """:data:`TRANSITIONS` as a Markdown table (doc/by_wire.md carries it verbatim)."""
+    lines = ['| state | first true condition | next state | reinitialise | counts | meaning |',
+             '|---|---|---|---|---|---|']
+    for r in TRANSITIONS:
+        lines.append(f'| `{r.state.value}` | `{r.condition}` | `{r.next_state.value}` | '
+                     f'{"yes" if r.reinitialise else ""} | {"yes" if r.counts else ""} | '
+                     f'{r.reason} |')
+    return '\n'.join(lines)
 
 
 class GatedCommand(NamedTuple):
@@ -262,6 +346,14 @@ class GateStatus:
     requested: bool
     speed_ok: bool
     ages_s: Mapping[str, float | None]
+    latched: bool = False
+    """Latched off by repeated faults until the engage service re-engages."""
+    counted_faults: int = 0
+    """Counted faults within ``latch_window_s`` before the last command."""
+    last_counted: str = ''
+    """The cause of the last counted fault (empty: none yet)."""
+    consistent: bool = True
+    """The estimator's last report: its sensors agree with its model."""
 
     def as_key_values(self) -> list[tuple[str, str]]:
         """Key/value strings for ``DiagnosticStatus.values``, in a fixed order and key set.
@@ -271,7 +363,7 @@ class GateStatus:
         list of (str, str)
             ``state``, ``level``, ``message``, ``t_s``, ``fault_causes``, ``stale_channels``,
             ``requested``, ``speed_ok``, ``ticks_engaged``, ``law_faults``, ``clock_faults``,
-            then per channel ``<channel>.age_s`` (``never`` before the first sample),
+            ``latched``, ``counted_faults``, ``last_counted``, ``consistent``, then per channel ``<channel>.age_s`` (``never`` before the first sample),
             ``<channel>.accepted`` and ``<channel>.rejected.<reason>`` for every reason.
         """
         kv = [('state', self.state.value), ('level', self.level.name),
@@ -281,7 +373,11 @@ class GateStatus:
               ('requested', str(self.requested).lower()),
               ('speed_ok', str(self.speed_ok).lower()),
               ('ticks_engaged', str(self.ticks_engaged)),
-              ('law_faults', str(self.law_faults)), ('clock_faults', str(self.clock_faults))]
+              ('law_faults', str(self.law_faults)), ('clock_faults', str(self.clock_faults)),
+              ('latched', str(self.latched).lower()),
+              ('counted_faults', str(self.counted_faults)),
+              ('last_counted', self.last_counted),
+              ('consistent', str(self.consistent).lower())]
         for ch in CHANNELS:
             age = self.ages_s.get(ch)
             kv.append((f'{ch}.age_s', 'never' if age is None else f'{age:.6f}'))
@@ -427,6 +523,41 @@ class InputCheck:
                    for v, (lo, hi) in zip((e_y, e_z), self.error_bounds))
 
 
+class SpeedRange:
+    """The speed condition with hysteresis: whether ``v_x`` is within the validated range.
+
+    Out below ``min_speed_mps`` or above ``max_speed_mps``; in again only from
+    ``min_speed_mps + speed_hysteresis_mps`` to ``max_speed_mps − speed_hysteresis_mps``;
+    between, unchanged. Starts out of range. One rule for the gate and for the stages that
+    hold themselves restarted at a stop (core/by_wire.py).
+    """
+
+    def __init__(self, p: SafetyParams) -> None:
+        self.p = p
+        self.ok = False
+
+    def update(self, v_x_mps: float) -> bool:
+        """Judge a plausible ``v_x`` (m/s); returns :attr:`ok`."""
+        p = self.p
+        if v_x_mps < p.min_speed_mps or v_x_mps > p.max_speed_mps:
+            self.ok = False
+        elif p.min_speed_mps + p.speed_hysteresis_mps <= v_x_mps \
+                <= p.max_speed_mps - p.speed_hysteresis_mps:
+            self.ok = True
+        return self.ok
+
+
+def required_channels(mode: str) -> tuple[str, ...]:
+    """The channels whose staleness faults the gate for the law of controller ``mode``:
+    every bus input and the reference, the estimate where the law uses one (``hosm``,
+    ``predictive``), the lateral specific force where it needs it (``predictive``)."""
+    from .control import ESTIMATOR_MODES
+
+    return tuple(ch for ch in CHANNELS
+                 if (ch != ESTIMATE or mode in ESTIMATOR_MODES)
+                 and (ch != TRACTOR_ACCEL or mode == 'predictive'))
+
+
 class SafetyGate:
     """Input plausibility, staleness watchdog, speed and request conditions, output ramps.
 
@@ -439,9 +570,12 @@ class SafetyGate:
     require_estimate
         Whether the ``estimate`` channel is required (the law uses χ₂: ``hosm`` mode). If
         not, its samples are still checked and counted but it never makes the gate stale.
+    require_accel
+        Whether the ``tractor_accel`` channel is required (``predictive``); likewise.
     """
 
-    def __init__(self, p: SafetyParams, require_estimate: bool = False) -> None:
+    def __init__(self, p: SafetyParams, require_estimate: bool = False,
+                 require_accel: bool = False) -> None:
         self.p = p
         lim = p.limits
         self._afs = _Limiter(lim.afs_angle_max_deg * DEG, lim.afs_rate_max_deg_s * DEG)
@@ -455,17 +589,23 @@ class SafetyGate:
             ROAD_WHEEL_ANGLE: p.road_wheel_angle_timeout_s,
             REFERENCE: p.reference_timeout_s,
             ESTIMATE: p.estimate_timeout_s,
+            TRACTOR_ACCEL: p.tractor_accel_timeout_s,
         }
         """Staleness timeout per channel (s)."""
         self.required: tuple[str, ...] = tuple(
-            ch for ch in CHANNELS if ch != ESTIMATE or require_estimate)
+            ch for ch in CHANNELS if (ch != ESTIMATE or require_estimate)
+            and (ch != TRACTOR_ACCEL or require_accel))
         """Channels whose staleness faults the gate."""
         self._requested = p.initial_request == 'engaged'
         self._last: dict[str, tuple[tuple[float, ...], float]] = {}
         self._accepted = {ch: 0 for ch in CHANNELS}
         self._rejected = {ch: {r: 0 for r in REASONS} for ch in CHANNELS}
         self._last_reject_s: dict[str, float] = {}
-        self._speed_ok = False
+        self._speed = SpeedRange(p)
+        self._consistent = True
+        self._counted: deque[float] = deque()
+        self._last_counted = ''
+        self._latched = False
         self._t_cmd_s: float | None = None
         self._ok_since_s: float | None = None
         self._out = (0.0, 0.0)
@@ -478,11 +618,11 @@ class SafetyGate:
 
     @classmethod
     def from_config(cls, cfg: Config) -> 'SafetyGate':
-        """Gate of ``cfg.safety``; the estimate is required in the modes whose law uses one
-        (``hosm``, ``predictive``)."""
-        from .control import ESTIMATOR_MODES
-
-        return cls(cfg.safety, require_estimate=cfg.controller.mode in ESTIMATOR_MODES)
+        """Gate of ``cfg.safety`` with the channels the law of ``cfg.controller.mode`` needs
+        (:func:`required_channels`)."""
+        required = required_channels(cfg.controller.mode)
+        return cls(cfg.safety, require_estimate=ESTIMATE in required,
+                   require_accel=TRACTOR_ACCEL in required)
 
     # --- bounds ---------------------------------------------------------------------------
 
@@ -559,13 +699,15 @@ class SafetyGate:
         self._last[channel] = (parsed, t)
         self._accepted[channel] += 1
         if channel == TRACTOR_TWIST:
-            v_x, p = parsed[0], self.p
-            if v_x < p.min_speed_mps or v_x > p.max_speed_mps:
-                self._speed_ok = False
-            elif p.min_speed_mps + p.speed_hysteresis_mps <= v_x \
-                    <= p.max_speed_mps - p.speed_hysteresis_mps:
-                self._speed_ok = True
+            self._speed.update(parsed[0])
         return True
+
+    def observe_consistency(self, consistent: bool, t_s: float) -> None:
+        """The estimator's verdict on its sensors with the estimate that follows: False while
+        they are inconsistent with its model (the predictive law's observer, degraded, with
+        its own hysteresis). A fault condition while False; estimators that have no such
+        test never report (always consistent)."""
+        self._consistent = bool(consistent)
 
     def _check(self, channel: str, values: Iterable[float] | float,
                t_s: float) -> tuple[tuple[float, ...], float | None, str | None]:
@@ -603,7 +745,10 @@ class SafetyGate:
         """
         self._requested = bool(engaged)
         if self._requested:
-            return (f'engagement requested: engages after every condition holds for '
+            was = ' (the latch is released)' if self._latched else ''
+            self._latched = False
+            self._counted.clear()
+            return (f'engagement requested{was}: engages after every condition holds for '
                     f'{self.p.hold_s:g} s (state now {self._state.value})')
         return 'disengagement requested: corrections ramp to zero'
 
@@ -647,20 +792,27 @@ class SafetyGate:
         stale = self._stale_at(t) if t is not None else self.required
         if stale:
             causes.insert(0, 'stale')
+        if not self._consistent:
+            causes.append('inconsistent')
 
-        reinit = False
         if causes or t is None:
-            state = GateState.FAULT
-        elif not self._requested or not self._speed_ok:
-            state = GateState.DISENGAGED
+            condition = 'fault'
+        elif self._latched:
+            condition = 'latched'
+        elif not self._requested:
+            condition = 'not_requested'
+        elif not self._speed.ok:
+            condition = 'out_of_speed_range'
         else:
             if self._ok_since_s is None:
                 self._ok_since_s = t
-                reinit = True
-            state = GateState.ENGAGED if t - self._ok_since_s >= self.p.hold_s \
-                else GateState.ARMING
+            condition = 'held' if t - self._ok_since_s >= self.p.hold_s else 'arming'
+        row = decide(self._state, condition)
+        state, reinit = row.next_state, row.reinitialise
         if state in (GateState.FAULT, GateState.DISENGAGED):
             self._ok_since_s = None
+        if row.counts and t is not None:
+            self._count(self._counted_cause(causes, stale), t)
 
         limited = False
         if state is GateState.ENGAGED and afs_req is not None and mz_req is not None:
@@ -678,6 +830,33 @@ class SafetyGate:
         engaged = state is GateState.ENGAGED
         return GatedCommand(out[0], out[1], state, engaged, limited,
                             state in (GateState.ARMING, GateState.ENGAGED), reinit)
+
+    def _counted_cause(self, causes: list[str], stale: tuple[str, ...]) -> str | None:
+        """Why an entry into ``FAULT`` counts towards the latch, or None if it does not."""
+        for cause, text in (('law_fault', 'control law request not finite'),
+                            ('clock_fault', 'command time not finite or going back'),
+                            ('inconsistent', 'sensors inconsistent with the model')):
+            if cause in causes:
+                return text
+        implausible = [ch for ch in stale if ch in self._last_reject_s and (
+            ch not in self._last or self._last_reject_s[ch] >= self._last[ch][1])]
+        if implausible:
+            return 'implausible input: ' + ', '.join(implausible)
+        if stale == (ESTIMATE,):
+            return 'estimate lost (the estimator restarted or stopped)'
+        return None
+
+    def _count(self, cause: str | None, t_s: float) -> None:
+        if cause is None:
+            return
+        window = self._counted
+        window.append(t_s)
+        while window and t_s - window[0] > self.p.latch_window_s:
+            window.popleft()
+        self._last_counted = cause
+        if len(window) >= self.p.latch_faults:
+            self._latched = True
+            self._requested = False
 
     def _age_s(self, channel: str, t_s: float) -> float | None:
         last = self._last.get(channel)
@@ -703,7 +882,9 @@ class SafetyGate:
         if self._state is GateState.FAULT:
             level = Level.ERROR
         else:
-            level = Level.WARN if warn else Level.OK
+            level = Level.WARN if warn or self._latched else Level.OK
+        counted = sum(1 for when in self._counted
+                      if t is not None and t - when <= self.p.latch_window_s)
         return GateStatus(
             t_s=math.nan if t is None else t, state=self._state, level=level,
             message=self._message(ages, warn), fault_causes=self._causes,
@@ -711,7 +892,9 @@ class SafetyGate:
             rejected={ch: dict(r) for ch, r in self._rejected.items()},
             law_faults=self._law_faults, clock_faults=self._clock_faults,
             ticks_engaged=self._ticks_engaged, requested=self._requested,
-            speed_ok=self._speed_ok, ages_s=ages)
+            speed_ok=self._speed.ok, ages_s=ages, latched=self._latched,
+            counted_faults=counted, last_counted=self._last_counted,
+            consistent=self._consistent)
 
     def _message(self, ages: Mapping[str, float | None], warn: bool) -> str:
         state = self._state
@@ -722,7 +905,8 @@ class SafetyGate:
                 for ch in self._stale:
                     age = ages.get(ch)
                     if age is None:
-                        names.append(f'{ch} (no valid sample yet)')
+                        names.append(f'{ch} (no valid sample yet'
+                                     + (': the law needs it)' if ch == TRACTOR_ACCEL else ')'))
                     else:
                         names.append(f'{ch} ({age:.3f} s old, timeout '
                                      f'{self.timeouts_s[ch]:g} s)')
@@ -731,9 +915,15 @@ class SafetyGate:
                 parts.append('control law request not finite')
             if 'clock_fault' in self._causes:
                 parts.append('command time not finite or earlier than the previous one')
+            if 'inconsistent' in self._causes:
+                parts.append('sensors inconsistent with the model (observer degraded)')
             text = 'fault, corrections ramping to zero: ' + '; '.join(parts)
         elif state is GateState.DISENGAGED:
-            if not self._requested:
+            if self._latched:
+                text = (f'disengaged, latched: {self.p.latch_faults} faults within '
+                        f'{self.p.latch_window_s:g} s, the last: {self._last_counted}; '
+                        're-engage with the engage service')
+            elif not self._requested:
                 text = 'disengaged: not requested'
             else:
                 last = self._last.get(TRACTOR_TWIST)
