@@ -64,6 +64,10 @@
       road_wheel_angle_timeout_s: 0.2 # assumption
       reference_timeout_s: 0.2        # assumption
       estimate_timeout_s: 0.2         # assumption (gate: only where the law uses chi_2; the by-wire estimator restarts after this long without usable input)
+      tractor_accel_timeout_s: 0.2    # assumption (gate: only where the law needs tractor/accel: predictive)
+      latch_faults: 3                 # assumption: this many counted faults within latch_window_s latch the gate off
+      latch_window_s: 30.0            # assumption
+      health_clear_ratio: 0.75        # assumption: a degraded observer is consistent again below 0.75 x observer.health_limit
       hold_s: 0.5                     # assumption: inputs good this long before re-engaging
       min_speed_mps: 1.0              # assumption: disengage below 3.6 km/h (and reversing)
       speed_hysteresis_mps: 0.2       # assumption: re-engage at >= 1.2 m/s

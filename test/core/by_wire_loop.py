@@ -215,8 +215,6 @@ class BusLoop:
                 continue
             if self.predictive and self.est is not None:
                 self.est.on_sample(ch, values, t)
-            if ch == TRACTOR_ACCEL:
-                continue  # not a gate channel
             law_due |= ctl.on_sample(ch, values, t)
             if ch == TRACTOR_TWIST and self.est is not None and not self.predictive:
                 self.est.on_tractor_twist(values, t)
@@ -251,7 +249,7 @@ class BusLoop:
         if self.predictive:  # state and uncertainty first, then χ₂ (the trigger)
             e = est.estimate
             ctl.on_observer((est.v_x_mps, float(e.v_y[0]), float(e.yaw_rate[0])),
-                            (float(e.nis[0]), float(e.sigma_d_y[0]), float(e.healthy[0]),
+                            (float(e.nis[0]), float(e.sigma_d_y[0]), float(est.consistent),
                              float(e.sigma_d_z[0]), float(e.sigma_d_i[0])),
                             self._at(t + 1.5e-5))
             chi2 = self._deliver('estimate', (float(e.d_y[0]), float(e.d_z[0]),

@@ -26,7 +26,8 @@ from tractor_hosm_ros.core.plant import PlantModel
 from tractor_hosm_ros.core.reference import ReferenceModel
 from tractor_hosm_ros.core.safety import (CHANNEL_VALUES, CHANNELS, DEG, ESTIMATE,
                                           HITCH_ANGLE, IMPLEMENT_TWIST, REFERENCE,
-                                          ROAD_WHEEL_ANGLE, TRACTOR_TWIST, GateError,
+                                          ROAD_WHEEL_ANGLE, TRACTOR_ACCEL, TRACTOR_TWIST,
+                                          GateError,
                                           GateState, InputCheck, Level, SafetyGate)
 from tractor_hosm_ros.core.tick import ReferenceStage, predictive_law
 from tractor_hosm_ros.core.resources import config_path
@@ -261,6 +262,8 @@ def feed_controller(ctl: ByWireController, t: float, skip=(), ref=(0.01, 0.02, 0
     if REFERENCE not in skip:
         due |= ctl.on_reference_part('rate', ref[2:], t, t)
         due |= ctl.on_reference_part('twist', ref[:2], t, t)
+    if ctl.predictive and TRACTOR_ACCEL not in skip:
+        due |= ctl.on_sample(TRACTOR_ACCEL, (0.0,), t)
     if ctl.estimated and ESTIMATE not in skip:
         if ctl.predictive:  # the observer's state and uncertainty come first
             ctl.on_observer((GOOD[TRACTOR_TWIST][0], ref[0], ref[1]),
@@ -455,7 +458,7 @@ def test_random_faults_never_break_the_contract_nor_latch_the_controller(
         mode, segments, events, n_fault, seed, max_delay_s) -> None:
     loop, t_good = run_faulty_then_good(mode, segments, events, n_fault, random.Random(seed),
                                         max_delay_s)
-    bound = loop.ctl.recovery_bound_s() + max_delay_s
+    bound = loop.ctl.recovery_bound_s('inconsistent') + max_delay_s  # the worst cause
     n_good = math.ceil((bound + 0.3) / H)
     for _ in range(n_good):
         loop.period()

@@ -69,12 +69,13 @@ from typing import NamedTuple
 import numpy as np
 
 from .control import ESTIMATOR_MODES, Command, Controller, Measurement
+from .errors import ConfigError
 from .estimator import Estimate
 from .observer import ObserverEstimate, health_recovery_s
 from .params import Config
 from .safety import (ESTIMATE, HITCH_ANGLE, IMPLEMENT_TWIST, REFERENCE, ROAD_WHEEL_ANGLE,
                      TRACTOR_ACCEL, TRACTOR_TWIST, GateError, GateState, GateStatus,
-                     InputCheck, SafetyGate)
+                     InputCheck, SafetyGate, SpeedRange)
 from .sensors import Truth
 from .tick import EstimatorStage, ObserverStage, ReferenceStage
 
@@ -87,6 +88,9 @@ QUARANTINE_TIMEOUTS = 5.0
 """A quarantined estimator publishes again at the latest after this many estimate timeouts,
 even if the controller never reported it inactive (1 s with the defaults)."""
 
+RECOVERY_CAUSES = ('speed', 'request', 'sensor', 'inconsistent')
+"""What :meth:`ByWireController.recovery_bound_s` bounds the recovery from."""
+
 WATCHDOG_PERIODS = 1.5
 """The watchdog commands when no bus sample triggered the law for this many periods."""
 
@@ -94,6 +98,25 @@ DIAGNOSTICS_PERIOD_S = 1.0
 """Diagnostics are published at least this often, and at once on every change of state,
 level, fault causes or stale inputs. They go out with a command, so they are due one period
 early: with a command every period the next one would come after this interval."""
+
+
+def health_clear_level(cfg: Config) -> float:
+    """The health average below which a degraded observer is consistent again:
+    ``safety.health_clear_ratio · observer.health_limit`` (the hysteresis of the verdict).
+
+    Raises
+    ------
+    ConfigError
+        If it is not above 1, the average of a sensor that matches its noise model: a
+        degraded observer would then never be consistent again.
+    """
+    level = cfg.safety.health_clear_ratio * cfg.observer.health_limit
+    if level <= 1.0:
+        raise ConfigError(
+            f'safety.health_clear_ratio x observer.health_limit must be above 1 (the health '
+            f'average of sensors that match their noise model), got '
+            f'{cfg.safety.health_clear_ratio:g} x {cfg.observer.health_limit:g} = {level:g}')
+    return level
 
 
 def _finite(t_s: float) -> bool:
@@ -335,6 +358,9 @@ class ObserverOutput(NamedTuple):
     """The filtered speed the observer ran at."""
     chi1: tuple[float, float]
     """``x̂ − r``: the estimated tracking error."""
+    consistent: bool
+    """The sensors agree with the observer's model (its health verdict, with hysteresis):
+    published as the health flag; the gate faults while it is False."""
 
 
 FUSED_FROM = {'tractor_v_y': TRACTOR_TWIST, 'tractor_yaw_rate': TRACTOR_TWIST,
@@ -356,13 +382,20 @@ class ByWireObserver:
     it runs whatever the gate's state: it estimates the tractor's motion, which the law needs
     converged before it engages.
 
+    Its health verdict has hysteresis: it turns *degraded* (sensors worse than their noise
+    model, ``observer.health_limit``: the law is not validated there) and is consistent again
+    only once the health average is back below :func:`health_clear_level`. It keeps
+    publishing while degraded, with the verdict as the health flag, so the gate names the
+    cause (``inconsistent``) instead of seeing a stale estimate. Outside the gate's speed
+    range (:class:`core.safety.SpeedRange`, on the same tractor twist) it holds itself
+    restarted at the measured motion (its model divides by ``v_x``; nothing to judge at a
+    stop), so when the tractor is back at speed it starts afresh, healthy, and the gate
+    re-arms in ``hold_s`` as in every mode.
+
     It publishes nothing (so the gate's estimate goes stale, the gate faults and re-arms for
     ``hold_s``) while
 
     - the tractor twist or the driver's angle is stale (they drive its model);
-    - its sensors are worse than their noise model (``observer.health_limit``, a
-      *degraded* sensor: the law is not validated there); publishing resumes when they are
-      back within it;
     - after a restart on its own (no usable input for ``safety.estimate_timeout_s``, or an
       implausible state) while the controller is active, for a quarantine until the
       controller reports it inactive or :data:`QUARANTINE_TIMEOUTS` estimate timeouts have
@@ -396,7 +429,10 @@ class ByWireObserver:
         self._quarantine_since: float | None = None
         self.active = False
         self.degraded = False
-        """The last update found the sensors worse than their noise model."""
+        """The health verdict: sensors worse than their noise model (with hysteresis)."""
+        self.clear_level = health_clear_level(cfg)
+        self.speed = SpeedRange(p)
+        """The gate's speed rule on the accepted tractor twist: held restarted outside it."""
         self.rejected: dict[str, dict[str, int]] = {ch: {} for ch in
                                                     self.CHANNELS + (REFERENCE, 'command')}
         self.restarts: dict[str, int] = {'no_usable_input': 0, 'implausible_state': 0}
@@ -415,6 +451,8 @@ class ByWireObserver:
             return False
         self._latest[channel] = (parsed, t_s)
         self._arrived.add(channel)
+        if channel == TRACTOR_TWIST:
+            self.speed.update(parsed[0])
         return True
 
     def on_command(self, afs_angle_rad: float, yaw_moment_nm: float, t_s: float) -> bool:
@@ -450,6 +488,16 @@ class ByWireObserver:
                 return None
         measured = self._measured()
         stage = self.stage
+        if not self.speed.ok:  # at a stop (or too fast): afresh when back in the range
+            stage.restart(measured)
+            self._arrived.clear()
+            self._t_usable = None
+            self._quarantine_since = None
+            self.degraded = False
+            v_x = max(measured.tractor_v_x, self.cfg.safety.min_speed_mps)
+            return ObserverOutput(self._held_estimate(measured), v_x,
+                                  (measured.tractor_v_y - parsed[0],
+                                   measured.tractor_yaw_rate - parsed[1]), True)
         if self._t_usable is None or not 0.0 <= t_s - self._t_usable <= self.timeout_s:
             if self._t_usable is not None:
                 self._restart('no_usable_input', t_s)
@@ -478,14 +526,27 @@ class ByWireObserver:
             self._restart('implausible_state', t_s)
             stage.restart(measured)
             return None
-        self.degraded = not bool(est.healthy[0])
-        if self.degraded:
-            return None
+        nis = float(est.nis[0])
+        if not bool(est.healthy[0]):
+            self.degraded = True
+        elif self.degraded and nis <= self.clear_level:
+            self.degraded = False
         if self._quarantine_since is not None:
             if t_s - self._quarantine_since <= self.quarantine_max_s:
                 return None
             self._quarantine_since = None
-        return ObserverOutput(est, float(stage.v_x_mps), (v_y - parsed[0], w - parsed[1]))
+        return ObserverOutput(est, float(stage.v_x_mps), (v_y - parsed[0], w - parsed[1]),
+                              not self.degraded)
+
+    def _held_estimate(self, measured: Truth) -> ObserverEstimate:
+        """The estimate of an observer held restarted: the measured motion, no disturbance,
+        a fresh health average (what :meth:`core.tick.ObserverStage.restart` starts from)."""
+        one = (lambda v: np.asarray([float(v)]))
+        zero = one(0.0)
+        return ObserverEstimate(
+            one(measured.tractor_v_y), one(measured.tractor_yaw_rate),
+            one(measured.implement_yaw_rate), one(measured.hitch_angle), zero, zero,
+            one(math.nan), zero, zero, one(1.0), np.asarray([True]), zero, zero)
 
     def _measured(self) -> Truth:
         """The latest accepted value of every channel (zero for one never received: it is
@@ -559,7 +620,8 @@ class ByWireController:
         self.gate = SafetyGate.from_config(cfg)
         self.needed = LAW_INPUTS + ((ESTIMATE,) if self.estimated else ())
         self.estimate_timeout_s = cfg.safety.estimate_timeout_s
-        self.health_recovery_s = health_recovery_s(cfg)
+        self.health_recovery_s = health_recovery_s(cfg, health_clear_level(cfg)) \
+            if self.predictive else 0.0
         self._observer: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
         self._request = (0.0, 0.0)
         self._t_bus = -math.inf
@@ -609,11 +671,13 @@ class ByWireController:
         """Predictive mode: the observer's state ``(v_x, v̂_y, ω̂_t)`` and uncertainty
         ``(NIS, σ_dy, healthy, σ_dz, σ_di)`` of the estimate that follows
         (estimator/tractor_twist and estimator/chi2_std, published before estimator/chi2).
-        Accepted if finite."""
+        Accepted if finite; the health flag is the observer's verdict on its sensors, which
+        the gate takes as its consistency condition."""
         st, sg = tuple(float(v) for v in state), tuple(float(v) for v in sigma)
         if len(st) != 3 or len(sg) != 5 or not all(math.isfinite(v) for v in st + sg):
             return False
         self._observer = (st, sg, t_s)
+        self.gate.observe_consistency(sg[2] > 0.5, t_s)
         return True
 
     def request_engaged(self, engaged: bool) -> str:
@@ -737,12 +801,33 @@ class ByWireController:
         """From :meth:`stop` to the last (zero) command: ramp time + one period (s)."""
         return self.gate.ramp_time_s + self.period_s
 
-    def recovery_bound_s(self) -> float:
-        """Worst case (s) from every input good again to ``ENGAGED`` (module docstring)."""
+    def recovery_bound_s(self, cause: str = 'sensor') -> float:
+        """Worst case (s) from the end of ``cause`` to ``ENGAGED`` (module docstring).
+
+        Parameters
+        ----------
+        cause
+            One of :data:`RECOVERY_CAUSES`: ``'speed'`` (v_x back in the range) and
+            ``'request'`` (engagement requested, or re-engaged after a latch) are no sensor
+            faults: ``hold_s`` + 2 periods in every mode. ``'sensor'``: every input fresh and
+            plausible again (a stale, implausible input or a stage that stopped):
+            ``estimate_timeout_s`` + ``hold_s`` + 3 periods where an estimator runs, ``hold_s``
+            + 2 periods otherwise. ``'inconsistent'`` (predictive): the sensors match their
+            noise model again; that plus the observer's health average falling back below
+            :func:`health_clear_level`.
+
+        Raises
+        ------
+        ValueError
+            For an unknown cause.
+        """
+        if cause not in RECOVERY_CAUSES:
+            raise ValueError(f'unknown recovery cause {cause!r}; known: '
+                             f'{", ".join(RECOVERY_CAUSES)}')
         p = self.gate.p
-        if self.predictive:  # and the observer's health average back below its limit
-            return (self.health_recovery_s + p.estimate_timeout_s + p.hold_s
-                    + 3.0 * self.period_s)
-        if self.estimated:
-            return p.estimate_timeout_s + p.hold_s + 3.0 * self.period_s
-        return p.hold_s + 2.0 * self.period_s
+        if cause in ('speed', 'request') or not self.estimated:
+            return p.hold_s + 2.0 * self.period_s
+        bound = p.estimate_timeout_s + p.hold_s + 3.0 * self.period_s
+        if cause == 'inconsistent' and self.predictive:
+            bound += self.health_recovery_s
+        return bound

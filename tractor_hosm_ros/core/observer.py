@@ -77,15 +77,17 @@ def sample_interval_s(rate_hz: float) -> float:
     return 1.0 / rate_hz if rate_hz > 0.0 else 0.0
 
 
-def health_recovery_s(cfg: Config) -> float:
+def health_recovery_s(cfg: Config, limit: float | None = None) -> float:
     """Worst case (s) for a channel's health average to fall from its largest value (the
-    outlier gate's, ``outlier_sigma²``) to ``health_limit`` once its innovations are as
-    their noise model says (NIS 1 on average): ``window · ln((σ_o² − 1)/(limit − 1))``."""
+    outlier gate's, ``outlier_sigma²``) to ``limit`` (default ``health_limit``; above 1) once
+    its innovations are as their noise model says (NIS 1 on average):
+    ``window · ln((σ_o² − 1)/(limit − 1))``."""
     p = cfg.observer
+    limit = p.health_limit if limit is None else limit
     top = p.outlier_sigma ** 2
-    if top <= p.health_limit:
+    if top <= limit:
         return 0.0  # the average never exceeds the limit
-    return p.health_window_s * math.log((top - 1.0) / (p.health_limit - 1.0))
+    return p.health_window_s * math.log((top - 1.0) / (limit - 1.0))
 
 
 def expm_batch(a: np.ndarray) -> np.ndarray:

@@ -18,12 +18,13 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
-from ..core.safety import CHANNELS, REASONS
+from ..core.safety import CHANNELS, REASONS, required_channels
 
 ENGAGED = 'ENGAGED'
 FAULT = 'FAULT'
 SHORT = {'tractor_twist': 'twist', 'implement_twist': 'impl', 'hitch_angle': 'hitch',
-         'road_wheel_angle': 'wheel', 'reference': 'ref', 'estimate': 'est'}
+         'road_wheel_angle': 'wheel', 'reference': 'ref', 'estimate': 'est',
+         'tractor_accel': 'accel'}
 """Short names of the gate's input channels for the status line."""
 TRACTOR_INPUTS = ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle')
 """The channels a tractor's bus feeds (the reference and estimate come from our nodes)."""
@@ -95,11 +96,11 @@ class GateReport:
     Parameters
     ----------
     channels
-        The inputs the gate requires (the estimate only in ``hosm``): the status line and the
-        summary show these.
+        The inputs the gate requires (``core.safety.required_channels`` of the mode): the
+        status line and the summary show these.
     """
 
-    channels: tuple[str, ...] = tuple(ch for ch in CHANNELS if ch != 'estimate')
+    channels: tuple[str, ...] = required_channels('none')
     last: GateSnapshot | None = None
     t_first_s: float = math.nan
     engaged_s: float = 0.0

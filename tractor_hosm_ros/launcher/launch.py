@@ -521,7 +521,7 @@ class _Observers:
     def __init__(self, launch: Launch) -> None:
         import rclpy
 
-        from ..core.safety import CHANNELS, ESTIMATE
+        from ..core.safety import required_channels
         from ..ros.main import make_executor
         from .by_wire_monitor import GateMonitor, TruthMonitor
         from .gate_report import GateReport, TrackingReport
@@ -537,8 +537,7 @@ class _Observers:
         self.waiting_gate = False
         self.gate = self.truth = None
         if launch.by_wire and 'controller_node' in nodes:
-            estimate = launch.cfg.controller.mode in ESTIMATOR_MODES
-            channels = tuple(ch for ch in CHANNELS if ch != ESTIMATE or estimate)
+            channels = required_channels(launch.cfg.controller.mode)
             self.gate = GateMonitor(GateReport(channels=channels),
                                     launch.remapped(COMMAND_STAMPED))
         if launch.by_wire and 'sim_node' in nodes:

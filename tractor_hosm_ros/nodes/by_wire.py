@@ -37,6 +37,7 @@ from ..core.safety import (
     HITCH_ANGLE,
     IMPLEMENT_TWIST,
     ROAD_WHEEL_ANGLE,
+    TRACTOR_ACCEL,
     TRACTOR_TWIST,
     GateStatus,
 )
@@ -104,6 +105,8 @@ class ByWireTick:
             self._reference('twist', lambda m: (m.twist.linear.y, m.twist.angular.z)),
             SENSOR_QOS)
         if self.stage.predictive:  # the observer's state and uncertainty precede its χ₂
+            node.create_subscription(AccelStamped, topics.TRACTOR_ACCEL, self._observer(
+                TRACTOR_ACCEL, lambda m: (m.accel.linear.y,)), SENSOR_QOS)
             self._state: Any = None
             node.create_subscription(TwistStamped, topics.ESTIMATE_STATE, self._on_state,
                                      SENSOR_QOS)

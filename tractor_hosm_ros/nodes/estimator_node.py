@@ -32,10 +32,11 @@ estimator does, and a tractor with its own INS/observer can replace it on the sa
 By wire (``ByWireObserver``) it updates once per reference message with the latest plausible
 value of each sensor (the safety gate's plausibility check; a repeated value is not fused)
 and the gated command of controller/command_stamped, and publishes the state and uncertainty
-before χ₂, stamped with the reference's stamp. It publishes nothing while the tractor twist
-or the driver's angle is stale, while its sensors are worse than their noise model
-(estimator/chi2_std's NIS above ``observer.health_limit``), or in quarantine after a restart
-on its own; each such change is logged once.
+before χ₂, stamped with the reference's stamp. Its health flag (estimator/chi2_std
+angular.x) is the verdict with hysteresis (0.0 from the NIS above ``observer.health_limit``
+until it is back below ``safety.health_clear_ratio`` of it); outside the gate's speed range
+it holds itself restarted. It publishes nothing while the tractor twist or the driver's angle
+is stale, or in quarantine after a restart on its own; each such change is logged once.
 """
 
 from __future__ import annotations
@@ -315,6 +316,7 @@ class ObserverByWire:
         state = twist(0.0, out.v_x_mps, float(e.v_y[0]), float(e.yaw_rate[0]),
                       msg=self.msg_state)
         sigma = observer_sigma(0.0, e, self.msg_sigma)
+        sigma.accel.angular.x = 1.0 if out.consistent else 0.0  # the verdict, with hysteresis
         node = self.node
         chi2 = observer_chi2(0.0, e, node.msg_chi2)
         chi1 = twist(0.0, 0.0, *out.chi1, msg=node.msg_chi1)
