@@ -573,3 +573,153 @@ def test_the_recovery_check_fails_with_a_frozen_estimator() -> None:
             loop.period()
         assert (loop.issued[-1].state is GateState.FAULT) == latched, estimator
 
+
+
+# --- the gate settles: causes, recovery per cause, the latch, the observer's verdict ----------
+
+
+def run_states(loop: BusLoop, n0: int) -> list[GateState]:
+    return [c.state for c in loop.issued[n0:]]
+
+
+def entries(states: list[GateState], state: GateState) -> int:
+    return sum(1 for a, b in zip([None] + states, states) if b is state and a is not state)
+
+
+def engaged_loop(mode: str, periods: int = 100) -> BusLoop:
+    loop = BusLoop(cfg_of(mode))
+    for _ in range(periods):
+        loop.period()
+    assert loop.issued[-1].state is GateState.ENGAGED
+    return loop
+
+
+def first_engaged_after(loop: BusLoop, t_s: float) -> float:
+    return next(c.t_s for c in loop.issued if c.t_s >= t_s and c.state is GateState.ENGAGED)
+
+
+@pytest.mark.parametrize('cause', ['speed', 'request'])
+@pytest.mark.parametrize('mode', MODES)
+def test_no_sensor_fault_re_engages_within_hold_and_two_periods(mode, cause) -> None:
+    """A stop (v_x 0.5 m/s for 0.5 s) or a disengage request: every mode, the predictive
+    law's observer included, is ENGAGED within hold_s + 2 periods of the cause's end, with
+    one DISENGAGED and one recovery, no FAULT, nothing counted."""
+    loop = engaged_loop(mode)
+    n0 = len(loop.issued)
+    if cause == 'request':
+        loop.ctl.request_engaged(False)
+    for _ in range(50):
+        loop.period({TRACTOR_TWIST: 'slow'} if cause == 'speed' else None)
+    if cause == 'request':
+        loop.ctl.request_engaged(True)
+    t_end = T0_S + loop.k * H
+    for _ in range(80):
+        loop.period()
+    bound = loop.ctl.recovery_bound_s(cause)
+    assert bound == pytest.approx(P.hold_s + 2 * H)
+    assert first_engaged_after(loop, t_end) - t_end <= bound
+    states = run_states(loop, n0)
+    assert entries(states, GateState.FAULT) == 0, states
+    assert entries(states, GateState.DISENGAGED) == 1 and entries(states, GateState.ENGAGED) == 1
+    assert loop.ctl.gate.status().counted_faults == 0
+    if loop.est is not None:
+        assert not any(loop.est.restarts.values()), loop.est.restarts
+    loop.assert_contract()
+    loop.assert_commands_safe()
+
+
+@pytest.mark.parametrize('mode', MODES)
+def test_repeated_implausible_frames_latch_until_the_engage_service(mode) -> None:
+    """Bursts of implausible tractor frames (0.3 s each, 1 s apart): one FAULT and one
+    recovery per burst, and the latch_faults-th leaves the gate DISENGAGED, latched, with its
+    reason, until an explicit re-engagement."""
+    loop = engaged_loop(mode)
+    n0 = len(loop.issued)
+    for _ in range(P.latch_faults):
+        for _ in range(30):
+            loop.period({TRACTOR_TWIST: 'absurd'})
+        for _ in range(100):
+            loop.period()
+    states = run_states(loop, n0)
+    assert entries(states, GateState.FAULT) == P.latch_faults, states
+    assert entries(states, GateState.ENGAGED) == P.latch_faults  # from the start, + 2 recoveries
+    assert states[-60:] == [GateState.DISENGAGED] * 60
+    st = loop.ctl.gate.status()
+    assert st.latched and 'implausible input: tractor_twist' in st.message
+    loop.ctl.request_engaged(True)
+    t_req = T0_S + loop.k * H
+    for _ in range(80):
+        loop.period()
+    assert first_engaged_after(loop, t_req) - t_req <= loop.ctl.recovery_bound_s('request')
+    assert loop.issued[-1].state is GateState.ENGAGED
+    loop.assert_contract()
+    loop.assert_commands_safe()
+
+
+def test_predictive_without_tractor_accel_stays_in_fault_naming_it() -> None:
+    loop = BusLoop(cfg_of('predictive'))
+    for _ in range(300):
+        loop.period({TRACTOR_ACCEL: 'missing'})
+    assert {c.state for c in loop.issued} == {GateState.FAULT}
+    st = loop.ctl.gate.status()
+    assert st.stale_channels == (TRACTOR_ACCEL,) and 'the law needs it' in st.message
+    assert st.counted_faults == 0
+    t_good = T0_S + loop.k * H
+    for _ in range(80):
+        loop.period()
+    assert first_engaged_after(loop, t_good) - t_good <= loop.ctl.recovery_bound_s('sensor')
+
+
+def with_nis(loop: BusLoop, nis_of_period) -> None:
+    """The observer's health average replaced by ``nis_of_period(k)`` (what the sensors would
+    give), so the verdict's hysteresis can be driven exactly."""
+    import numpy as np
+
+    update = loop.est.stage.update
+
+    def forced(measured, arrived=None):
+        est = update(measured, arrived)
+        nis = float(nis_of_period(loop.k))
+        limit = loop.cfg.observer.health_limit
+        return est._replace(nis=np.asarray([nis]), healthy=np.asarray([nis <= limit]))
+    loop.est.stage.update = forced
+
+
+def test_the_observer_verdict_has_hysteresis_and_faults_the_gate_once() -> None:
+    """NIS above health_limit (4), then hovering between the clear level (3) and the limit:
+    one FAULT naming the inconsistency, no flipping; below the clear level: ENGAGED within
+    the sensor bound."""
+    loop = engaged_loop('predictive')
+    clear = loop.est.clear_level
+    assert clear == pytest.approx(P.health_clear_ratio * loop.cfg.observer.health_limit)
+    k0, n0 = loop.k, len(loop.issued)
+    # 5 above the limit for 0.1 s, then alternating 3.9 / 3.1 for 1 s, then 1
+    with_nis(loop, lambda k: 5.0 if k < k0 + 10 else
+             (3.9 if k % 2 else 3.1) if k < k0 + 110 else 1.0)
+    for _ in range(110):
+        loop.period()
+    states = run_states(loop, n0)
+    assert entries(states, GateState.FAULT) == 1 and states[-1] is GateState.FAULT, states
+    st = loop.ctl.gate.status()
+    assert 'inconsistent' in st.fault_causes and 'observer degraded' in st.message
+    assert not st.consistent and st.stale_channels == ()
+    t_good = T0_S + loop.k * H
+    for _ in range(80):
+        loop.period()
+    assert first_engaged_after(loop, t_good) - t_good <= loop.ctl.recovery_bound_s('sensor')
+    states = run_states(loop, n0)
+    assert entries(states, GateState.FAULT) == 1 and entries(states, GateState.ENGAGED) == 1
+    assert loop.ctl.gate.status().counted_faults == 1
+
+
+def test_recovery_bounds_per_cause() -> None:
+    for mode in MODES:
+        ctl = BusLoop(cfg_of(mode)).ctl
+        quick = P.hold_s + 2 * H
+        assert ctl.recovery_bound_s('speed') == ctl.recovery_bound_s('request') == quick
+        sensor = quick if mode in ('none', 'pi', 'sampled') else \
+            P.estimate_timeout_s + P.hold_s + 3 * H
+        assert ctl.recovery_bound_s('sensor') == pytest.approx(sensor)
+        assert (ctl.recovery_bound_s('inconsistent') > sensor) == (mode == 'predictive')
+    with pytest.raises(ValueError, match="unknown recovery cause 'rain'"):
+        ctl.recovery_bound_s('rain')
