@@ -81,13 +81,15 @@ class FakeTractor:
     """
 
     def __init__(self, domain: int, rate_hz: float = 100.0, road_wheel_rad: float = 0.05,
-                 corrupt_estimates: bool = False) -> None:
+                 corrupt_estimates: bool = False, accel: bool = False) -> None:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node('fake_tractor', context=self.ctx)
         n = self.node
         self.mode = {ch: 'good' for ch in GOOD}
+        self.v_x_mps = GOOD['tractor_twist'][0]
+        """Forward speed of both twists (a stop: below the gate's speed range)."""
         self.alternate = False
         self.once: dict[str, tuple[float, ...]] = {}
         self.lock = threading.Lock()
@@ -99,6 +101,10 @@ class FakeTractor:
             'road_wheel_angle': n.create_publisher(Float64, 'driver/road_wheel_angle',
                                                    BUS_QOS),
         }
+        # The lateral specific force of a tractor going straight (the predictive law's input).
+        self.pub_accel = n.create_publisher(AccelStamped, 'tractor/accel', BUS_QOS) \
+            if accel else None
+        self.accel_on = accel
         # A second, faulty source of estimates (every one of them implausible).
         self.pub_estimate = n.create_publisher(AccelStamped, 'estimator/chi2', BUS_QOS) \
             if corrupt_estimates else None
@@ -153,10 +159,16 @@ class FakeTractor:
             if ch.endswith('twist'):
                 msg = TwistStamped()
                 msg.header.stamp = now.to_msg()
+                if v[0] == GOOD[ch][0]:
+                    v = (self.v_x_mps,) + tuple(v[1:])
                 msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z = v
             else:
                 msg = Float64(data=v[0])
             pub.publish(msg)
+        if self.pub_accel is not None and self.accel_on:
+            msg = AccelStamped()
+            msg.header.stamp = now.to_msg()
+            self.pub_accel.publish(msg)
         if self.pub_estimate is not None and self.corrupt_estimates:
             msg = AccelStamped()
             msg.accel.linear.y, msg.accel.angular.z = 1e9, 0.0

@@ -20,9 +20,11 @@ reference model, the estimator or the law, in every controller mode:
   and a finite ``ν``;
 - :class:`ByWireController` runs the law only on the gate's last *accepted* samples.
 
-No latch
---------
-No stateful stage can hold the controller off once its inputs are good again:
+No latch (but for repeated faults)
+----------------------------------
+No stateful stage can hold the controller off once its inputs are good again (the gate
+alone latches, after ``safety.latch_faults`` counted faults within ``safety.latch_window_s``,
+until the engage service re-engages it: :mod:`core.safety`):
 
 - the reference re-initialises (at the ideal tractor's steady state for the new driver angle)
   when it has had no plausible driver sample for ``safety.road_wheel_angle_timeout_s`` or its
@@ -40,14 +42,16 @@ No stateful stage can hold the controller off once its inputs are good again:
 - the law's integrators and memory are reset at every command outside ``ENGAGED``;
 - the gate leaves ``FAULT`` as soon as every required input is fresh and plausible.
 
-Worst case from the moment every input is good again to ``ENGAGED``
-(:meth:`ByWireController.recovery_bound_s`): ``estimate_timeout_s`` (the gate noticing a
-quarantined estimator) + ``hold_s`` + three periods (the watchdog's command, the estimator's
-next sample, the arming command) in ``hosm``; in ``predictive`` that plus the time the
-observer's health average needs to fall back below its limit once the sensors match their
-noise model again (:func:`core.observer.health_recovery_s`, 4.9 s with the defaults: a degraded
-sensor keeps the law off until the statistics say it is good); ``hold_s`` + two periods
-otherwise.
+Re-engagement is bounded per cause (:meth:`ByWireController.recovery_bound_s`): after a
+cause that is no sensor fault (v_x back in the speed range, an engagement request) ``hold_s``
++ two periods in every mode — the predictive law's observer holds itself restarted outside
+the speed range, so nothing waits for its statistics; after a sensor fault (every input good
+again) ``estimate_timeout_s`` (the gate noticing a quarantined estimator) + ``hold_s`` + three
+periods (the watchdog's command, the estimator's next sample, the arming command) where an
+estimator runs, ``hold_s`` + two periods otherwise; after sensors inconsistent with the
+observer's model, that plus the time its health average needs to fall back below
+:func:`health_clear_level` once the sensors match their noise model again
+(:func:`core.observer.health_recovery_s`).
 
 Commands
 --------
