@@ -88,6 +88,8 @@ class FakeTractor:
         self.node = rclpy.create_node('fake_tractor', context=self.ctx)
         n = self.node
         self.mode = {ch: 'good' for ch in GOOD}
+        self.frames: list[tuple[float, float, float]] = []
+        """``(time.monotonic(), v_x, driver's angle)`` of every frame as it was published."""
         self.v_x_mps = GOOD['tractor_twist'][0]
         """Forward speed of both twists (a stop: below the gate's speed range)."""
         self.alternate = False
@@ -149,6 +151,8 @@ class FakeTractor:
     def _publish(self) -> None:
         self.count += 1
         now = self.node.get_clock().now()
+        with self.lock:
+            self.frames.append((time.monotonic(), self.v_x_mps, self.road_wheel_rad))
         for ch, pub in self.pubs.items():
             if self.mode[ch] == 'silent':
                 continue
@@ -215,6 +219,18 @@ class FakeTractor:
     def diagnostics_since(self, t_s: float) -> list[tuple[float, int, str, dict[str, str]]]:
         with self.lock:
             return [d for d in self.bus.diagnostics if d[0] >= t_s]
+
+    def first_frame_since(self, t_s: float, v_x_mps: float | None = None,
+                          road_wheel_rad: float | None = None) -> float:
+        """When the first frame after ``t_s`` with these values was published (waits)."""
+        def found() -> float | None:
+            with self.lock:
+                return next((t for t, v, d in self.frames if t >= t_s
+                             and v_x_mps in (None, v) and road_wheel_rad in (None, d)), None)
+        self.wait_for(lambda: found() is not None, 10.0, 'the next frame')
+        t = found()
+        assert t is not None
+        return t
 
     def last_status(self) -> tuple[float, int, str, dict[str, str]] | None:
         with self.lock:

@@ -13,8 +13,8 @@ counted on /diagnostics, which the controller publishes at once on every change 
 
 Deadlines are the controller's bound (``ByWireController.recovery_bound_s`` of the cause) on
 the gate's own clock (the ``t_s`` of its status, the same CLOCK_MONOTONIC as this process's
-``time.monotonic()``), plus what the machine adds, measured in the same run: the bus period
-(the change goes out with the fake tractor's next frame), the largest command delivery
+``time.monotonic()``) from the first frame the fake tractor published with the change, plus
+what the machine adds, measured in the same run: a bus period, the largest command delivery
 latency (it bounds an input's) and the largest lateness of the controller's period.
 """
 
@@ -163,6 +163,7 @@ def test_a_law_input_that_never_arrives_is_named_in_one_state(graph) -> None:
     t_on = time.monotonic()
     bus.accel_on = True
     st = graph.wait_state('ENGAGED', t_on)
+    t_on = bus.first_frame_since(t_on)
     assert float(st['t_s']) - t_on <= graph.ctl.recovery_bound_s('sensor') + graph.slack_s(t0)
     assert graph.states(t_on) == ['FAULT', 'ARMING', 'ENGAGED'][-len(graph.states(t_on)):]
 
@@ -197,6 +198,8 @@ def test_no_sensor_fault_re_engages_within_hold_and_two_periods(graph, cause) ->
     else:
         bus.request_engaged(True)
     st = graph.wait_state('ENGAGED', t_end)
+    if cause == 'speed':  # from the first frame at speed, as the fake tractor published it
+        t_end = bus.first_frame_since(t_end, v_x_mps=V_X)
     took = float(st['t_s']) - t_end
     bound = graph.ctl.recovery_bound_s(cause)
     assert bound == pytest.approx(P.hold_s + 2 * PERIOD_S)
@@ -218,9 +221,10 @@ def test_repeated_faults_latch_until_the_engage_service(graph) -> None:
         bus.mode['tractor_twist'] = 'absurd'
         graph.wait_state('FAULT', t_burst)
         graph.operate(0.1)
+        t_good = time.monotonic()
         bus.mode['tractor_twist'] = 'good'
         if i < P.latch_faults - 1:
-            graph.wait_state('ENGAGED', t_burst)
+            graph.wait_state('ENGAGED', t_good)
     t_last = time.monotonic()
     st = graph.wait_state('DISENGAGED', t_last)
     assert st['latched'] == 'true' and st['level'] == 'WARN', st
@@ -253,7 +257,7 @@ def test_sensors_inconsistent_with_the_model_give_one_fault_naming_them(graph) -
     t_good = time.monotonic()
     bus.road_wheel_rad = 0.0
     st = graph.wait_state('ENGAGED', t_good, timeout_s=60.0)
-    took = float(st['t_s']) - t_good
+    took = float(st['t_s']) - bus.first_frame_since(t_good, road_wheel_rad=0.0)
     bound = graph.ctl.recovery_bound_s('inconsistent')
     print(f'[figure] predictive inconsistent: ENGAGED {took:.2f} s after the sensors agreed '
           f'again (bound {bound:.2f} s)', flush=True)
