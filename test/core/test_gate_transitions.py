@@ -281,3 +281,21 @@ def test_back_at_speed_the_gate_engages_after_the_hold_exactly() -> None:
     assert run.states[-1] is GateState.DISENGAGED
     assert run.until(GateState.ENGAGED) == hold_ticks(p)
     assert run.entries(GateState.FAULT) == 0
+
+
+def test_an_estimate_computed_before_an_input_came_back_does_not_arm() -> None:
+    """The tractor twist stops for 0.3 s; the estimate from before the gap is still within
+    its timeout when the twist is back, but was computed without it: FAULT until a newer
+    estimate arrives, then ARMING."""
+    p = SafetyParams()
+    run = engaged(p, require_estimate=True)
+    run.tick(skip=(TRACTOR_TWIST,), n=10)
+    run.tick(skip=(TRACTOR_TWIST, ESTIMATE), n=10)  # the estimator falls silent too
+    assert run.states[-1] is GateState.FAULT
+    run.tick(skip=(ESTIMATE,))  # the twist is back, the old estimate 0.16 s old
+    st = run.gate.status()
+    assert run.states[-1] is GateState.FAULT and st.stale_channels == (ESTIMATE,)
+    assert 'estimate (computed before tractor_twist came back)' in st.message
+    run.tick()
+    assert run.states[-1] is GateState.ARMING
+    assert run.gate.status().counted_faults == 0  # a silent sensor does not count

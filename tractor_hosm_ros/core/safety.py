@@ -60,7 +60,9 @@ can be drawn from it, :func:`transition_table_markdown`).
 ``fault``
     a required channel is *stale* — no accepted sample yet, or its last accepted sample is
     older than the channel's timeout (``age > timeout``), or stamped after the command time
-    (``age < 0``: the clocks disagree, so its freshness is unknown); the law's request is not
+    (``age < 0``: the clocks disagree, so its freshness is unknown), or, for the ``estimate``
+    (computed from the others), older than the first sample with which another required
+    channel came back after a gap (it was computed without that input); the law's request is not
     finite (``law_fault``; it is then taken as zero and counted); the command time is not
     finite or earlier than the previous command's (``clock_fault``); or the estimator reports
     its sensors inconsistent with its model (``inconsistent``, :meth:`SafetyGate.
@@ -601,6 +603,7 @@ class SafetyGate:
         self._accepted = {ch: 0 for ch in CHANNELS}
         self._rejected = {ch: {r: 0 for r in REASONS} for ch in CHANNELS}
         self._last_reject_s: dict[str, float] = {}
+        self._back_s: dict[str, float] = {}  # per channel: its first sample after a gap
         self._speed = SpeedRange(p)
         self._consistent = True
         self._counted: deque[float] = deque()
@@ -696,6 +699,9 @@ class SafetyGate:
             if when is not None:
                 self._last_reject_s[channel] = when
             return False
+        prev = self._last.get(channel)
+        if prev is None or not 0.0 <= t - prev[1] <= self.timeouts_s[channel]:
+            self._back_s[channel] = t  # this sample ends a gap (or is the first)
         self._last[channel] = (parsed, t)
         self._accepted[channel] += 1
         if channel == TRACTOR_TWIST:
@@ -868,7 +874,19 @@ class SafetyGate:
             age = self._age_s(ch, t_s)
             if age is None or not 0.0 <= age <= self.timeouts_s[ch]:
                 stale.append(ch)
+            elif ch == ESTIMATE and self._older_than_its_inputs() is not None:
+                stale.append(ch)
         return tuple(stale)
+
+    def _older_than_its_inputs(self) -> str | None:
+        """The input whose return after a gap is newer than the last estimate (None: none):
+        that estimate was computed without it."""
+        last = self._last.get(ESTIMATE)
+        if last is None:
+            return None
+        newer = [ch for ch in self.required
+                 if ch != ESTIMATE and self._back_s.get(ch, -math.inf) > last[1]]
+        return newer[0] if newer else None
 
     # --- status ---------------------------------------------------------------------------
 
@@ -904,9 +922,12 @@ class SafetyGate:
                 names = []
                 for ch in self._stale:
                     age = ages.get(ch)
+                    back = self._older_than_its_inputs() if ch == ESTIMATE else None
                     if age is None:
                         names.append(f'{ch} (no valid sample yet'
                                      + (': the law needs it)' if ch == TRACTOR_ACCEL else ')'))
+                    elif back is not None and 0.0 <= age <= self.timeouts_s[ch]:
+                        names.append(f'{ch} (computed before {back} came back)')
                     else:
                         names.append(f'{ch} ({age:.3f} s old, timeout '
                                      f'{self.timeouts_s[ch]:g} s)')
