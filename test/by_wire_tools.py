@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import random
 import statistics
 import subprocess
 import sys
@@ -88,6 +89,10 @@ class FakeTractor:
         self.node = rclpy.create_node('fake_tractor', context=self.ctx)
         n = self.node
         self.mode = {ch: 'good' for ch in GOOD}
+        self.yaw_rate_noise_rps = 0.0
+        """Standard deviation of white noise on the tractor's yaw rate (rad/s): a gyro noisier
+        than the observer's model says."""
+        self._rng = random.Random(0)
         self.frames: list[tuple[float, float, float]] = []
         """``(time.monotonic(), v_x, driver's angle)`` of every frame as it was published."""
         self.v_x_mps = GOOD['tractor_twist'][0]
@@ -165,6 +170,8 @@ class FakeTractor:
                 msg.header.stamp = now.to_msg()
                 if v[0] == GOOD[ch][0]:
                     v = (self.v_x_mps,) + tuple(v[1:])
+                if ch == 'tractor_twist' and self.yaw_rate_noise_rps > 0.0:
+                    v = v[:2] + (v[2] + self._rng.gauss(0.0, self.yaw_rate_noise_rps),)
                 msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z = v
             else:
                 msg = Float64(data=v[0])

@@ -120,6 +120,7 @@ class Graph:
         bus.accel_on = True
         bus.v_x_mps = V_X
         bus.road_wheel_rad = 0.0
+        bus.yaw_rate_noise_rps = 0.0
         for ch in bus.mode:
             bus.mode[ch] = 'good'
         if bus.state() != 'ENGAGED':
@@ -247,27 +248,28 @@ def test_repeated_faults_latch_until_the_engage_service(graph) -> None:
     assert 'latch is released' in bus.request_engaged(True)
     st = graph.wait_state('ENGAGED', t_req)
     assert float(st['t_s']) - t_req <= graph.ctl.recovery_bound_s('request') + \
-        graph.slack_s(t0)
+        graph.slack_s(t0), [(x['state'], round(float(x['t_s']) - t_req, 3), x['message'])
+                            for x in graph.statuses(t_req - 0.5)]
     assert st['latched'] == 'false' and st['counted_faults'] == '0'
 
 
 def test_sensors_inconsistent_with_the_model_give_one_fault_naming_them(graph) -> None:
-    """Predictive: the driver steers, the tractor goes straight. One FAULT naming the
-    inconsistency, held without flipping; ENGAGED again once the sensors agree."""
+    """Predictive: a gyro ten times noisier than the observer's model says. One FAULT naming
+    the inconsistency, held without flipping; ENGAGED again once the sensors agree."""
     if graph.mode != 'predictive':
         pytest.skip('only the predictive law judges its sensors against a model')
     graph.ready()
     bus, t0 = graph.bus, time.monotonic()
-    bus.road_wheel_rad = 0.05
+    bus.yaw_rate_noise_rps = 10.0 * CFG.sensors.tractor_yaw_rate.noise_std
     st = graph.wait_state('FAULT', t0, also=lambda st: 'inconsistent' in st['fault_causes'])
     assert 'inconsistent' in st['fault_causes'] and 'observer degraded' in st['message'], st
     assert st['consistent'] == 'false' and st['stale_channels'] == ''
     graph.operate(2.0)
     assert graph.states(t0) == ['ENGAGED', 'FAULT'], graph.states(t0)
     t_good = time.monotonic()
-    bus.road_wheel_rad = 0.0
+    bus.yaw_rate_noise_rps = 0.0
     st = graph.wait_state('ENGAGED', t_good, timeout_s=60.0)
-    took = float(st['t_s']) - bus.first_frame_since(t_good, road_wheel_rad=0.0)
+    took = float(st['t_s']) - bus.first_frame_since(t_good)
     bound = graph.ctl.recovery_bound_s('inconsistent')
     print(f'[figure] predictive inconsistent: ENGAGED {took:.2f} s after the sensors agreed '
           f'again (bound {bound:.2f} s)', flush=True)

@@ -688,7 +688,7 @@ def with_nis(loop: BusLoop, nis_of_period) -> None:
 def test_the_observer_verdict_has_hysteresis_and_faults_the_gate_once() -> None:
     """NIS above health_limit (4), then hovering between the clear level (3) and the limit:
     one FAULT naming the inconsistency, no flipping; below the clear level: ENGAGED within
-    the sensor bound."""
+    the bound of the cause (a health window of evidence after a restart of the observer)."""
     loop = engaged_loop('predictive')
     clear = loop.est.clear_level
     assert clear == pytest.approx(P.health_clear_ratio * loop.cfg.observer.health_limit)
@@ -704,12 +704,15 @@ def test_the_observer_verdict_has_hysteresis_and_faults_the_gate_once() -> None:
     assert 'inconsistent' in st.fault_causes and 'observer degraded' in st.message
     assert not st.consistent and st.stale_channels == ()
     t_good = T0_S + loop.k * H
-    for _ in range(80):
+    bound = loop.ctl.recovery_bound_s('inconsistent')
+    for _ in range(math.ceil((bound + 0.3) / H)):
         loop.period()
-    assert first_engaged_after(loop, t_good) - t_good <= loop.ctl.recovery_bound_s('sensor')
+    took = first_engaged_after(loop, t_good) - t_good
+    assert loop.ctl.recovery_bound_s('sensor') < took <= bound
     states = run_states(loop, n0)
     assert entries(states, GateState.FAULT) == 1 and entries(states, GateState.ENGAGED) == 1
     assert loop.ctl.gate.status().counted_faults == 1
+    assert not any(loop.est.restarts.values())  # its restarts while degraded are not counted
 
 
 def test_recovery_bounds_per_cause() -> None:
@@ -721,5 +724,7 @@ def test_recovery_bounds_per_cause() -> None:
             P.estimate_timeout_s + P.hold_s + 3 * H
         assert ctl.recovery_bound_s('sensor') == pytest.approx(sensor)
         assert (ctl.recovery_bound_s('inconsistent') > sensor) == (mode == 'predictive')
+        if mode == 'predictive':  # two health windows (2 s each), the hold, three periods
+            assert ctl.recovery_bound_s('inconsistent') == pytest.approx(4.0 + P.hold_s + 3 * H)
     with pytest.raises(ValueError, match="unknown recovery cause 'rain'"):
         ctl.recovery_bound_s('rain')

@@ -435,6 +435,8 @@ class ByWireObserver:
         self.degraded = False
         """The health verdict: sensors worse than their noise model (with hysteresis)."""
         self.clear_level = health_clear_level(cfg)
+        self.window_s = cfg.observer.health_window_s
+        self._t_restart = -math.inf
         self.speed = SpeedRange(p)
         """The gate's speed rule on the accepted tractor twist: held restarted outside it."""
         self.rejected: dict[str, dict[str, int]] = {ch: {} for ch in
@@ -493,7 +495,7 @@ class ByWireObserver:
         measured = self._measured()
         stage = self.stage
         if not self.speed.ok:  # at a stop (or too fast): afresh when back in the range
-            stage.restart(measured)
+            self._start_afresh(measured, t_s)
             self._arrived.clear()
             self._t_usable = None
             self._quarantine_since = None
@@ -505,7 +507,7 @@ class ByWireObserver:
         if self._t_usable is None or not 0.0 <= t_s - self._t_usable <= self.timeout_s:
             if self._t_usable is not None:
                 self._restart('no_usable_input', t_s)
-            stage.restart(measured)
+            self._start_afresh(measured, t_s)
         else:
             # Periods whose update was skipped (a stale input, a lost reference frame) are
             # predicted with the commands in flight, so the filter stays on time.
@@ -528,19 +530,34 @@ class ByWireObserver:
                      and self.check.accepts(TRACTOR_TWIST, (measured.tractor_v_x, v_y, w)))
         if not plausible:
             self._restart('implausible_state', t_s)
-            stage.restart(measured)
+            self._start_afresh(measured, t_s)
             return None
-        nis = float(est.nis[0])
-        if not bool(est.healthy[0]):
-            self.degraded = True
-        elif self.degraded and nis <= self.clear_level:
-            self.degraded = False
+        self._judge(est, measured, t_s)
         if self._quarantine_since is not None:
             if t_s - self._quarantine_since <= self.quarantine_max_s:
                 return None
             self._quarantine_since = None
         return ObserverOutput(est, float(stage.v_x_mps), (v_y - parsed[0], w - parsed[1]),
                               not self.degraded)
+
+    def _start_afresh(self, measured: Truth, t_s: float) -> None:
+        self.stage.restart(measured)
+        self._t_restart = t_s
+
+    def _judge(self, est: ObserverEstimate, measured: Truth, t_s: float) -> None:
+        """The health verdict, with hysteresis: degraded when the health average exceeds its
+        limit; consistent again once it is back below the clear level with a full
+        ``health_window_s`` of evidence since the last restart. A degraded observer restarts
+        at the measured motion every ``health_window_s`` (its state may have drifted on
+        samples it rejected as outliers, which would keep it degraded for good)."""
+        since_restart = t_s - self._t_restart
+        if not bool(est.healthy[0]):
+            self.degraded = True
+        elif self.degraded and float(est.nis[0]) <= self.clear_level \
+                and since_restart >= self.window_s:
+            self.degraded = False
+        if self.degraded and since_restart >= self.window_s:
+            self._start_afresh(measured, t_s)
 
     def _held_estimate(self, measured: Truth) -> ObserverEstimate:
         """The estimate of an observer held restarted: the measured motion, no disturbance,
@@ -624,8 +641,13 @@ class ByWireController:
         self.gate = SafetyGate.from_config(cfg)
         self.needed = LAW_INPUTS + ((ESTIMATE,) if self.estimated else ())
         self.estimate_timeout_s = cfg.safety.estimate_timeout_s
-        self.health_recovery_s = health_recovery_s(cfg, health_clear_level(cfg)) \
+        self.health_recovery_s = min(
+            health_recovery_s(cfg, health_clear_level(cfg)),
+            cfg.observer.health_window_s) + cfg.observer.health_window_s \
             if self.predictive else 0.0
+        """Predictive: the longest a degraded verdict outlasts sensors that match their noise
+        model again: the wait for the observer's next restart (or its average decaying below
+        the clear level, if sooner) and a health window of evidence (s)."""
         self._observer: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
         self._request = (0.0, 0.0)
         self._t_bus = -math.inf
@@ -831,7 +853,6 @@ class ByWireController:
         p = self.gate.p
         if cause in ('speed', 'request') or not self.estimated:
             return p.hold_s + 2.0 * self.period_s
-        bound = p.estimate_timeout_s + p.hold_s + 3.0 * self.period_s
         if cause == 'inconsistent' and self.predictive:
-            bound += self.health_recovery_s
-        return bound
+            return self.health_recovery_s + p.hold_s + 3.0 * self.period_s
+        return p.estimate_timeout_s + p.hold_s + 3.0 * self.period_s
