@@ -178,9 +178,17 @@ def test_a_law_input_that_never_arrives_is_named_in_one_state(graph) -> None:
 def test_one_rejected_frame_changes_nothing(graph) -> None:
     bus = graph.ready()
     t0 = time.monotonic()
-    graph.bus.inject_once('tractor_twist', (V_X, 1e9, 0.0))
-    graph.bus.wait_for(lambda: any(st['tractor_twist.rejected.out_of_range'] == '1'
-                                   for st in graph.statuses(t0)), 10.0, 'the rejection')
+    def rejected() -> bool:
+        return any(st['tractor_twist.rejected.out_of_range'] != '0'
+                   for st in graph.statuses(t0))
+    for _ in range(5):  # the bus is best effort: a frame the controller never got is lost
+        graph.bus.inject_once('tractor_twist', (V_X, 1e9, 0.0))
+        try:
+            graph.bus.wait_for(rejected, 2.0, 'the rejection')
+            break
+        except AssertionError:
+            continue
+    assert rejected(), 'no corrupted frame reached the controller in five tries'
     graph.operate(1.5)
     assert graph.states(t0) == ['ENGAGED'], graph.states(t0)
     last = graph.statuses(t0)[-1]
@@ -198,15 +206,16 @@ def test_no_sensor_fault_re_engages_within_hold_and_two_periods(graph, cause) ->
     else:
         bus.request_engaged(False)
     off = graph.wait_state('DISENGAGED', t0)
-    # the input path measured on the way down: from the change on the bus to the gate
+    # the input path, measured on the way down: from the change on the bus to the gate
     t_change = bus.first_frame_since(t0, v_x_mps=STOP_MPS) if cause == 'speed' else t0
     lag = max(0.0, float(off['t_s']) - t_change)
     graph.operate(0.5)
     t_end = time.monotonic()
     if cause == 'speed':
         bus.v_x_mps = V_X
-    else:
+    else:  # the request reaches the gate at most the call's round trip after it was sent
         bus.request_engaged(True)
+        lag = max(lag, time.monotonic() - t_end)
     st = graph.wait_state('ENGAGED', t_end)
     if cause == 'speed':  # from the first frame at speed, as the fake tractor published it
         t_end = bus.first_frame_since(t_end, v_x_mps=V_X)
@@ -216,7 +225,7 @@ def test_no_sensor_fault_re_engages_within_hold_and_two_periods(graph, cause) ->
     slack = graph.slack_s(t0, lag)
     print(f'[figure] {graph.mode} {cause}: ENGAGED {took * 1e3:.0f} ms after the cause ended '
           f'(bound {bound * 1e3:.0f} ms + measured slack {slack * 1e3:.0f} ms, of which '
-          f'{lag * 1e3:.0f} ms the change reaching the gate on the way down)', flush=True)
+          f'{lag * 1e3:.0f} ms the change reaching the gate)', flush=True)
     assert took <= bound + slack
     assert graph.states(t0) == ['ENGAGED', 'DISENGAGED', 'ARMING', 'ENGAGED']
     assert all(s['counted_faults'] == '0' for s in graph.statuses(t0))
@@ -246,9 +255,10 @@ def test_repeated_faults_latch_until_the_engage_service(graph) -> None:
         ['FAULT', 'DISENGAGED'], states
     t_req = time.monotonic()
     assert 'latch is released' in bus.request_engaged(True)
+    round_trip = time.monotonic() - t_req  # the request reached the gate within it
     st = graph.wait_state('ENGAGED', t_req)
     assert float(st['t_s']) - t_req <= graph.ctl.recovery_bound_s('request') + \
-        graph.slack_s(t0), [(x['state'], round(float(x['t_s']) - t_req, 3), x['message'])
+        graph.slack_s(t0, round_trip), [(x['state'], round(float(x['t_s']) - t_req, 3), x['message'])
                             for x in graph.statuses(t_req - 0.5)]
     assert st['latched'] == 'false' and st['counted_faults'] == '0'
 
