@@ -49,9 +49,9 @@ the speed range, so nothing waits for its statistics; after a sensor fault (ever
 again) ``estimate_timeout_s`` (the gate noticing a quarantined estimator) + ``hold_s`` + three
 periods (the watchdog's command, the estimator's next sample, the arming command) where an
 estimator runs, ``hold_s`` + two periods otherwise; after sensors inconsistent with the
-observer's model, that plus the time its health average needs to fall back below
-:func:`health_clear_level` once the sensors match their noise model again
-(:func:`core.observer.health_recovery_s`).
+observer's model, the wait for the observer's next restart (or its health average falling
+below :func:`health_clear_level`, :func:`core.observer.health_recovery_s`, if sooner) and a
+health window of evidence, then ``hold_s`` + three periods.
 
 Commands
 --------
