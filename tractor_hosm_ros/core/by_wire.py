@@ -562,7 +562,8 @@ class ByWireObserver:
     def _held_estimate(self, measured: Truth) -> ObserverEstimate:
         """The estimate of an observer held restarted: the measured motion, no disturbance,
         a fresh health average (what :meth:`core.tick.ObserverStage.restart` starts from)."""
-        one = (lambda v: np.asarray([float(v)]))
+        def one(v: float) -> np.ndarray:
+            return np.asarray([float(v)])
         zero = one(0.0)
         return ObserverEstimate(
             one(measured.tractor_v_y), one(measured.tractor_yaw_rate),
