@@ -13,6 +13,7 @@ import pathlib
 
 import pytest
 
+from test_safety import GOOD, H  # the 64 Hz grid and good samples of every channel
 from tractor_hosm_ros.core import safety
 from tractor_hosm_ros.core.params import SafetyParams, load_config, with_overrides
 from tractor_hosm_ros.core.resources import config_path
@@ -21,17 +22,7 @@ from tractor_hosm_ros.core.safety import (CONDITIONS, ESTIMATE, TRACTOR_ACCEL, T
                                           SpeedRange, Transition, decide, required_channels,
                                           transition_table_markdown)
 
-H = 1.0 / 64.0
 BUS = ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle', 'reference')
-GOOD: dict[str, tuple[float, ...]] = {
-    'tractor_twist': (2.0, 0.1, 0.05),
-    'implement_twist': (2.0, -0.05, 0.04),
-    'hitch_angle': (0.01,),
-    'road_wheel_angle': (0.02,),
-    'reference': (0.09, 0.05, 0.01, -0.02),
-    'estimate': (0.01, -0.002, 0.003),
-    'tractor_accel': (0.2,),
-}
 DOC = pathlib.Path(__file__).resolve().parents[2] / 'doc' / 'by_wire.md'
 
 
