@@ -20,7 +20,6 @@ latency (it bounds an input's) and the largest lateness of the controller's peri
 
 from __future__ import annotations
 
-import math
 import time
 
 import pytest
@@ -258,8 +257,8 @@ def test_repeated_faults_latch_until_the_engage_service(graph) -> None:
     round_trip = time.monotonic() - t_req  # the request reached the gate within it
     st = graph.wait_state('ENGAGED', t_req)
     assert float(st['t_s']) - t_req <= graph.ctl.recovery_bound_s('request') + \
-        graph.slack_s(t0, round_trip), [(x['state'], round(float(x['t_s']) - t_req, 3), x['message'])
-                            for x in graph.statuses(t_req - 0.5)]
+        graph.slack_s(t0, round_trip), [(x['state'], round(float(x['t_s']) - t_req, 3))
+                                        for x in graph.statuses(t_req - 0.5)]
     assert st['latched'] == 'false' and st['counted_faults'] == '0'
 
 
@@ -286,4 +285,3 @@ def test_sensors_inconsistent_with_the_model_give_one_fault_naming_them(graph) -
     assert took <= bound + graph.slack_s(t0)
     assert graph.states(t0) == ['ENGAGED', 'FAULT', 'ARMING', 'ENGAGED'], graph.states(t0)
     assert graph.statuses(t_good)[-1]['counted_faults'] == '1'
-    assert not math.isnan(took)

@@ -62,8 +62,8 @@ can be drawn from it, :func:`transition_table_markdown`).
     older than the channel's timeout (``age > timeout``), or stamped after the command time
     (``age < 0``: the clocks disagree, so its freshness is unknown), or, for the ``estimate``
     (computed from the others), older than the first sample with which another required
-    channel came back after a gap (it was computed without that input); the law's request is not
-    finite (``law_fault``; it is then taken as zero and counted); the command time is not
+    channel came back after a gap (it was computed without that input); the law's request is
+    not finite (``law_fault``; it is then taken as zero and counted); the command time is not
     finite or earlier than the previous command's (``clock_fault``); or the estimator reports
     its sensors inconsistent with its model (``inconsistent``, :meth:`SafetyGate.
     observe_consistency`: the predictive law's observer, degraded). So the gate starts in
@@ -365,7 +365,8 @@ class GateStatus:
         list of (str, str)
             ``state``, ``level``, ``message``, ``t_s``, ``fault_causes``, ``stale_channels``,
             ``requested``, ``speed_ok``, ``ticks_engaged``, ``law_faults``, ``clock_faults``,
-            ``latched``, ``counted_faults``, ``last_counted``, ``consistent``, then per channel ``<channel>.age_s`` (``never`` before the first sample),
+            ``latched``, ``counted_faults``, ``last_counted``, ``consistent``, then per
+            channel ``<channel>.age_s`` (``never`` before the first sample),
             ``<channel>.accepted`` and ``<channel>.rejected.<reason>`` for every reason.
         """
         kv = [('state', self.state.value), ('level', self.level.name),
