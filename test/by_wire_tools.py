@@ -95,8 +95,9 @@ class FakeTractor:
         self._rng = random.Random(0)
         self.frames: list[tuple[float, float, float]] = []
         """``(time.monotonic(), v_x, driver's angle)`` of every frame as it was published."""
-        self.v_x_mps = GOOD['tractor_twist'][0]
-        """Forward speed of both twists (a stop: below the gate's speed range)."""
+        self.v_x_mps: float | None = None
+        """Forward speed of both twists when set (a stop: below the gate's speed range);
+        None: ``GOOD``'s."""
         self.alternate = False
         self.once: dict[str, tuple[float, ...]] = {}
         self.lock = threading.Lock()
@@ -165,11 +166,11 @@ class FakeTractor:
                 v = self.once.pop(ch, None)
             if v is None:
                 v = self._value(ch)
+                if ch.endswith('twist') and self.v_x_mps is not None:
+                    v = (self.v_x_mps,) + tuple(v[1:])
             if ch.endswith('twist'):
                 msg = TwistStamped()
                 msg.header.stamp = now.to_msg()
-                if v[0] == GOOD[ch][0]:
-                    v = (self.v_x_mps,) + tuple(v[1:])
                 if ch == 'tractor_twist' and self.yaw_rate_noise_rps > 0.0:
                     v = v[:2] + (v[2] + self._rng.gauss(0.0, self.yaw_rate_noise_rps),)
                 msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z = v
