@@ -342,7 +342,7 @@ class ObserverByWire:
         if now[2] != self.logged[2]:
             if now[2]:
                 log.warning('observer: sensors worse than their noise model (degraded); '
-                            'no estimate until they are back within it')
+                            'the gate stays off until they are back within it')
             else:
                 log.info('observer: sensors within their noise model again')
         if not now[3] and self.logged[3]:
