@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import random
 import statistics
 import subprocess
 import sys
@@ -81,13 +82,22 @@ class FakeTractor:
     """
 
     def __init__(self, domain: int, rate_hz: float = 100.0, road_wheel_rad: float = 0.05,
-                 corrupt_estimates: bool = False) -> None:
+                 corrupt_estimates: bool = False, accel: bool = False) -> None:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node('fake_tractor', context=self.ctx)
         n = self.node
         self.mode = {ch: 'good' for ch in GOOD}
+        self.yaw_rate_noise_rps = 0.0
+        """Standard deviation of white noise on the tractor's yaw rate (rad/s): a gyro noisier
+        than the observer's model says."""
+        self._rng = random.Random(0)
+        self.frames: list[tuple[float, float, float]] = []
+        """``(time.monotonic(), v_x, driver's angle)`` of every frame as it was published."""
+        self.v_x_mps: float | None = None
+        """Forward speed of both twists when set (a stop: below the gate's speed range);
+        None: ``GOOD``'s."""
         self.alternate = False
         self.once: dict[str, tuple[float, ...]] = {}
         self.lock = threading.Lock()
@@ -99,6 +109,10 @@ class FakeTractor:
             'road_wheel_angle': n.create_publisher(Float64, 'driver/road_wheel_angle',
                                                    BUS_QOS),
         }
+        # The lateral specific force of a tractor going straight (the predictive law's input).
+        self.pub_accel = n.create_publisher(AccelStamped, 'tractor/accel', BUS_QOS) \
+            if accel else None
+        self.accel_on = accel
         # A second, faulty source of estimates (every one of them implausible).
         self.pub_estimate = n.create_publisher(AccelStamped, 'estimator/chi2', BUS_QOS) \
             if corrupt_estimates else None
@@ -143,6 +157,8 @@ class FakeTractor:
     def _publish(self) -> None:
         self.count += 1
         now = self.node.get_clock().now()
+        with self.lock:
+            self.frames.append((time.monotonic(), self.v_x_mps, self.road_wheel_rad))
         for ch, pub in self.pubs.items():
             if self.mode[ch] == 'silent':
                 continue
@@ -150,13 +166,21 @@ class FakeTractor:
                 v = self.once.pop(ch, None)
             if v is None:
                 v = self._value(ch)
+                if ch.endswith('twist') and self.v_x_mps is not None:
+                    v = (self.v_x_mps,) + tuple(v[1:])
             if ch.endswith('twist'):
                 msg = TwistStamped()
                 msg.header.stamp = now.to_msg()
+                if ch == 'tractor_twist' and self.yaw_rate_noise_rps > 0.0:
+                    v = v[:2] + (v[2] + self._rng.gauss(0.0, self.yaw_rate_noise_rps),)
                 msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z = v
             else:
                 msg = Float64(data=v[0])
             pub.publish(msg)
+        if self.pub_accel is not None and self.accel_on:
+            msg = AccelStamped()
+            msg.header.stamp = now.to_msg()
+            self.pub_accel.publish(msg)
         if self.pub_estimate is not None and self.corrupt_estimates:
             msg = AccelStamped()
             msg.accel.linear.y, msg.accel.angular.z = 1e9, 0.0
@@ -203,6 +227,18 @@ class FakeTractor:
     def diagnostics_since(self, t_s: float) -> list[tuple[float, int, str, dict[str, str]]]:
         with self.lock:
             return [d for d in self.bus.diagnostics if d[0] >= t_s]
+
+    def first_frame_since(self, t_s: float, v_x_mps: float | None = None,
+                          road_wheel_rad: float | None = None) -> float:
+        """When the first frame after ``t_s`` with these values was published (waits)."""
+        def found() -> float | None:
+            with self.lock:
+                return next((t for t, v, d in self.frames if t >= t_s
+                             and v_x_mps in (None, v) and road_wheel_rad in (None, d)), None)
+        self.wait_for(lambda: found() is not None, 10.0, 'the next frame')
+        t = found()
+        assert t is not None
+        return t
 
     def last_status(self) -> tuple[float, int, str, dict[str, str]] | None:
         with self.lock:

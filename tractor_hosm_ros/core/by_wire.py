@@ -20,9 +20,11 @@ reference model, the estimator or the law, in every controller mode:
   and a finite ``ν``;
 - :class:`ByWireController` runs the law only on the gate's last *accepted* samples.
 
-No latch
---------
-No stateful stage can hold the controller off once its inputs are good again:
+No latch (but for repeated faults)
+----------------------------------
+No stateful stage can hold the controller off once its inputs are good again (the gate
+alone latches, after ``safety.latch_faults`` counted faults within ``safety.latch_window_s``,
+until the engage service re-engages it: :mod:`core.safety`):
 
 - the reference re-initialises (at the ideal tractor's steady state for the new driver angle)
   when it has had no plausible driver sample for ``safety.road_wheel_angle_timeout_s`` or its
@@ -40,14 +42,16 @@ No stateful stage can hold the controller off once its inputs are good again:
 - the law's integrators and memory are reset at every command outside ``ENGAGED``;
 - the gate leaves ``FAULT`` as soon as every required input is fresh and plausible.
 
-Worst case from the moment every input is good again to ``ENGAGED``
-(:meth:`ByWireController.recovery_bound_s`): ``estimate_timeout_s`` (the gate noticing a
-quarantined estimator) + ``hold_s`` + three periods (the watchdog's command, the estimator's
-next sample, the arming command) in ``hosm``; in ``predictive`` that plus the time the
-observer's health average needs to fall back below its limit once the sensors match their
-noise model again (:func:`core.observer.health_recovery_s`, 4.9 s with the defaults: a degraded
-sensor keeps the law off until the statistics say it is good); ``hold_s`` + two periods
-otherwise.
+Re-engagement is bounded per cause (:meth:`ByWireController.recovery_bound_s`): after a
+cause that is no sensor fault (v_x back in the speed range, an engagement request) ``hold_s``
++ two periods in every mode — the predictive law's observer holds itself restarted outside
+the speed range, so nothing waits for its statistics; after a sensor fault (every input good
+again) ``estimate_timeout_s`` (the gate noticing a quarantined estimator) + ``hold_s`` + three
+periods (the watchdog's command, the estimator's next sample, the arming command) where an
+estimator runs, ``hold_s`` + two periods otherwise; after sensors inconsistent with the
+observer's model, the wait for the observer's next restart (or its health average falling
+below :func:`health_clear_level`, :func:`core.observer.health_recovery_s`, if sooner) and a
+health window of evidence, then ``hold_s`` + three periods.
 
 Commands
 --------
@@ -69,12 +73,13 @@ from typing import NamedTuple
 import numpy as np
 
 from .control import ESTIMATOR_MODES, Command, Controller, Measurement
+from .errors import ConfigError
 from .estimator import Estimate
 from .observer import ObserverEstimate, health_recovery_s
 from .params import Config
 from .safety import (ESTIMATE, HITCH_ANGLE, IMPLEMENT_TWIST, REFERENCE, ROAD_WHEEL_ANGLE,
                      TRACTOR_ACCEL, TRACTOR_TWIST, GateError, GateState, GateStatus,
-                     InputCheck, SafetyGate)
+                     InputCheck, SafetyGate, SpeedRange)
 from .sensors import Truth
 from .tick import EstimatorStage, ObserverStage, ReferenceStage
 
@@ -87,6 +92,9 @@ QUARANTINE_TIMEOUTS = 5.0
 """A quarantined estimator publishes again at the latest after this many estimate timeouts,
 even if the controller never reported it inactive (1 s with the defaults)."""
 
+RECOVERY_CAUSES = ('speed', 'request', 'sensor', 'inconsistent')
+"""What :meth:`ByWireController.recovery_bound_s` bounds the recovery from."""
+
 WATCHDOG_PERIODS = 1.5
 """The watchdog commands when no bus sample triggered the law for this many periods."""
 
@@ -94,6 +102,25 @@ DIAGNOSTICS_PERIOD_S = 1.0
 """Diagnostics are published at least this often, and at once on every change of state,
 level, fault causes or stale inputs. They go out with a command, so they are due one period
 early: with a command every period the next one would come after this interval."""
+
+
+def health_clear_level(cfg: Config) -> float:
+    """The health average below which a degraded observer is consistent again:
+    ``safety.health_clear_ratio · observer.health_limit`` (the hysteresis of the verdict).
+
+    Raises
+    ------
+    ConfigError
+        If it is not above 1, the average of a sensor that matches its noise model: a
+        degraded observer would then never be consistent again.
+    """
+    level = cfg.safety.health_clear_ratio * cfg.observer.health_limit
+    if level <= 1.0:
+        raise ConfigError(
+            f'safety.health_clear_ratio x observer.health_limit must be above 1 (the health '
+            f'average of sensors that match their noise model), got '
+            f'{cfg.safety.health_clear_ratio:g} x {cfg.observer.health_limit:g} = {level:g}')
+    return level
 
 
 def _finite(t_s: float) -> bool:
@@ -335,6 +362,9 @@ class ObserverOutput(NamedTuple):
     """The filtered speed the observer ran at."""
     chi1: tuple[float, float]
     """``x̂ − r``: the estimated tracking error."""
+    consistent: bool
+    """The sensors agree with the observer's model (its health verdict, with hysteresis):
+    published as the health flag; the gate faults while it is False."""
 
 
 FUSED_FROM = {'tractor_v_y': TRACTOR_TWIST, 'tractor_yaw_rate': TRACTOR_TWIST,
@@ -356,13 +386,20 @@ class ByWireObserver:
     it runs whatever the gate's state: it estimates the tractor's motion, which the law needs
     converged before it engages.
 
+    Its health verdict has hysteresis: it turns *degraded* (sensors worse than their noise
+    model, ``observer.health_limit``: the law is not validated there) and is consistent again
+    only once the health average is back below :func:`health_clear_level`. It keeps
+    publishing while degraded, with the verdict as the health flag, so the gate names the
+    cause (``inconsistent``) instead of seeing a stale estimate. Outside the gate's speed
+    range (:class:`core.safety.SpeedRange`, on the same tractor twist) it holds itself
+    restarted at the measured motion (its model divides by ``v_x``; nothing to judge at a
+    stop), so when the tractor is back at speed it starts afresh, healthy, and the gate
+    re-arms in ``hold_s`` as in every mode.
+
     It publishes nothing (so the gate's estimate goes stale, the gate faults and re-arms for
     ``hold_s``) while
 
     - the tractor twist or the driver's angle is stale (they drive its model);
-    - its sensors are worse than their noise model (``observer.health_limit``, a
-      *degraded* sensor: the law is not validated there); publishing resumes when they are
-      back within it;
     - after a restart on its own (no usable input for ``safety.estimate_timeout_s``, or an
       implausible state) while the controller is active, for a quarantine until the
       controller reports it inactive or :data:`QUARANTINE_TIMEOUTS` estimate timeouts have
@@ -396,7 +433,12 @@ class ByWireObserver:
         self._quarantine_since: float | None = None
         self.active = False
         self.degraded = False
-        """The last update found the sensors worse than their noise model."""
+        """The health verdict: sensors worse than their noise model (with hysteresis)."""
+        self.clear_level = health_clear_level(cfg)
+        self.window_s = cfg.observer.health_window_s
+        self._t_restart = -math.inf
+        self.speed = SpeedRange(p)
+        """The gate's speed rule on the accepted tractor twist: held restarted outside it."""
         self.rejected: dict[str, dict[str, int]] = {ch: {} for ch in
                                                     self.CHANNELS + (REFERENCE, 'command')}
         self.restarts: dict[str, int] = {'no_usable_input': 0, 'implausible_state': 0}
@@ -415,6 +457,8 @@ class ByWireObserver:
             return False
         self._latest[channel] = (parsed, t_s)
         self._arrived.add(channel)
+        if channel == TRACTOR_TWIST:
+            self.speed.update(parsed[0])
         return True
 
     def on_command(self, afs_angle_rad: float, yaw_moment_nm: float, t_s: float) -> bool:
@@ -450,10 +494,20 @@ class ByWireObserver:
                 return None
         measured = self._measured()
         stage = self.stage
+        if not self.speed.ok:  # at a stop (or too fast): afresh when back in the range
+            self._start_afresh(measured, t_s)
+            self._arrived.clear()
+            self._t_usable = None
+            self._quarantine_since = None
+            self.degraded = False
+            v_x = max(measured.tractor_v_x, self.cfg.safety.min_speed_mps)
+            return ObserverOutput(self._held_estimate(measured), v_x,
+                                  (measured.tractor_v_y - parsed[0],
+                                   measured.tractor_yaw_rate - parsed[1]), True)
         if self._t_usable is None or not 0.0 <= t_s - self._t_usable <= self.timeout_s:
             if self._t_usable is not None:
                 self._restart('no_usable_input', t_s)
-            stage.restart(measured)
+            self._start_afresh(measured, t_s)
         else:
             # Periods whose update was skipped (a stale input, a lost reference frame) are
             # predicted with the commands in flight, so the filter stays on time.
@@ -476,16 +530,45 @@ class ByWireObserver:
                      and self.check.accepts(TRACTOR_TWIST, (measured.tractor_v_x, v_y, w)))
         if not plausible:
             self._restart('implausible_state', t_s)
-            stage.restart(measured)
+            self._start_afresh(measured, t_s)
             return None
-        self.degraded = not bool(est.healthy[0])
-        if self.degraded:
-            return None
+        self._judge(est, measured, t_s)
         if self._quarantine_since is not None:
             if t_s - self._quarantine_since <= self.quarantine_max_s:
                 return None
             self._quarantine_since = None
-        return ObserverOutput(est, float(stage.v_x_mps), (v_y - parsed[0], w - parsed[1]))
+        return ObserverOutput(est, float(stage.v_x_mps), (v_y - parsed[0], w - parsed[1]),
+                              not self.degraded)
+
+    def _start_afresh(self, measured: Truth, t_s: float) -> None:
+        self.stage.restart(measured)
+        self._t_restart = t_s
+
+    def _judge(self, est: ObserverEstimate, measured: Truth, t_s: float) -> None:
+        """The health verdict, with hysteresis: degraded when the health average exceeds its
+        limit; consistent again once it is back below the clear level with a full
+        ``health_window_s`` of evidence since the last restart. A degraded observer restarts
+        at the measured motion every ``health_window_s`` (its state may have drifted on
+        samples it rejected as outliers, which would keep it degraded for good)."""
+        since_restart = t_s - self._t_restart
+        if not bool(est.healthy[0]):
+            self.degraded = True
+        elif self.degraded and float(est.nis[0]) <= self.clear_level \
+                and since_restart >= self.window_s:
+            self.degraded = False
+        if self.degraded and since_restart >= self.window_s:
+            self._start_afresh(measured, t_s)
+
+    def _held_estimate(self, measured: Truth) -> ObserverEstimate:
+        """The estimate of an observer held restarted: the measured motion, no disturbance,
+        a fresh health average (what :meth:`core.tick.ObserverStage.restart` starts from)."""
+        def one(v: float) -> np.ndarray:
+            return np.asarray([float(v)])
+        zero = one(0.0)
+        return ObserverEstimate(
+            one(measured.tractor_v_y), one(measured.tractor_yaw_rate),
+            one(measured.implement_yaw_rate), one(measured.hitch_angle), zero, zero,
+            one(math.nan), zero, zero, one(1.0), np.asarray([True]), zero, zero)
 
     def _measured(self) -> Truth:
         """The latest accepted value of every channel (zero for one never received: it is
@@ -559,7 +642,13 @@ class ByWireController:
         self.gate = SafetyGate.from_config(cfg)
         self.needed = LAW_INPUTS + ((ESTIMATE,) if self.estimated else ())
         self.estimate_timeout_s = cfg.safety.estimate_timeout_s
-        self.health_recovery_s = health_recovery_s(cfg)
+        self.health_recovery_s = min(
+            health_recovery_s(cfg, health_clear_level(cfg)),
+            cfg.observer.health_window_s) + cfg.observer.health_window_s \
+            if self.predictive else 0.0
+        """Predictive: the longest a degraded verdict outlasts sensors that match their noise
+        model again: the wait for the observer's next restart (or its average decaying below
+        the clear level, if sooner) and a health window of evidence (s)."""
         self._observer: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
         self._request = (0.0, 0.0)
         self._t_bus = -math.inf
@@ -609,11 +698,13 @@ class ByWireController:
         """Predictive mode: the observer's state ``(v_x, v̂_y, ω̂_t)`` and uncertainty
         ``(NIS, σ_dy, healthy, σ_dz, σ_di)`` of the estimate that follows
         (estimator/tractor_twist and estimator/chi2_std, published before estimator/chi2).
-        Accepted if finite."""
+        Accepted if finite; the health flag is the observer's verdict on its sensors, which
+        the gate takes as its consistency condition."""
         st, sg = tuple(float(v) for v in state), tuple(float(v) for v in sigma)
         if len(st) != 3 or len(sg) != 5 or not all(math.isfinite(v) for v in st + sg):
             return False
         self._observer = (st, sg, t_s)
+        self.gate.observe_consistency(sg[2] > 0.5, t_s)
         return True
 
     def request_engaged(self, engaged: bool) -> str:
@@ -737,12 +828,32 @@ class ByWireController:
         """From :meth:`stop` to the last (zero) command: ramp time + one period (s)."""
         return self.gate.ramp_time_s + self.period_s
 
-    def recovery_bound_s(self) -> float:
-        """Worst case (s) from every input good again to ``ENGAGED`` (module docstring)."""
+    def recovery_bound_s(self, cause: str = 'sensor') -> float:
+        """Worst case (s) from the end of ``cause`` to ``ENGAGED`` (module docstring).
+
+        Parameters
+        ----------
+        cause
+            One of :data:`RECOVERY_CAUSES`: ``'speed'`` (v_x back in the range) and
+            ``'request'`` (engagement requested, or re-engaged after a latch) are no sensor
+            faults: ``hold_s`` + 2 periods in every mode. ``'sensor'``: every input fresh and
+            plausible again (a stale, implausible input or a stage that stopped):
+            ``estimate_timeout_s`` + ``hold_s`` + 3 periods where an estimator runs, ``hold_s``
+            + 2 periods otherwise. ``'inconsistent'`` (predictive): the sensors match their
+            noise model again; that plus the observer's health average falling back below
+            :func:`health_clear_level`.
+
+        Raises
+        ------
+        ValueError
+            For an unknown cause.
+        """
+        if cause not in RECOVERY_CAUSES:
+            raise ValueError(f'unknown recovery cause {cause!r}; known: '
+                             f'{", ".join(RECOVERY_CAUSES)}')
         p = self.gate.p
-        if self.predictive:  # and the observer's health average back below its limit
-            return (self.health_recovery_s + p.estimate_timeout_s + p.hold_s
-                    + 3.0 * self.period_s)
-        if self.estimated:
-            return p.estimate_timeout_s + p.hold_s + 3.0 * self.period_s
-        return p.hold_s + 2.0 * self.period_s
+        if cause in ('speed', 'request') or not self.estimated:
+            return p.hold_s + 2.0 * self.period_s
+        if cause == 'inconsistent' and self.predictive:
+            return self.health_recovery_s + p.hold_s + 3.0 * self.period_s
+        return p.estimate_timeout_s + p.hold_s + 3.0 * self.period_s
