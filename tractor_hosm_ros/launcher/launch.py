@@ -26,7 +26,7 @@ import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 from ..core.control import ESTIMATOR_MODES
 from ..core.errors import ConfigError, ExitCode
@@ -49,6 +49,7 @@ from ..core.topics import (
 from ..nodes.registry import BY_WIRE_NODES, GRAPH_NODES, NODES
 from .console import Console
 from .processes import Child, ros_args, start, stop_all
+from .startup import StartupWatch, first_tick_wait
 from .waiting import wait_until
 
 # How long the launcher waits for the graph to come up, and for an observer to drain.
@@ -219,6 +220,7 @@ class Launch:
             header=f'Parameters of this run, resolved from {resolved.base}'
                    + (f' and the scenario {self.scenario.path}' if self.scenario else ''))
         self._stop_signal: int | None = None
+        self._t_starting = -1e9
         self.cut_by_wall = False
         self.t_launch = time.monotonic()
         self.recorder_report: list[str] = []
@@ -285,19 +287,14 @@ class Launch:
                 topic = dst
         return '/' + topic.lstrip('/')
 
-    def published_by_others(self) -> tuple[str, ...]:
-        """Every topic the started nodes other than sim_node publish."""
-        return tuple(t for topics in self.publishers().values() for t in topics)
-
     def publishers(self) -> dict[str, tuple[str, ...]]:
-        """The topics each started node other than sim_node publishes."""
+        """The topics each started node other than sim_node publishes in this run's controller
+        mode (:meth:`~..nodes.registry.NodeInfo.topics`)."""
         out: dict[str, tuple[str, ...]] = {}
         for name in self.nodes:
             if name == 'sim_node':
                 continue
-            info = NODES[name]
-            out[name] = info.publishes_by_wire if self.by_wire and info.by_wire \
-                else info.publishes
+            out[name] = NODES[name].topics(self.cfg.controller.mode, self.by_wire)
         return out
 
     # --- the run ------------------------------------------------------------------------
@@ -314,8 +311,12 @@ class Launch:
         code = ExitCode.OK
         t0 = time.monotonic()
         try:
-            self._start(children, observers)
-            code = self._watch(children, observers)
+            failed = self._start(children, observers)
+            if failed:
+                self.console.error(failed)
+                code = ExitCode.FAILED
+            else:
+                code = self._watch(children, observers)
             if code == ExitCode.OK and observers.logger is not None and not self.cut_by_wall:
                 # The last tick's messages may still be in flight; the logger's
                 # subscriptions keep every message: wait while it is still catching up.
@@ -346,13 +347,19 @@ class Launch:
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self._stop_signal = signum
 
-    def _starting(self, what: str) -> None:
-        """The start-up phase on the status line: time since the launch, what it waits for."""
-        self.console.status(f'  starting: {time.monotonic() - self.t_launch:5.1f} s, {what}',
-                            min_interval_s=1.0)
+    def _starting(self, what: Callable[[], str]) -> None:
+        """The start-up phase on the status line, once a second: time since the launch,
+        what it waits for (``what()``, asked only when the line is due)."""
+        now = time.monotonic()
+        if now - self._t_starting < STATUS_PERIOD_S:
+            return
+        self._t_starting = now
+        self.console.status(f'  starting: {now - self.t_launch:5.1f} s, {what()}')
 
-    def _start(self, children: list[Child], observers: '_Observers') -> None:
-        """Start every node, sim_node last once the observers have matched the others."""
+    def _start(self, children: list[Child], observers: '_Observers') -> str | None:
+        """Start every node, sim_node last once the observers have matched the others;
+        the error if they did not within ``START_TIMEOUT_S`` (None: started, or a node
+        died, which :meth:`_watch` reports)."""
         cmds = self.commands()
         names = [c[0] for c in cmds]
         self.console.event(
@@ -375,21 +382,15 @@ class Launch:
             def check() -> bool:
                 ok = bool(condition())
                 if not ok:
-                    self._starting(observers.waiting_for())
+                    self._starting(observers.waiting_for)
                 return ok
             return check
-        if observers.monitor is not None and not self.opt.single_process:
-            expected = {self.remapped(t) for t in self.published_by_others()}
-            if self.opt.record_topics:
-                expected &= {self.remapped(t) for t in self.opt.record_topics}
-            observers.expected_recorded = expected
-            wait_until(shown(lambda: expected <= observers.monitor.topics), START_TIMEOUT_S,
-                       abort=died)
-        if observers.logger is not None and len(cmds) > 1 and \
-                any(c[0] == 'sim_node' for c in cmds):
-            others = self.published_by_others()
-            wait_until(shown(lambda: not observers.logger.unmatched(others)), START_TIMEOUT_S,
-                       abort=died)
+        startup = observers.startup
+        if startup is not None and not wait_until(shown(startup.ready), START_TIMEOUT_S,
+                                                  abort=died):
+            if not died():
+                return (f'error: start-up: after {START_TIMEOUT_S:g} s still '
+                        f'{startup.describe()}; logs in {self.log_dir}')
         if observers.gate is not None and any(c[0] == 'sim_node' for c in cmds):
             # The stand-in: the gate's first changes come with the simulator's first ticks;
             # the monitor must hear them (the controller's status is not latched).
@@ -399,6 +400,7 @@ class Launch:
         for name, cmd in [c for c in cmds if c[0] == 'sim_node']:
             children.append(start(name, cmd, self.log_dir))
         observers.all_started = True
+        return None
 
     def _watch(self, children: list[Child], observers: '_Observers') -> int:
         """Until the scenario ends, a node fails, a signal arrives or the wall time is up."""
@@ -423,7 +425,7 @@ class Launch:
             if t_op is None and not observers.observes_start():
                 t_op = t_watch
             if t_op is None:
-                self._starting(observers.waiting_for())
+                self._starting(observers.waiting_for)
                 continue
             if not running:
                 running = True
@@ -532,7 +534,6 @@ class _Observers:
         self.logger = RunLogger(launch.cfg, 'estimator_node' in nodes) \
             if launch.opt.record_rows else None
         self.monitor = RecorderMonitor() if launch.opt.record else None
-        self.expected_recorded: set[str] = set()
         self.all_started = False
         self.waiting_gate = False
         self.gate = self.truth = None
@@ -547,6 +548,14 @@ class _Observers:
                                       launch.remapped(TRACKING_ERROR))
         self.nodes = [n for n in (self.logger, self.monitor, self.gate, self.truth)
                       if n is not None]
+        # sim_node starts last once the logger sees the others' writers (not in one process:
+        # it starts with them); any start-up waits for the recorder to subscribe to them.
+        separate = not launch.opt.single_process
+        logger = self.logger if separate and 'sim_node' in nodes else None
+        monitor = self.monitor if separate else None
+        self.startup = StartupWatch(launch.publishers(), launch.remapped, self.nodes[0],
+                                    logger, monitor, launch.opt.record_topics) \
+            if logger is not None or monitor is not None else None
         self.executor = make_executor()
         for node in self.nodes:
             self.executor.add_node(node)
@@ -588,23 +597,16 @@ class _Observers:
         return 'every node started'
 
     def waiting_for(self) -> str:
-        """What the start-up still waits for, by node."""
+        """What the start-up still waits for: by node, topic and endpoint."""
         launch = self.launch
         if self.waiting_gate:
             return "waiting for controller_node's status to reach the launcher"
         if not self.all_started:
-            missing: set[str] = set()
-            for name, topics in launch.publishers().items():
-                remapped = {launch.remapped(t) for t in topics}
-                if self.logger is not None and self.logger.unmatched(tuple(topics)):
-                    missing.add(name)
-                elif self.monitor is not None and self.expected_recorded & remapped \
-                        - self.monitor.topics:
-                    missing.add(name)
-            return ('waiting for ' + ', '.join(sorted(missing))) if missing else \
+            return self.startup.describe() if self.startup is not None else \
                 'waiting for the nodes to appear'
         if 'sim_node' in launch.nodes and (self.logger or self.truth):
-            return "waiting for sim_node's first tick"
+            return first_tick_wait(self.nodes[0], launch.remapped(TRACTOR_TWIST),
+                                   launch.tractor_readers())
         return "waiting for controller_node's first status"
 
     def status_line(self, duration_s: float) -> str:

@@ -31,6 +31,9 @@ class NodeInfo:
         Topics it publishes in a simulated (lockstep) run, relative names.
     publishes_by_wire
         Topics it publishes with ``timing: by_wire`` on a tractor (empty: not a by-wire node).
+    predictive_only
+        Of those, the topics it publishes only with ``controller.mode: predictive`` (the
+        observer's); a launcher that waits for them in another mode waits for nothing.
     in_graph
         One of the five nodes of the closed-loop graph (started by ``tractor-hosm launch``).
     """
@@ -40,6 +43,7 @@ class NodeInfo:
     summary: str
     publishes: tuple[str, ...]
     publishes_by_wire: tuple[str, ...] = ()
+    predictive_only: tuple[str, ...] = ()
     in_graph: bool = True
 
     @property
@@ -51,9 +55,14 @@ class NodeInfo:
         """Whether the node runs on a tractor's bus (``timing: by_wire``)."""
         return bool(self.publishes_by_wire)
 
+    def topics(self, mode: str, by_wire: bool = False) -> tuple[str, ...]:
+        """The topics it publishes with ``controller.mode`` ``mode``, by wire or simulated."""
+        base = self.publishes_by_wire if by_wire and self.by_wire else self.publishes
+        return tuple(t for t in base if mode == 'predictive' or t not in self.predictive_only)
 
-_ESTIMATOR = ('estimator/chi1', 'estimator/chi2', 'estimator/tractor_twist',
-              'estimator/chi2_std')  # the last two: predictive mode only
+
+_OBSERVER = ('estimator/tractor_twist', 'estimator/chi2_std')
+_ESTIMATOR = ('estimator/chi1', 'estimator/chi2') + _OBSERVER
 _CONTROLLER_COMMON = ('afs/steer_angle_cmd', 'rtv/yaw_moment_cmd', 'controller/tracking_error',
                       'controller/nominal_error_rate', 'controller/config')
 
@@ -62,7 +71,7 @@ NODES: dict[str, NodeInfo] = {n.name: n for n in (
              ('/clock', 'tractor/twist', 'tractor/accel', 'implement/twist', 'hitch_angle',
               'odom', 'ground_truth/delta', 'ground_truth/implement_twist',
               'ground_truth/hitch_angle', 'ground_truth/actuators', 'ground_truth/conditions',
-              'ground_truth/reference')),
+              'ground_truth/reference', 'ground_truth/estimate_error')),
     NodeInfo('steer_node', 'SteerNode', "the driver's steering (double step, step, ramp, sine, "
                                         'chirp, CSV profile) and its sensor',
              ('ground_truth/road_wheel_angle', 'driver/road_wheel_angle',
@@ -72,7 +81,7 @@ NODES: dict[str, NodeInfo] = {n.name: n for n in (
              ('reference/twist', 'reference/accel')),
     NodeInfo('estimator_node', 'EstimatorNode', 'super-twisting (HOSM) estimator of the lumped '
                                                 "uncertainty, or the predictive law's observer",
-             _ESTIMATOR, _ESTIMATOR),
+             _ESTIMATOR, _ESTIMATOR, predictive_only=_OBSERVER),
     NodeInfo('controller_node', 'ControllerNode', 'control law and actuator limits; by wire: '
                                                   'behind the safety gate',
              _CONTROLLER_COMMON + ('afs/lateral_force',),
