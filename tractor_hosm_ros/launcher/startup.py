@@ -60,7 +60,7 @@ class StartupWatch:
     def _unmatched(self, node: str) -> list[str]:
         if self.logger is None:
             return []
-        return self.logger.unmatched(self.publishers[node])
+        return list(self.logger.unmatched(self.publishers[node]))
 
     def _unrecorded(self, node: str) -> list[str]:
         if self.monitor is None:
