@@ -201,7 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     load_before = _load()
     print(f'tractor_hosm_ros of this environment: {pathlib.Path(tractor_hosm_ros.__file__).parent}'
           f'\n{args.runs} runs of each of {len(variants)} variants, --duration '
-          f'{args.duration:g}; load average {load_before}; outputs in {work}', flush=True)
+          f'{args.duration:g}; {os.cpu_count()} cores, load average {load_before}; outputs in '
+          f'{work}', flush=True)
     for i in range(args.runs):
         for v in variants:
             name = f'{re.sub(r"[^A-Za-z0-9]+", "_", v.label)}_{"rec" if v.record else "plain"}_{i}'

@@ -66,8 +66,12 @@ predictive law's observer also reads TRACTOR_ACCEL."""
 def by_wire_inputs(cfg: Config) -> tuple[str, ...]:
     """The tractor topics the by-wire nodes of ``cfg``'s controller mode read."""
     return BY_WIRE_INPUTS + ((TRACTOR_ACCEL,) if cfg.controller.mode == 'predictive' else ())
-STARTUP_NOTE = ('the start-up takes up to about 9 s on a 2-core machine: Python '
-                'and rclpy in every process, DDS discovery')
+STARTUP_MEASURED_S = (8.2, 8.8)
+"""The start-up, launch to first tick, median and maximum (s), recorded or not (the larger of
+each): doc/benchmarks.md, *Start-up* (``benchmarks/startup.py``); a test keeps them equal."""
+STARTUP_NOTE = (f'the start-up takes {STARTUP_MEASURED_S[0]:.1f} s, at most '
+                f'{STARTUP_MEASURED_S[1]:.1f} s measured on a 2-core machine, recorded or not: '
+                'Python and rclpy in every process, DDS discovery')
 
 
 @dataclass

@@ -94,7 +94,9 @@ class StartupWatch:
                 writers = [w for w in self.graph.get_publishers_info_by_topic(name)
                            if w.node_name == node]
                 reasons.setdefault(why if writers else NO_WRITER, []).append(name)
-            out[node] = reasons
+            # along the way a message takes: the node's writer, then the observers' readers
+            out[node] = {why: reasons[why] for why in (NO_WRITER, NOT_MATCHED, NOT_SUBSCRIBED)
+                         if why in reasons}
         return out
 
     def describe(self) -> str:
