@@ -9,7 +9,7 @@ Usage::
 
 Each run is ``tractor-hosm launch --duration D`` (the paper graph, HOSM law, lockstep), with
 ``--record DIR`` or without, on a ROS_DOMAIN_ID of its own (one of ``--domains`` that no
-process uses: no process has it in its environment and no UDP port of its range is bound)
+process uses: no UDP port of its range is bound, by whoever's process)
 and localhost-only discovery. The start-up is the wall time from starting the command to the
 console's ``running: first tick`` line, as a user sees it: Python and rclpy in every
 process, DDS discovery, the launcher's wait for its observers and sim_node's settle time.
@@ -69,22 +69,9 @@ def _bound_udp_ports() -> set[int]:
     return ports
 
 
-def _domains_in_environments() -> set[int]:
-    used = set()
-    for pid_dir in pathlib.Path('/proc').iterdir():
-        if not pid_dir.name.isdigit():
-            continue
-        try:
-            for item in (pid_dir / 'environ').read_bytes().split(b'\0'):
-                if item.startswith(b'ROS_DOMAIN_ID='):
-                    used.add(int(item[len(b'ROS_DOMAIN_ID='):] or b'0'))
-        except (OSError, ValueError):
-            continue
-    return used
-
-
 class Domains:
-    """Hands out ROS domain IDs from a range, each one unused when it is handed out."""
+    """Hands out ROS domain IDs from a range, each one unused when it is handed out: no UDP
+    port of its range is bound (by any process of the machine, whoever started it)."""
 
     def __init__(self, first: int, last: int) -> None:
         self.ids = list(range(first, last + 1))
@@ -96,8 +83,7 @@ class Domains:
             self.i += 1
             ports = _bound_udp_ports()
             low = PORT_BASE + PORTS_PER_DOMAIN * d
-            if d not in _domains_in_environments() and \
-                    not any(low <= p < low + PORTS_PER_DOMAIN for p in ports):
+            if not any(low <= p < low + PORTS_PER_DOMAIN for p in ports):
                 return d
         raise SystemExit(f'error: every ROS domain of {self.ids[0]}-{self.ids[-1]} is in use')
 
