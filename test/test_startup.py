@@ -4,12 +4,16 @@
   publishes in that controller mode, by wire or simulated (each node built in-process with
   the launcher's own arguments; nothing spun). A topic a node does not publish in the run's
   mode would never appear and hold the start-up until the launcher's timeout.
+- A start-up that never completes is an error naming the node, topic and endpoint, after
+  the launcher's timeout; the launcher does not go on as if nothing were missing.
 - A recorded launch reaches its first tick within 3 x the unrecorded start-up measured in
   the same test, + 5 s: both runs are measured, launch to the console's first-tick line.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import io
 import re
 import subprocess
 import sys
@@ -53,6 +57,38 @@ def test_the_launcher_waits_only_for_what_its_nodes_publish(tmp_path, monkeypatc
         topics = expected[name] if name != 'sim_node' else \
             NODES[name].topics(mode, launch.by_wire)
         assert {launch.remapped(t) for t in topics} == published, name
+
+
+@pytest.mark.slow
+def test_a_start_up_that_never_completes_is_an_error_naming_what_is_missing(tmp_path,
+                                                                          monkeypatch):
+    """The launcher, in this process, expects a topic estimator_node never publishes."""
+    import rclpy  # noqa: F401  (the launcher's own nodes)
+
+    from tractor_hosm_ros.launcher import launch as launcher
+    from tractor_hosm_ros.launcher.console import Console
+    from tractor_hosm_ros.nodes import registry
+
+    env = graph_env()
+    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
+        monkeypatch.setenv(key, env[key])
+    info = registry.NODES['estimator_node']
+    monkeypatch.setitem(registry.NODES, 'estimator_node', dataclasses.replace(
+        info, publishes=info.publishes + ('estimator/never',)))
+    monkeypatch.setattr(launcher, 'START_TIMEOUT_S', 30.0)
+    out, err = io.StringIO(), io.StringIO()
+    code = launcher.Launch(launcher.LaunchOptions(
+        duration=0.2, record=tmp_path / 'bag', log_dir=str(tmp_path / 'logs')),
+        Console(out, err, tty=False)).run()
+    text = err.getvalue()
+    assert code == 1, out.getvalue() + text
+    m = re.search(r'^error: start-up: after 30 s still waiting for (.*)$', text, re.M)
+    assert m, text[-3000:]
+    print(m.group(0))
+    assert re.search(r'estimator_node \((no writer yet on /estimator/never'
+                     r'|not in the graph yet)\)', m.group(1)), m.group(1)
+    assert 'running: first tick' not in out.getvalue()
+    assert_no_orphans(env)
 
 
 def _first_tick_s(args: list[str], env: dict[str, str], log: str) -> float:
@@ -99,6 +135,7 @@ def test_a_recorded_launch_starts_about_as_fast_as_an_unrecorded_one(tmp_path):
     recorded = _first_tick_s(common + ['--record', str(tmp_path / 'bag'),
                                        '--log-dir', str(tmp_path / 'recorded')], env,
                              str(tmp_path / 'recorded.out'))
+    print(f'start-up: unrecorded {plain:.1f} s, recorded {recorded:.1f} s')
     assert recorded <= 3.0 * plain + 5.0, (
         f'recorded start-up {recorded:.1f} s, unrecorded {plain:.1f} s')
     assert_no_orphans(env)
