@@ -124,4 +124,4 @@ def first_tick_wait(graph: Any, tractor_twist: str, readers: int) -> str:
         return (f"waiting for sim_node's first tick ({seen} of {readers} readers of "
                 f'{tractor_twist} in the graph)')
     return (f"waiting for sim_node's first tick (its {readers} readers of {tractor_twist} "
-            'are in the graph; it matches its writers, then settles)')
+            'are in the graph; sim_node matches them, then waits settle_s)')
