@@ -66,7 +66,7 @@ predictive law's observer also reads TRACTOR_ACCEL."""
 def by_wire_inputs(cfg: Config) -> tuple[str, ...]:
     """The tractor topics the by-wire nodes of ``cfg``'s controller mode read."""
     return BY_WIRE_INPUTS + ((TRACTOR_ACCEL,) if cfg.controller.mode == 'predictive' else ())
-STARTUP_MEASURED_S = (8.2, 8.8)
+STARTUP_MEASURED_S = (8.0, 8.4)
 """The start-up, launch to first tick, median and maximum (s), recorded or not (the larger of
 each): doc/benchmarks.md, *Start-up* (``benchmarks/startup.py``); a test keeps them equal."""
 STARTUP_NOTE = (f'the start-up takes {STARTUP_MEASURED_S[0]:.1f} s, at most '
