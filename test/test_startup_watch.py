@@ -126,6 +126,6 @@ def test_the_consoles_start_up_claim_is_the_measured_one():
     median = max(r[0] for r in rows.values())
     longest = max(r[1] for r in rows.values())
     assert STARTUP_MEASURED_S == (median, longest)
-    claim = f'{median:.1f} s, at most {longest:.1f} s measured'
+    claim = f'{median:.1f} s (median), at most {longest:.1f} s measured'
     assert claim in STARTUP_NOTE
     assert claim in ' '.join((DOC / 'graph.md').read_text(encoding='utf-8').split())

@@ -69,7 +69,7 @@ def by_wire_inputs(cfg: Config) -> tuple[str, ...]:
 STARTUP_MEASURED_S = (8.0, 8.4)
 """The start-up, launch to first tick, median and maximum (s), recorded or not (the larger of
 each): doc/benchmarks.md, *Start-up* (``benchmarks/startup.py``); a test keeps them equal."""
-STARTUP_NOTE = (f'the start-up takes {STARTUP_MEASURED_S[0]:.1f} s, at most '
+STARTUP_NOTE = (f'the start-up takes {STARTUP_MEASURED_S[0]:.1f} s (median), at most '
                 f'{STARTUP_MEASURED_S[1]:.1f} s measured on a 2-core machine, recorded or not: '
                 'Python and rclpy in every process, DDS discovery')
 
