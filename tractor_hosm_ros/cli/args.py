@@ -8,14 +8,12 @@ from __future__ import annotations
 
 import argparse
 import math
-from dataclasses import fields
 from typing import Any, Callable
 
-from ..core.params import ControllerParams, load_yaml
+from ..core.params import ControllerParams, field_metadata, load_yaml
 from ..core.resources import DEFAULT_CONFIG, scenario_names
 
-CONTROLLERS: tuple[str, ...] = tuple(
-    next(f for f in fields(ControllerParams) if f.name == 'mode').metadata['choices'])
+CONTROLLERS: tuple[str, ...] = tuple(field_metadata(ControllerParams, 'mode')['choices'])
 """The controller modes (``controller.mode``)."""
 
 BUS_LAWS = ('sampled', 'predictive')

@@ -22,13 +22,16 @@ hold that node's runtime options and are ignored here.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import pathlib
 import re
-from dataclasses import dataclass, field
-from typing import Any, Mapping, TypeVar
+from typing import Any, Mapping, TypeVar, dataclass_transform
 
 import yaml
+from pydantic import ConfigDict, Field, ValidationError
+from pydantic.dataclasses import dataclass as pydantic_dataclass
+from pydantic.fields import FieldInfo
 
 from .errors import ConfigError
 
@@ -71,34 +74,54 @@ def yaml_error_line(path: Any, err: yaml.YAMLError) -> str:
     return f'{path}{where}: not valid YAML' + (f' ({what})' if what else '')
 
 
+# --- declaring a parameter ---------------------------------------------------------------
+# Each helper returns a pydantic ``Field`` whose constraints pydantic enforces and whose
+# ``json_schema_extra`` carries the project's own metadata (unit, description, source, range,
+# choices): the one description that parameter_specs (ROS descriptors), parameter_schema
+# (config/schema.json) and the tables of doc/parameters.md are made from. A new parameter is
+# one line ``name_unit: float = _num(default, unit=..., doc=..., lo=..., hi=...)`` in its record.
+
+
 def _num(default: float, *, unit: str, doc: str, lo: float | None = None,
          hi: float | None = None, lo_open: bool = False, source: str = 'paper') -> Any:
-    """Declare a validated float field (``lo < x`` when ``lo_open`` else ``lo <= x``)."""
-    return field(default=default, metadata={
-        'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi, 'lo_open': lo_open, 'source': source})
+    """Declare a finite float field (``lo < x`` when ``lo_open`` else ``lo <= x``; ``x <= hi``);
+    an integer value is accepted and stored as a float, a bool or a string is refused."""
+    bounds: dict[str, float] = {}
+    if lo is not None:
+        bounds['gt' if lo_open else 'ge'] = lo
+    if hi is not None:
+        bounds['le'] = hi
+    return Field(default, strict=True, allow_inf_nan=False, description=doc, **bounds,
+                 json_schema_extra={'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi,
+                                    'lo_open': lo_open, 'source': source})
 
 
 def _int(default: int, *, unit: str, doc: str, lo: int, hi: int,
          source: str = 'assumption') -> Any:
-    """Declare a validated integer field ``lo <= n <= hi`` (an integral float is accepted)."""
-    return field(default=default, metadata={
-        'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi, 'lo_open': False, 'source': source,
-        'integer': True})
+    """Declare an integer field ``lo <= n <= hi`` (an integral float is accepted by the loaders)."""
+    return Field(default, strict=True, ge=lo, le=hi, description=doc,
+                 json_schema_extra={'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi,
+                                    'lo_open': False, 'source': source, 'integer': True})
 
 
 def _choice(default: str, choices: tuple[str, ...], *, doc: str, source: str = 'assumption') -> Any:
     """Declare a string field restricted to ``choices``."""
-    return field(default=default, metadata={'choices': choices, 'doc': doc, 'source': source,
-                                            'unit': ''})
+    pattern = '^(?:' + '|'.join(re.escape(c) for c in choices) + ')$'
+    return Field(default, strict=True, pattern=pattern, description=doc,
+                 json_schema_extra={'choices': choices, 'doc': doc, 'source': source,
+                                    'unit': ''})
 
 
 def _text(default: str, *, doc: str) -> Any:
-    return field(default=default, metadata={'doc': doc, 'unit': '', 'source': 'assumption'})
+    """Declare a free string field (a file name, a label)."""
+    return Field(default, strict=True, description=doc,
+                 json_schema_extra={'doc': doc, 'unit': '', 'source': 'assumption'})
 
 
 def _record(factory: Any, *, doc: str, source: str | None = None) -> Any:
     """Nested record; ``source`` overrides the label of all its fields (paper/assumption)."""
-    return field(default_factory=factory, metadata={'doc': doc, 'source': source})
+    return Field(default_factory=factory, description=doc,
+                 json_schema_extra={'doc': doc, 'source': source, 'record': True})
 
 
 def _range_text(meta: Mapping[str, Any]) -> str:
@@ -107,6 +130,35 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     lo_s = '-inf' if lo is None else f'{lo:g}'
     hi_s = 'inf' if hi is None else f'{hi:g}'
     return f'{left}{lo_s}, {hi_s}]'
+
+
+def _meta(info: FieldInfo) -> dict[str, Any]:
+    extra = info.json_schema_extra
+    return dict(extra) if isinstance(extra, dict) else {}
+
+
+def _fields(cls: type) -> dict[str, FieldInfo]:
+    """The declared fields of record ``cls``, in order."""
+    return dict(cls.__pydantic_fields__)  # type: ignore[attr-defined]
+
+
+def field_metadata(cls: type, name: str) -> dict[str, Any]:
+    """Unit, description, source, range or choices of field ``name`` of record ``cls``.
+
+    Raises
+    ------
+    KeyError
+        If ``cls`` has no field ``name``.
+    """
+    return _meta(_fields(cls)[name])
+
+
+def _is_record(info: FieldInfo) -> bool:
+    return bool(_meta(info).get('record'))
+
+
+def _record_type(info: FieldInfo) -> type:
+    return type(info.default_factory())  # type: ignore[call-arg,misc]
 
 
 class FieldError(ConfigError):
@@ -118,48 +170,92 @@ class FieldError(ConfigError):
         super().__init__(f'{record}.{field_name} {detail}')
 
 
+def _detail(meta: Mapping[str, Any], kind: str, value: Any) -> str:
+    """What is wrong with ``value`` of a field described by ``meta`` (pydantic error ``kind``):
+    the text after the field's name in the one-line error."""
+    if 'choices' in meta:
+        if isinstance(value, str):
+            return f'= {value!r} is not one of {", ".join(meta["choices"])}'
+        return f'= {value!r} must be a string'
+    if 'lo' not in meta:
+        return f'= {value!r} must be a string'
+    rng = _range_text(meta)
+    if meta.get('integer'):
+        if kind.startswith('int_') or isinstance(value, bool):
+            return f'= {value!r} is not an integer (allowed range {rng})'
+        return f'= {value!r} is outside the allowed range {rng}'
+    if kind == 'float_type' or isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f'= {value!r} is not a number (allowed range {rng} {meta["unit"]})'
+    return f'= {float(value)!r} is outside the allowed range {rng} {meta["unit"]}'.rstrip()
+
+
+def _config_error(cls: type, err: ValidationError, path: str | None) -> ConfigError:
+    """One line for the first error pydantic found while building record ``cls``.
+
+    ``path`` is the dotted prefix of a loader (``''`` at the top); ``None`` means direct
+    construction, where the record's class name leads (``VehicleParams.m_t_kg = ...``).
+    """
+    first = err.errors(include_url=False)[0]
+    loc = [str(part) for part in first['loc']]
+    cause = (first.get('ctx') or {}).get('error')
+    if isinstance(cause, ConfigError):  # a cross-field check of a record
+        where = '.'.join(loc)
+        prefix = path if path is not None else ''
+        return ConfigError(f'{prefix}{where}: {cause}' if prefix + where else str(cause))
+    owner, info = cls, None
+    for depth, name in enumerate(loc):
+        fields = _fields(owner)
+        if name not in fields:
+            break
+        info = fields[name]
+        if depth < len(loc) - 1 and _is_record(info):
+            owner = _record_type(info)
+    dotted = '.'.join(loc)
+    if info is None or _is_record(info) or first['type'] == 'unexpected_keyword_argument':
+        return ConfigError(f'{path or ""}{dotted or cls.__name__}: {first["msg"]}'
+                           f' (got {first["input"]!r})')
+    detail = _detail(_meta(info), first['type'], first['input'])
+    if path is None:
+        return FieldError(owner.__name__, loc[-1], detail)
+    return ConfigError(f'{path}{dotted} {detail}')
+
+
+R = TypeVar('R', bound=type)
+
+
+@dataclass_transform(frozen_default=True, field_specifiers=(Field, FieldInfo))
+def record(cls: R) -> R:
+    """Make ``cls`` a frozen, validated parameter record (a pydantic dataclass that refuses
+    unknown fields); an invalid value raises :class:`FieldError` naming the field, the value
+    and the allowed range."""
+    built = pydantic_dataclass(frozen=True, config=_RECORD_CONFIG)(cls)
+    validated_init = built.__init__
+
+    @functools.wraps(validated_init)
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        try:
+            validated_init(self, *args, **kwargs)
+        except ValidationError as err:
+            raise _config_error(built, err, None) from err
+
+    built.__init__ = __init__  # type: ignore[method-assign]
+    return built  # type: ignore[no-any-return]
+
+
+_RECORD_CONFIG = ConfigDict(extra='forbid')
+
+
 class _Validated:
-    """Mixin: range-check every field from its metadata in ``__post_init__``."""
+    """Mixin of every record: cross-field checks run after pydantic has checked each field."""
 
     def __post_init__(self) -> None:
-        name = type(self).__name__
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            value = getattr(self, f.name)
-            meta = f.metadata
-            if 'choices' in meta:
-                if value not in meta['choices']:
-                    raise FieldError(name, f.name, f'= {value!r} is not one of '
-                                                   f'{", ".join(meta["choices"])}')
-            elif meta.get('integer'):
-                if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                        or not (math.isfinite(value) and value == int(value)):
-                    raise FieldError(name, f.name, f'= {value!r} is not an integer (allowed '
-                                                   f'range {_range_text(meta)})')
-                value = int(value)
-                object.__setattr__(self, f.name, value)
-                if not meta['lo'] <= value <= meta['hi']:
-                    raise FieldError(name, f.name, f'= {value!r} is outside the allowed range '
-                                                   f'{_range_text(meta)}')
-            elif 'lo' in meta:
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise FieldError(name, f.name, f'= {value!r} is not a number (allowed '
-                                                   f'range {_range_text(meta)} {meta["unit"]})')
-                value = float(value)
-                object.__setattr__(self, f.name, value)
-                lo, hi = meta['lo'], meta['hi']
-                bad = not math.isfinite(value)
-                bad = bad or (lo is not None and (value <= lo if meta['lo_open'] else value < lo))
-                bad = bad or (hi is not None and value > hi)
-                if bad:
-                    raise FieldError(name, f.name, f'= {value!r} is outside the allowed range '
-                                                   f'{_range_text(meta)} {meta["unit"]}'.rstrip())
         self._check()
 
     def _check(self) -> None:
         """Cross-field checks; override where needed."""
 
 
-@dataclass(frozen=True)
+@record
 class TireParams(_Validated):
     """Simplified Pacejka tire ``F(α) = D sin(C arctan(B α))`` (doc/model.md §3)."""
 
@@ -189,7 +285,7 @@ def _implement_tire() -> TireParams:
     return TireParams(16.0, 1.5, 18680.0)
 
 
-@dataclass(frozen=True)
+@record
 class VehicleParams(_Validated):
     """Tractor and towed implement, single-track model (doc/model.md §2)."""
 
@@ -222,7 +318,7 @@ class VehicleParams(_Validated):
             implement_tire=self.implement_tire.scaled(factors.d_r_i))
 
 
-@dataclass(frozen=True)
+@record
 class PlantFactors(_Validated):
     """Multiplicative factors from the nominal model to the true plant (doc/model.md §8)."""
 
@@ -244,7 +340,7 @@ PERTURBED_FACTORS = PlantFactors(m_t=1.08, m_i=1.10, j_t=0.92, j_i=1.07, d_f_t=0
                                  d_r_t=0.90, d_r_i=0.90)
 
 
-@dataclass(frozen=True)
+@record
 class PlantParams(_Validated):
     """The simulated (true) plant: which parameters and which actuator form."""
 
@@ -276,7 +372,7 @@ def _ref_rear() -> TireParams:
     return TireParams(16.0, 1.5, 40000.0)
 
 
-@dataclass(frozen=True)
+@record
 class ReferenceParams(_Validated):
     """Ideal tractor (doc/model.md §5): nominal tractor, no implement, reference tires."""
 
@@ -289,7 +385,7 @@ class ReferenceParams(_Validated):
         hi=30.0, source='assumption')
 
 
-@dataclass(frozen=True)
+@record
 class ManeuverParams(_Validated):
     """Driver steering input, defined at the steering wheel and rate limited (doc/model.md §8)."""
 
@@ -323,7 +419,7 @@ class ManeuverParams(_Validated):
             raise ConfigError("ManeuverParams.csv_path must name a file when kind is 'csv'")
 
 
-@dataclass(frozen=True)
+@record
 class LimitParams(_Validated):
     """Actuator limits applied after the control law (assumptions: the paper gives none)."""
 
@@ -337,7 +433,7 @@ class LimitParams(_Validated):
                                            lo=0.0, hi=1.0e9, lo_open=True, source='assumption')
 
 
-@dataclass(frozen=True)
+@record
 class ControllerParams(_Validated):
     """Tracking control law (doc/model.md §6, §7)."""
 
@@ -360,7 +456,7 @@ class ControllerParams(_Validated):
     limits: LimitParams = _record(LimitParams, doc='actuator limits')
 
 
-@dataclass(frozen=True)
+@record
 class EstimatorParams(_Validated):
     """Super-twisting estimator per channel (doc/model.md §6, §7)."""
 
@@ -376,7 +472,7 @@ class EstimatorParams(_Validated):
                             lo_open=True, source='assumption')
 
 
-@dataclass(frozen=True)
+@record
 class ObserverParams(_Validated):
     """Lateral-velocity observer of the predictive law (``core/observer.py``, doc/model.md
     §11). Measurement variances come from ``sensors``; these are its process noise (random-walk
@@ -409,7 +505,7 @@ class ObserverParams(_Validated):
                                 source='assumption')
 
 
-@dataclass(frozen=True)
+@record
 class PredictiveParams(_Validated):
     """The predictive model-matching law (``core/predictive.py``, doc/model.md §11)."""
 
@@ -476,7 +572,7 @@ class PredictiveParams(_Validated):
                               'would be cut before the plan reached its own limit')
 
 
-@dataclass(frozen=True)
+@record
 class ScenarioParams(_Validated):
     """Operating point, speed profile and duration of a run (doc/model.md §8, §10).
 
@@ -515,7 +611,7 @@ class ScenarioParams(_Validated):
                               "speed_profile is 'csv'")
 
 
-@dataclass(frozen=True)
+@record
 class TerrainParams(_Validated):
     """Side slope and tire-road friction (doc/model.md §9).
 
@@ -552,7 +648,7 @@ class TerrainParams(_Validated):
                               f'patch_start ({self.patch_start:g})')
 
 
-@dataclass(frozen=True)
+@record
 class SensorChannelParams(_Validated):
     """One measured quantity: ``y_meas(t_k) = Q(y(t_k − L) + b + β + n)`` (doc/model.md §9).
 
@@ -599,7 +695,7 @@ def _sensor_field(name: str) -> Any:
     return _record(_sensor_channel, doc=f'{what} [{unit}]', source='assumption')
 
 
-@dataclass(frozen=True)
+@record
 class SensorParams(_Validated):
     """What the tractor measures: one :class:`SensorChannelParams` per channel and the seed of
     their noise (doc/model.md §9). The defaults are exact, instantaneous measurements."""
@@ -616,7 +712,7 @@ class SensorParams(_Validated):
     road_wheel_angle: SensorChannelParams = _sensor_field('road_wheel_angle')
 
 
-@dataclass(frozen=True)
+@record
 class AfsActuatorParams(_Validated):
     """AFS actuator: dead time, first-order lag, dead band (doc/model.md §9)."""
 
@@ -629,7 +725,7 @@ class AfsActuatorParams(_Validated):
                                 source='assumption')
 
 
-@dataclass(frozen=True)
+@record
 class RtvActuatorParams(_Validated):
     """RTV actuator: dead time, first-order lag, dead band (doc/model.md §9)."""
 
@@ -642,7 +738,7 @@ class RtvActuatorParams(_Validated):
                                source='assumption')
 
 
-@dataclass(frozen=True)
+@record
 class ActuatorParams(_Validated):
     """The by-wire actuators between the commands and the plant (doc/model.md §9). The
     defaults act at once and exactly (the paper's world)."""
@@ -655,7 +751,7 @@ def _gate_limits() -> LimitParams:
     return LimitParams()
 
 
-@dataclass(frozen=True)
+@record
 class SafetyParams(_Validated):
     """Safety gate between the control law and the by-wire actuators (``core/safety.py``).
 
@@ -751,7 +847,7 @@ class SafetyParams(_Validated):
                 f'({self.max_speed_mps - self.speed_hysteresis_mps:g} m/s)')
 
 
-@dataclass(frozen=True)
+@record
 class Config(_Validated):
     """Everything a closed-loop run needs."""
 
@@ -779,18 +875,13 @@ class Config(_Validated):
 # --- mapping <-> records ------------------------------------------------------------------
 
 
-def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
-    """Build record ``cls`` from a nested mapping, refusing unknown keys.
-
-    Raises
-    ------
-    ConfigError
-        On an unknown key, a wrong type or an out-of-range value; the message names the
-        dotted parameter path.
-    """
+def _merged(cls: type, data: Mapping[str, Any], path: str) -> dict[str, Any]:
+    """``data`` over the defaults of its nested records (a partial ``rear_tire`` keeps the rear
+    tire's other values, not TireParams's), with unknown keys refused (did you mean) and
+    integral floats of integer fields made integers (YAML ``8000.0``, a ROS double)."""
     if not isinstance(data, Mapping):
         raise ConfigError(f'{path or "configuration"} must be a mapping, got {data!r}')
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    fields = _fields(cls)
     unknown = sorted(set(data) - set(fields))
     if unknown:
         import difflib
@@ -800,25 +891,34 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
         hint = f' did you mean {path}{guess[0]}?' if guess else ''
         raise ConfigError(f'unknown parameter(s) {names};{hint} known: '
                           f'{", ".join(path + k for k in fields)}')
-    kwargs: dict[str, Any] = {}
+    out: dict[str, Any] = {}
     for name, value in data.items():
-        f = fields[name]
-        if f.default_factory is not dataclasses.MISSING:  # a nested record
+        info = fields[name]
+        if _is_record(info):
             if not isinstance(value, Mapping):
                 raise ConfigError(f'{path}{name} must be a mapping, got {value!r}')
-            base = f.default_factory()
-            merged = {**to_mapping(base), **value}
-            kwargs[name] = from_mapping(type(base), merged, f'{path}{name}.')
-        else:
-            if 'lo' not in f.metadata and not isinstance(value, str):
-                raise ConfigError(f'{path}{name} = {value!r} must be a string')
-            kwargs[name] = value
+            base = info.default_factory()  # type: ignore[call-arg,misc]
+            value = _merged(type(base), {**to_mapping(base), **value}, f'{path}{name}.')
+        elif _meta(info).get('integer') and isinstance(value, float) and value.is_integer():
+            value = int(value)
+        out[name] = value
+    return out
+
+
+def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
+    """Build record ``cls`` from a nested mapping, refusing unknown keys.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown key, a wrong type or an out-of-range value; the message names the
+        dotted parameter path.
+    """
+    merged = _merged(cls, data, path)
     try:
-        return cls(**kwargs)
-    except FieldError as err:
-        raise ConfigError(f'{path}{err.field} {err.detail}') from err
-    except ConfigError as err:
-        raise ConfigError(f'{path.rstrip(".")}: {err}' if path else str(err)) from err
+        return cls.__pydantic_validator__.validate_python(merged)  # type: ignore[attr-defined,no-any-return]
+    except ValidationError as err:
+        raise _config_error(cls, err, path) from err
 
 
 def to_mapping(record: Any) -> dict[str, Any]:
@@ -856,22 +956,37 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
 def parameter_specs(cls: type = Config, prefix: str = '') -> list[tuple[str, Any, dict[str, Any]]]:
     """Flat list of ``(dotted_name, default, metadata)`` for every leaf field of ``cls``.
 
-    The ROS nodes turn this into declared parameters with descriptors.
+    The ROS nodes turn this into declared parameters with descriptors; config/schema.json
+    and doc/parameters.md are made from it.
     """
+    return _specs(cls, prefix, to_mapping(cls()))
+
+
+def _specs(cls: type, prefix: str, defaults: Mapping[str, Any]
+           ) -> list[tuple[str, Any, dict[str, Any]]]:
     specs: list[tuple[str, Any, dict[str, Any]]] = []
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-        if f.default_factory is not dataclasses.MISSING:
-            sub = f.default_factory()
-            if dataclasses.is_dataclass(sub):
-                defaults = to_mapping(sub)
-                for name, default, meta in parameter_specs(type(sub), f'{prefix}{f.name}.'):
-                    rel = name[len(prefix) + len(f.name) + 1:]
-                    if f.metadata.get('source'):
-                        meta = {**meta, 'source': f.metadata['source']}
-                    specs.append((name, flatten(defaults).get(rel, default), meta))
-                continue
-        specs.append((f'{prefix}{f.name}', f.default, dict(f.metadata)))
+    for name, info in _fields(cls).items():
+        meta = _meta(info)
+        if _is_record(info):
+            for leaf, default, sub in _specs(_record_type(info), f'{prefix}{name}.',
+                                             defaults[name]):
+                if meta.get('source'):
+                    sub = {**sub, 'source': meta['source']}
+                specs.append((leaf, default, sub))
+        else:
+            specs.append((f'{prefix}{name}', defaults[name], meta))
     return specs
+
+
+def record_docs(cls: type = Config, prefix: str = '') -> list[tuple[str, str, str]]:
+    """``(dotted_name, record class name, description)`` of every nested record of ``cls``."""
+    out: list[tuple[str, str, str]] = []
+    for name, info in _fields(cls).items():
+        if _is_record(info):
+            sub = _record_type(info)
+            out.append((f'{prefix}{name}', sub.__name__, _meta(info).get('doc', '')))
+            out.extend(record_docs(sub, f'{prefix}{name}.'))
+    return out
 
 
 def read_parameter_file(path: str | pathlib.Path) -> dict[str, Any]:
