@@ -17,19 +17,20 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
-        (f'share/{PACKAGE}/config', sorted(glob('config/*.yaml')) + sorted(glob('config/*.csv'))),
+        (f'share/{PACKAGE}/config', sorted(glob('config/*.yaml')) + sorted(glob('config/*.csv'))
+         + ['config/schema.json']),
         (f'share/{PACKAGE}/config/scenarios', sorted(glob('config/scenarios/*.yaml'))),
     ],
     # ROS itself comes from apt (colcon build) or from the 'ros' extra (pip workflow); it is
     # never a hard requirement, so a colcon build next to apt's rclpy does not pull wheels.
-    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'pydantic>=2'],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
         # zstandard and lz4 decompress chunks in bag_check (mcap's own requirements too)
         'bag': ['rosbags>=0.10.9', 'mcap>=1.6', 'mcap-ros2-support', 'zstandard', 'lz4'],
         'plot': ['matplotlib'],
         'test': ['pytest', 'pytest-timeout', 'mypy', 'types-PyYAML',
-                 'colcon-common-extensions', 'hypothesis'],
+                 'colcon-common-extensions', 'hypothesis', 'jsonschema', 'ruff'],
     },
     zip_safe=True,
     entry_points={

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=schema.json
 # By-wire operation on a tractor: reference_node, estimator_node and controller_node on the
 # wall clock, ticking every controller.period_s (100 Hz, typical of tractor buses) with the
 # latest inputs, behind the safety gate (safety section). Start it with

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=schema.json
 # Paper scenario: double-step steer, perturbed true plant, paper controller (HOSM) at 1 kHz.
 # Values marked "paper" are from Acosta Lua et al. (2024); "assumption" marks defaults chosen
 # where the paper gives none (see doc/model.md). Units are in the parameter names.

@@ -13,13 +13,13 @@ from types import ModuleType
 from typing import Sequence
 
 from ..core.errors import ExitCode, TractorHosmError
-from . import analyze, bag, launch, montecarlo, paper, shadow, simulate, study
+from . import analyze, bag, config, launch, montecarlo, paper, shadow, simulate, study
 
 # Subcommand name -> its module: HELP, DESCRIPTION, add_arguments(parser) and a cmd_<name>
 # function (or, for a command with actions, add_arguments setting func per action).
 COMMANDS: dict[str, ModuleType] = {
     'simulate': simulate, 'launch': launch, 'paper': paper, 'bag': bag, 'analyze': analyze,
-    'montecarlo': montecarlo, 'shadow': shadow, 'study': study,
+    'montecarlo': montecarlo, 'shadow': shadow, 'study': study, 'config': config,
 }
 
 

@@ -104,7 +104,8 @@ def _allowed(meta: dict[str, Any]) -> str:
     left = '(' if meta.get('lo_open') else '['
     lo_s = '−∞' if lo is None else f'{lo:g}'
     hi_s = '∞' if hi is None else f'{hi:g}'
-    return f'{left}{lo_s}, {hi_s}]' + (' integer' if meta.get('integer') else '')
+    right = ')' if hi is None else ']'
+    return f'{left}{lo_s}, {hi_s}{right}' + (' integer' if meta.get('integer') else '')
 
 
 def parameter_tables() -> str:
