@@ -17,6 +17,7 @@ dependency of the package).
 from __future__ import annotations
 
 import argparse
+import os
 import dataclasses
 import pathlib
 import statistics
@@ -150,6 +151,7 @@ def main() -> None:
         (folder / 'rec_pydantic.py').write_text(pydantic_module())
         (folder / 'rec_attrs.py').write_text(attrs_module())
         print(f'{len(_records())} records, {len(params.parameter_specs())} parameters; '
+              f'1-minute load average {os.getloadavg()[0]:.1f}; '
               f'median of {args.repeat} fresh interpreters (rclpy imported first)')
         for name, body in BODIES.items():
             code = TIMED.format(folder=tmp, body=body)

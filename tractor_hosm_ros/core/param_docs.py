@@ -21,7 +21,7 @@ GENERATED_END = '<!-- end of generated parameter tables -->'
 
 
 def _description(meta: dict[str, Any]) -> str:
-    text = meta.get('doc', '')
+    text = str(meta.get('doc', ''))
     if meta.get('unit'):
         text += f' [{meta["unit"]}]'
     if meta.get('source'):

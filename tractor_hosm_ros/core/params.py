@@ -86,12 +86,8 @@ def _num(default: float, *, unit: str, doc: str, lo: float | None = None,
          hi: float | None = None, lo_open: bool = False, source: str = 'paper') -> Any:
     """Declare a finite float field (``lo < x`` when ``lo_open`` else ``lo <= x``; ``x <= hi``);
     an integer value is accepted and stored as a float, a bool or a string is refused."""
-    bounds: dict[str, float] = {}
-    if lo is not None:
-        bounds['gt' if lo_open else 'ge'] = lo
-    if hi is not None:
-        bounds['le'] = hi
-    return Field(default, strict=True, allow_inf_nan=False, description=doc, **bounds,
+    return Field(default, strict=True, allow_inf_nan=False, description=doc,
+                 gt=lo if lo_open else None, ge=None if lo_open else lo, le=hi,
                  json_schema_extra={'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi,
                                     'lo_open': lo_open, 'source': source})
 
@@ -108,7 +104,7 @@ def _choice(default: str, choices: tuple[str, ...], *, doc: str, source: str = '
     """Declare a string field restricted to ``choices``."""
     pattern = '^(?:' + '|'.join(re.escape(c) for c in choices) + ')$'
     return Field(default, strict=True, pattern=pattern, description=doc,
-                 json_schema_extra={'choices': choices, 'doc': doc, 'source': source,
+                 json_schema_extra={'choices': list(choices), 'doc': doc, 'source': source,
                                     'unit': ''})
 
 
@@ -134,7 +130,10 @@ def _range_text(meta: Mapping[str, Any]) -> str:
 
 def _meta(info: FieldInfo) -> dict[str, Any]:
     extra = info.json_schema_extra
-    return dict(extra) if isinstance(extra, dict) else {}
+    meta: dict[str, Any] = dict(extra) if isinstance(extra, dict) else {}
+    if 'choices' in meta:
+        meta['choices'] = tuple(meta['choices'])
+    return meta
 
 
 def _fields(cls: type) -> dict[str, FieldInfo]:
@@ -239,7 +238,7 @@ def record(cls: R) -> R:
             raise _config_error(built, err, None) from err
 
     built.__init__ = __init__  # type: ignore[method-assign]
-    return built  # type: ignore[no-any-return]
+    return built  # type: ignore[return-value]
 
 
 _RECORD_CONFIG = ConfigDict(extra='forbid')
