@@ -10,9 +10,9 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: run test env clean
+.PHONY: run test lint env clean
 
-$(STAMP): setup.py setup.cfg package.xml Makefile
+$(STAMP): setup.py setup.cfg pyproject.toml package.xml Makefile
 	@test -n "$(PYTHON)" || { echo "error: need CPython 3.11, 3.12 or 3.13 (ROS 2 Jazzy wheels)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip 'setuptools<80' wheel
@@ -28,8 +28,15 @@ run: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
 	$(BIN)/tractor-hosm paper --out $(OUT)
 
-test: $(STAMP)
+# The whole suite, after the lint step (CI runs this target).
+test: lint
 	$(BIN)/python -m pytest
+
+# ruff (lint and format check) and mypy over the whole package, configured in pyproject.toml.
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/python -m mypy
 
 clean:
 	rm -rf $(VENV) $(OUT) build install log

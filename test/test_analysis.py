@@ -16,11 +16,11 @@ import pytest
 from tractor_hosm_ros import analysis
 from tractor_hosm_ros.cli.main import main
 from tractor_hosm_ros.core.errors import ExitCode, TractorHosmError
+from tractor_hosm_ros.core.metrics import metrics_of_columns
 from tractor_hosm_ros.core.params import load_config, to_mapping
 from tractor_hosm_ros.core.plant import hitch_and_implement
-from tractor_hosm_ros.core.metrics import metrics_of_columns
-from tractor_hosm_ros.core.simulate import COLUMNS, read_csv, write_csv
 from tractor_hosm_ros.core.resources import config_path
+from tractor_hosm_ros.core.simulate import COLUMNS, read_csv, write_csv
 
 PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
 ESTIMATOR_FIGURES = {s.filename for s in analysis.FIGURES if s.needs_estimator}

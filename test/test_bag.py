@@ -23,11 +23,11 @@ import yaml
 pytest.importorskip('rclpy')
 pytest.importorskip('rosbags')
 
-from graph_tools import (assert_no_orphans, graph_env, launch, log_says,  # noqa: E402
-                         start_node, stop, wait_for)
+from graph_tools import assert_no_orphans, graph_env, launch, log_says, start_node, stop, wait_for  # noqa: E402
+
 from tractor_hosm_ros.bag import io as bag_io  # noqa: E402
-from tractor_hosm_ros.core.simulate import read_csv  # noqa: E402
 from tractor_hosm_ros.core.resources import config_path  # noqa: E402
+from tractor_hosm_ros.core.simulate import read_csv  # noqa: E402
 
 DURATION = '1.2'
 CONFIG = str(config_path('double_step.yaml'))
@@ -240,8 +240,8 @@ def test_bag_rows_equal_the_live_run(recorded):
 def test_recorder_refuses_to_overwrite(tmp_path):
     env = graph_env()
     (tmp_path / 'bag').mkdir()
-    out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.nodes.recorder_node', '--ros-args',
-                          '-p', f'bag_path:={tmp_path / "bag"}'],
+    out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.nodes.recorder_node',
+                          '--ros-args', '-p', f'bag_path:={tmp_path / "bag"}'],
                          env=env, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert 'exists already; refusing to overwrite' in out.stderr

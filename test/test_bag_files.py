@@ -19,12 +19,15 @@ pytest.importorskip('rosbags')
 
 from tractor_hosm_ros.bag import io as bag_io  # noqa: E402
 from tractor_hosm_ros.bag.check import scan  # noqa: E402
-from tractor_hosm_ros.bag.writer import (COMPRESSIONS, BagWriteError, BagWriter,  # noqa: E402
-                                         qos_dict)
-from tractor_hosm_ros.cli.main import main  # noqa: E402
 from tractor_hosm_ros.bag.log_time import Pending, SimTimeMapper, clock_ns_from_cdr  # noqa: E402
-from tractor_hosm_ros.bag.msgdefs import (DELIMITER, installed_definition,  # noqa: E402
-                                      message_definition, type_hash)
+from tractor_hosm_ros.bag.msgdefs import (  # noqa: E402
+    DELIMITER,
+    installed_definition,
+    message_definition,
+    type_hash,
+)
+from tractor_hosm_ros.bag.writer import COMPRESSIONS, BagWriteError, BagWriter, qos_dict  # noqa: E402
+from tractor_hosm_ros.cli.main import main  # noqa: E402
 
 STORE = bag_io.typestore()
 FLOAT = 'std_msgs/msg/Float64'

@@ -12,7 +12,6 @@ import sys
 import textwrap
 
 import pytest
-
 from graph_tools import assert_no_orphans, graph_env
 
 SCRIPT = textwrap.dedent('''

@@ -4,10 +4,10 @@ test that starts ROS 2 processes, and the markers are declared."""
 from __future__ import annotations
 
 import ast
-import configparser
 import pathlib
 import subprocess
 import sys
+import tomllib
 import types
 
 import pytest
@@ -17,18 +17,17 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 TESTS = ROOT / 'test'
 
 
-def pytest_ini() -> configparser.SectionProxy:
-    cfg = configparser.ConfigParser()
-    cfg.read(ROOT / 'setup.cfg')
-    return cfg['tool:pytest']
+def pytest_ini() -> dict[str, object]:
+    with open(ROOT / 'pyproject.toml', 'rb') as f:
+        return tomllib.load(f)['tool']['pytest']['ini_options']
 
 
 def test_timeout_and_markers_are_configured() -> None:
     ini = pytest_ini()
     assert float(ini['timeout']) > 0 and ini['timeout_method'] == 'signal'
     assert float(ini['faulthandler_timeout']) > float(ini['timeout'])
-    assert '--strict-markers' in ini['addopts']
-    declared = {line.split(':')[0].strip() for line in ini['markers'].strip().splitlines()}
+    assert '--strict-markers' in str(ini['addopts'])
+    declared = {str(line).split(':')[0].strip() for line in ini['markers']}
     assert declared == {'ros', 'slow'}
 
 
@@ -41,7 +40,7 @@ def test_a_hung_test_fails_with_a_traceback_and_the_run_goes_on(tmp_path) -> Non
         '    threading.Event().wait()  # never set\n\n\n'
         'def test_after():\n'
         '    assert True\n')
-    out = subprocess.run([sys.executable, '-m', 'pytest', '-c', str(ROOT / 'setup.cfg'),
+    out = subprocess.run([sys.executable, '-m', 'pytest', '-c', str(ROOT / 'pyproject.toml'),
                           '--rootdir', str(tmp_path), '-p', 'no:cacheprovider',
                           '-o', 'timeout=2', str(tmp_path / 'test_hang.py')],
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)

@@ -1,4 +1,5 @@
-"""mypy is clean on the ROS-free core, with the configuration of setup.cfg ([mypy]: strict)."""
+"""mypy is clean on the whole package with the configuration of pyproject.toml (strict on the
+ROS-free core, every body checked elsewhere)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 mypy_api = pytest.importorskip('mypy.api')
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'setup.cfg'
+CONFIG = ROOT / 'pyproject.toml'
 
 
 def run_mypy(*args: str) -> tuple[str, int]:
@@ -25,8 +26,8 @@ def run_mypy(*args: str) -> tuple[str, int]:
     return out + err, status
 
 
-def test_core_is_clean_under_mypy() -> None:
-    out, status = run_mypy()  # the files of the configuration: tractor_hosm_ros/core
+def test_package_is_clean_under_mypy() -> None:
+    out, status = run_mypy()  # the files of the configuration: tractor_hosm_ros
     assert status == 0, out
     assert 'Success: no issues found' in out and 'source files' in out, out
 

@@ -10,8 +10,12 @@ import numpy as np
 import pytest
 
 from tractor_hosm_ros.core.errors import ConfigError
-from tractor_hosm_ros.core.maneuvers import (RateLimiter, SteerGenerator, load_profile,
-                                             target_function)
+from tractor_hosm_ros.core.maneuvers import (
+    RateLimiter,
+    SteerGenerator,
+    load_profile,
+    target_function,
+)
 from tractor_hosm_ros.core.params import ManeuverParams, load_config
 
 DEG = math.pi / 180.0

@@ -9,8 +9,14 @@ import pathlib
 import jsonschema
 import pytest
 
-from tractor_hosm_ros.core.param_docs import (DOC_FILE, SCHEMA_FILE, config_schema,
-                                              parameter_tables, schema_text, with_tables)
+from tractor_hosm_ros.core.param_docs import (
+    DOC_FILE,
+    SCHEMA_FILE,
+    config_schema,
+    parameter_tables,
+    schema_text,
+    with_tables,
+)
 from tractor_hosm_ros.core.params import load_yaml, parameter_specs
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]

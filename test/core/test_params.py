@@ -2,22 +2,35 @@
 
 from __future__ import annotations
 
-import dataclasses
 import pathlib
 import random
 import re
 from fractions import Fraction
 from typing import Any
 
+import attrs
 import numpy as np
 import pytest
 
 from tractor_hosm_ros.core.errors import ConfigError
-from tractor_hosm_ros.core.params import (NOMINAL_FACTORS, PERTURBED_FACTORS, Config,
-                                          ControllerParams, ManeuverParams, PlantFactors,
-                                          ScenarioParams, TireParams, VehicleParams, flatten,
-                                          from_mapping, load_config, parameter_specs,
-                                          to_mapping, unflatten, with_overrides)
+from tractor_hosm_ros.core.params import (
+    NOMINAL_FACTORS,
+    PERTURBED_FACTORS,
+    Config,
+    ControllerParams,
+    ManeuverParams,
+    PlantFactors,
+    ScenarioParams,
+    TireParams,
+    VehicleParams,
+    flatten,
+    from_mapping,
+    load_config,
+    parameter_specs,
+    to_mapping,
+    unflatten,
+    with_overrides,
+)
 from tractor_hosm_ros.core.plant import mass_determinant, mass_matrix
 from tractor_hosm_ros.core.presets import expand
 
@@ -48,13 +61,13 @@ def _exact_det(m: Any) -> Fraction:
 def _random_factors(seed: int, lo: float, hi: float) -> PlantFactors:
     rng = random.Random(seed)
     return PlantFactors(**{f.name: rng.uniform(lo, hi)
-                           for f in dataclasses.fields(PlantFactors)})
+                           for f in attrs.fields(PlantFactors)})
 
 
 def _random_geometry(seed: int) -> VehicleParams:
     rng = random.Random(seed)
     base = VehicleParams().scaled(_random_factors(seed, 0.5, 2.0))
-    return dataclasses.replace(base, l_p_m=rng.uniform(0.5, 4.0),
+    return attrs.evolve(base, l_p_m=rng.uniform(0.5, 4.0),
                                l_f_i_m=rng.uniform(0.5, 8.0), l_r_i_m=rng.uniform(0.0, 2.0))
 
 

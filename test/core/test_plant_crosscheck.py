@@ -37,7 +37,8 @@ and the states follow from ``v̇_y = a_t − v_x ω_t``, ``θ̇ = ω_t − ω_i`
 and ``a_i`` by hand reproduces doc/model.md §4 exactly (same linearisation), so the two
 formulations must agree to integration accuracy.
 
-Slip angles (doc/model.md §3) from the per-body axle velocities: ``α_f = δ − (v_y + l_f,t ω_t)/v_x``,
+Slip angles (doc/model.md §3) from the per-body axle velocities:
+``α_f = δ − (v_y + l_f,t ω_t)/v_x``,
 ``α_r = −(v_y − l_r,t ω_t)/v_x``, ``α_i = −(v_y,i − l_r,i ω_i)/v_x``. Small-angle
 assumptions (paper Assumptions 1–2), the same on both sides: ``arctan(v/v_x) ≈ v/v_x``; the
 front force's lateral projection ``F_f cos δ ≈ F_f`` (its longitudinal part is ignored,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from .params import SHARED_SECTION, Config, parameter_specs, record_docs
+from .params import SHARED_SECTION, parameter_specs, record_docs
 
 SCHEMA_FILE = 'config/schema.json'
 DOC_FILE = 'doc/parameters.md'
@@ -47,8 +47,12 @@ def _leaf_schema(default: Any, meta: dict[str, Any]) -> dict[str, Any]:
 
 
 def _object(description: str) -> dict[str, Any]:
-    return {'type': 'object', 'description': description, 'additionalProperties': False,
-            'properties': {}}
+    return {
+        'type': 'object',
+        'description': description,
+        'additionalProperties': False,
+        'properties': {},
+    }
 
 
 def config_schema() -> dict[str, Any]:
@@ -60,7 +64,9 @@ def config_schema() -> dict[str, Any]:
     """
     params = _object('parameters shared by every node (tractor_hosm_ros.core.params.Config)')
     params['properties']['use_sim_time'] = {
-        'type': 'boolean', 'description': 'ROS: nodes follow /clock (set by the launcher)'}
+        'type': 'boolean',
+        'description': 'ROS: nodes follow /clock (set by the launcher)',
+    }
     objects = {'': params}
     for dotted, cls_name, doc in record_docs():
         parent, _, name = dotted.rpartition('.')
@@ -69,17 +75,25 @@ def config_schema() -> dict[str, Any]:
     for dotted, default, meta in parameter_specs():
         parent, _, name = dotted.rpartition('.')
         objects[parent]['properties'][name] = _leaf_schema(default, meta)
-    node_section = {'type': 'object', 'description': "a node's own options",
-                    'properties': {'ros__parameters': {'type': 'object'}}}
+    node_section = {
+        'type': 'object',
+        'description': "a node's own options",
+        'properties': {'ros__parameters': {'type': 'object'}},
+    }
     return {
         'title': 'tractor_hosm_ros parameter file',
         'description': 'ROS 2 parameter file: the shared /** section and node sections '
-                       '(generated from tractor_hosm_ros.core.params by "tractor-hosm config '
-                       'schema"; do not edit)',
+        '(generated from tractor_hosm_ros.core.params by "tractor-hosm config '
+        'schema"; do not edit)',
         'type': 'object',
-        'properties': {SHARED_SECTION: {
-            'type': 'object', 'additionalProperties': False, 'required': ['ros__parameters'],
-            'properties': {'ros__parameters': params}}},
+        'properties': {
+            SHARED_SECTION: {
+                'type': 'object',
+                'additionalProperties': False,
+                'required': ['ros__parameters'],
+                'properties': {'ros__parameters': params},
+            }
+        },
         'additionalProperties': node_section,
     }
 
@@ -111,22 +125,28 @@ def _allowed(meta: dict[str, Any]) -> str:
 def parameter_tables() -> str:
     """Markdown: one table per top-level record of :class:`Config` (parameter, default, unit,
     allowed values, source, meaning)."""
-    from .params import _fields  # the records' declared order
-
-    by_section: dict[str, list[str]] = {name: [] for name in _fields(Config)}
+    docs = {dotted: (cls, doc) for dotted, cls, doc in record_docs()}
+    by_section: dict[str, list[str]] = {name: [] for name in docs if '.' not in name}
     for dotted, default, meta in parameter_specs():
         section = dotted.split('.', 1)[0]
         doc = meta.get('doc', '').replace('|', '\\|')
         by_section[section].append(
             f'| `{dotted}` | {_value(default, meta)} | {meta.get("unit") or ""} | '
-            f'{_allowed(meta)} | {meta.get("source") or ""} | {doc} |')
-    docs = {dotted: (cls, doc) for dotted, cls, doc in record_docs()}
+            f'{_allowed(meta)} | {meta.get("source") or ""} | {doc} |'
+        )
     out = [GENERATED_START, '']
     for section, rows in by_section.items():
         cls, doc = docs[section]
-        out += [f'### `{section}`: {doc}', '', f'Record `{cls}`.', '',
-                '| parameter | default | unit | allowed | source | meaning |',
-                '|---|---|---|---|---|---|', *rows, '']
+        out += [
+            f'### `{section}`: {doc}',
+            '',
+            f'Record `{cls}`.',
+            '',
+            '| parameter | default | unit | allowed | source | meaning |',
+            '|---|---|---|---|---|---|',
+            *rows,
+            '',
+        ]
     out.append(GENERATED_END)
     return '\n'.join(out) + '\n'
 

@@ -1,6 +1,6 @@
 """Parameter records of the tractor–implement model, its controller and the test scenario.
 
-Every record is a frozen dataclass validated once at construction. Each numeric field carries
+Every record is a frozen attrs class validated once at construction. Each numeric field carries
 its allowed range, unit, description and source (``paper`` or ``assumption``, as labelled in
 doc/model.md) in its metadata; the same metadata feeds the YAML loader here and the ROS parameter
 descriptors of the nodes, so the files, the code and the nodes cannot drift apart.
@@ -21,17 +21,13 @@ hold that node's runtime options and are ignored here.
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import math
 import pathlib
 import re
-from typing import Any, Mapping, TypeVar, dataclass_transform
+from typing import Any, Mapping, TypeVar
 
+import attrs
 import yaml
-from pydantic import ConfigDict, Field, ValidationError
-from pydantic.dataclasses import dataclass as pydantic_dataclass
-from pydantic.fields import FieldInfo
 
 from .errors import ConfigError
 
@@ -75,49 +71,11 @@ def yaml_error_line(path: Any, err: yaml.YAMLError) -> str:
 
 
 # --- declaring a parameter ---------------------------------------------------------------
-# Each helper returns a pydantic ``Field`` whose constraints pydantic enforces and whose
-# ``json_schema_extra`` carries the project's own metadata (unit, description, source, range,
-# choices): the one description that parameter_specs (ROS descriptors), parameter_schema
-# (config/schema.json) and the tables of doc/parameters.md are made from. A new parameter is
-# one line ``name_unit: float = _num(default, unit=..., doc=..., lo=..., hi=...)`` in its record.
-
-
-def _num(default: float, *, unit: str, doc: str, lo: float | None = None,
-         hi: float | None = None, lo_open: bool = False, source: str = 'paper') -> Any:
-    """Declare a finite float field (``lo < x`` when ``lo_open`` else ``lo <= x``; ``x <= hi``);
-    an integer value is accepted and stored as a float, a bool or a string is refused."""
-    return Field(default, strict=True, allow_inf_nan=False, description=doc,
-                 gt=lo if lo_open else None, ge=None if lo_open else lo, le=hi,
-                 json_schema_extra={'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi,
-                                    'lo_open': lo_open, 'source': source})
-
-
-def _int(default: int, *, unit: str, doc: str, lo: int, hi: int,
-         source: str = 'assumption') -> Any:
-    """Declare an integer field ``lo <= n <= hi`` (an integral float is accepted by the loaders)."""
-    return Field(default, strict=True, ge=lo, le=hi, description=doc,
-                 json_schema_extra={'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi,
-                                    'lo_open': False, 'source': source, 'integer': True})
-
-
-def _choice(default: str, choices: tuple[str, ...], *, doc: str, source: str = 'assumption') -> Any:
-    """Declare a string field restricted to ``choices``."""
-    pattern = '^(?:' + '|'.join(re.escape(c) for c in choices) + ')$'
-    return Field(default, strict=True, pattern=pattern, description=doc,
-                 json_schema_extra={'choices': list(choices), 'doc': doc, 'source': source,
-                                    'unit': ''})
-
-
-def _text(default: str, *, doc: str) -> Any:
-    """Declare a free string field (a file name, a label)."""
-    return Field(default, strict=True, description=doc,
-                 json_schema_extra={'doc': doc, 'unit': '', 'source': 'assumption'})
-
-
-def _record(factory: Any, *, doc: str, source: str | None = None) -> Any:
-    """Nested record; ``source`` overrides the label of all its fields (paper/assumption)."""
-    return Field(default_factory=factory, description=doc,
-                 json_schema_extra={'doc': doc, 'source': source, 'record': True})
+# Each helper returns an attrs field whose metadata (unit, description, source, range,
+# choices) is the one description the validators here, parameter_specs (the ROS parameter
+# descriptors), config/schema.json and the tables of doc/parameters.md are made from. A new
+# parameter is one line ``name_unit: float = _num(default, unit=..., doc=..., lo=..., hi=...)``
+# in its record (doc/parameters.md, "Adding a parameter").
 
 
 def _range_text(meta: Mapping[str, Any]) -> str:
@@ -126,38 +84,6 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     lo_s = '-inf' if lo is None else f'{lo:g}'
     hi_s = 'inf' if hi is None else f'{hi:g}'
     return f'{left}{lo_s}, {hi_s}]'
-
-
-def _meta(info: FieldInfo) -> dict[str, Any]:
-    extra = info.json_schema_extra
-    meta: dict[str, Any] = dict(extra) if isinstance(extra, dict) else {}
-    if 'choices' in meta:
-        meta['choices'] = tuple(meta['choices'])
-    return meta
-
-
-def _fields(cls: type) -> dict[str, FieldInfo]:
-    """The declared fields of record ``cls``, in order."""
-    return dict(cls.__pydantic_fields__)  # type: ignore[attr-defined]
-
-
-def field_metadata(cls: type, name: str) -> dict[str, Any]:
-    """Unit, description, source, range or choices of field ``name`` of record ``cls``.
-
-    Raises
-    ------
-    KeyError
-        If ``cls`` has no field ``name``.
-    """
-    return _meta(_fields(cls)[name])
-
-
-def _is_record(info: FieldInfo) -> bool:
-    return bool(_meta(info).get('record'))
-
-
-def _record_type(info: FieldInfo) -> type:
-    return type(info.default_factory())  # type: ignore[call-arg,misc]
 
 
 class FieldError(ConfigError):
@@ -169,92 +95,126 @@ class FieldError(ConfigError):
         super().__init__(f'{record}.{field_name} {detail}')
 
 
-def _detail(meta: Mapping[str, Any], kind: str, value: Any) -> str:
-    """What is wrong with ``value`` of a field described by ``meta`` (pydantic error ``kind``):
-    the text after the field's name in the one-line error."""
-    if 'choices' in meta:
-        if isinstance(value, str):
-            return f'= {value!r} is not one of {", ".join(meta["choices"])}'
-        return f'= {value!r} must be a string'
-    if 'lo' not in meta:
-        return f'= {value!r} must be a string'
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _as_float(value: Any) -> Any:
+    """An integer (YAML ``8000``, ROS ``-p x:=10``) becomes a float; anything else is left for
+    the validator to judge."""
+    return float(value) if _is_number(value) else value
+
+
+def _as_int(value: Any) -> Any:
+    """An integral float (YAML ``2.0``, a ROS double) becomes an integer."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def _check_number(record: Any, field: attrs.Attribute[Any], value: Any) -> None:
+    meta = field.metadata
     rng = _range_text(meta)
-    if meta.get('integer'):
-        if kind.startswith('int_') or isinstance(value, bool):
-            return f'= {value!r} is not an integer (allowed range {rng})'
-        return f'= {value!r} is outside the allowed range {rng}'
-    if kind == 'float_type' or isinstance(value, bool) or not isinstance(value, (int, float)):
-        return f'= {value!r} is not a number (allowed range {rng} {meta["unit"]})'
-    return f'= {float(value)!r} is outside the allowed range {rng} {meta["unit"]}'.rstrip()
+    if not isinstance(value, float):
+        detail = f'= {value!r} is not a number (allowed range {rng} {meta["unit"]})'
+        raise FieldError(type(record).__name__, field.name, detail)
+    lo, hi = meta['lo'], meta['hi']
+    bad = not math.isfinite(value)
+    bad = bad or (lo is not None and (value <= lo if meta['lo_open'] else value < lo))
+    bad = bad or (hi is not None and value > hi)
+    if bad:
+        detail = f'= {value!r} is outside the allowed range {rng} {meta["unit"]}'.rstrip()
+        raise FieldError(type(record).__name__, field.name, detail)
 
 
-def _config_error(cls: type, err: ValidationError, path: str | None) -> ConfigError:
-    """One line for the first error pydantic found while building record ``cls``.
+def _check_integer(record: Any, field: attrs.Attribute[Any], value: Any) -> None:
+    meta = field.metadata
+    if not isinstance(value, int) or isinstance(value, bool):
+        detail = f'= {value!r} is not an integer (allowed range {_range_text(meta)})'
+        raise FieldError(type(record).__name__, field.name, detail)
+    if not meta['lo'] <= value <= meta['hi']:
+        detail = f'= {value!r} is outside the allowed range {_range_text(meta)}'
+        raise FieldError(type(record).__name__, field.name, detail)
 
-    ``path`` is the dotted prefix of a loader (``''`` at the top); ``None`` means direct
-    construction, where the record's class name leads (``VehicleParams.m_t_kg = ...``).
+
+def _check_text(record: Any, field: attrs.Attribute[Any], value: Any) -> None:
+    if not isinstance(value, str):
+        raise FieldError(type(record).__name__, field.name, f'= {value!r} must be a string')
+    choices = field.metadata.get('choices')
+    if choices is not None and value not in choices:
+        raise FieldError(type(record).__name__, field.name,
+                         f'= {value!r} is not one of {", ".join(choices)}')
+
+
+def _num(default: float, *, unit: str, doc: str, lo: float | None = None,
+         hi: float | None = None, lo_open: bool = False, source: str = 'paper') -> Any:
+    """Declare a finite float field (``lo < x`` when ``lo_open`` else ``lo <= x``; ``x <= hi``);
+    an integer is stored as a float, a bool or a string is refused."""
+    return attrs.field(default=float(default), converter=_as_float, validator=_check_number,
+                       metadata={'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi,
+                                 'lo_open': lo_open, 'source': source})
+
+
+def _int(default: int, *, unit: str, doc: str, lo: int, hi: int,
+         source: str = 'assumption') -> Any:
+    """Declare an integer field ``lo <= n <= hi`` (an integral float is accepted)."""
+    return attrs.field(default=default, converter=_as_int, validator=_check_integer,
+                       metadata={'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi,
+                                 'lo_open': False, 'source': source, 'integer': True})
+
+
+def _choice(default: str, choices: tuple[str, ...], *, doc: str, source: str = 'assumption') -> Any:
+    """Declare a string field restricted to ``choices``."""
+    return attrs.field(default=default, validator=_check_text,
+                       metadata={'choices': choices, 'doc': doc, 'source': source, 'unit': ''})
+
+
+def _text(default: str, *, doc: str) -> Any:
+    """Declare a free string field (a file name, a label)."""
+    return attrs.field(default=default, validator=_check_text,
+                       metadata={'doc': doc, 'unit': '', 'source': 'assumption'})
+
+
+def _record(factory: Any, *, doc: str, source: str | None = None) -> Any:
+    """Nested record; ``source`` overrides the label of all its fields (paper/assumption)."""
+    return attrs.field(factory=factory,
+                       metadata={'doc': doc, 'source': source, 'record': True})
+
+
+def _fields(cls: type) -> dict[str, attrs.Attribute[Any]]:
+    """The declared fields of record ``cls``, in order."""
+    return attrs.fields_dict(cls)
+
+
+def field_metadata(cls: type, name: str) -> dict[str, Any]:
+    """Unit, description, source, range or choices of field ``name`` of record ``cls``.
+
+    Raises
+    ------
+    KeyError
+        If ``cls`` has no field ``name``.
     """
-    first = err.errors(include_url=False)[0]
-    loc = [str(part) for part in first['loc']]
-    cause = (first.get('ctx') or {}).get('error')
-    if isinstance(cause, ConfigError):  # a cross-field check of a record
-        where = '.'.join(loc)
-        prefix = path if path is not None else ''
-        return ConfigError(f'{prefix}{where}: {cause}' if prefix + where else str(cause))
-    owner, info = cls, None
-    for depth, name in enumerate(loc):
-        fields = _fields(owner)
-        if name not in fields:
-            break
-        info = fields[name]
-        if depth < len(loc) - 1 and _is_record(info):
-            owner = _record_type(info)
-    dotted = '.'.join(loc)
-    if info is None or _is_record(info) or first['type'] == 'unexpected_keyword_argument':
-        return ConfigError(f'{path or ""}{dotted or cls.__name__}: {first["msg"]}'
-                           f' (got {first["input"]!r})')
-    detail = _detail(_meta(info), first['type'], first['input'])
-    if path is None:
-        return FieldError(owner.__name__, loc[-1], detail)
-    return ConfigError(f'{path}{dotted} {detail}')
+    return dict(_fields(cls)[name].metadata)
 
 
-R = TypeVar('R', bound=type)
-
-
-@dataclass_transform(frozen_default=True, field_specifiers=(Field, FieldInfo))
-def record(cls: R) -> R:
-    """Make ``cls`` a frozen, validated parameter record (a pydantic dataclass that refuses
-    unknown fields); an invalid value raises :class:`FieldError` naming the field, the value
-    and the allowed range."""
-    built = pydantic_dataclass(frozen=True, config=_RECORD_CONFIG)(cls)
-    validated_init = built.__init__
-
-    @functools.wraps(validated_init)
-    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
-        try:
-            validated_init(self, *args, **kwargs)
-        except ValidationError as err:
-            raise _config_error(built, err, None) from err
-
-    built.__init__ = __init__  # type: ignore[method-assign]
-    return built  # type: ignore[return-value]
-
-
-_RECORD_CONFIG = ConfigDict(extra='forbid')
+def _default_record(field: attrs.Attribute[Any]) -> Any:
+    """The default value of a nested-record field (its factory's record)."""
+    factory: Any = field.default
+    return factory.factory()
 
 
 class _Validated:
-    """Mixin of every record: cross-field checks run after pydantic has checked each field."""
+    """Mixin of every record (``@attrs.frozen class X(_Validated)``): attrs checks each field
+    at construction (converter, then validator); cross-field checks run after them."""
 
-    def __post_init__(self) -> None:
+    def __attrs_post_init__(self) -> None:
         self._check()
 
     def _check(self) -> None:
         """Cross-field checks; override where needed."""
 
 
-@record
+@attrs.frozen
 class TireParams(_Validated):
     """Simplified Pacejka tire ``F(α) = D sin(C arctan(B α))`` (doc/model.md §3)."""
 
@@ -284,7 +244,7 @@ def _implement_tire() -> TireParams:
     return TireParams(16.0, 1.5, 18680.0)
 
 
-@record
+@attrs.frozen
 class VehicleParams(_Validated):
     """Tractor and towed implement, single-track model (doc/model.md §2)."""
 
@@ -308,7 +268,7 @@ class VehicleParams(_Validated):
 
     def scaled(self, factors: 'PlantFactors') -> 'VehicleParams':
         """Return the true plant obtained by multiplying the nominal values by ``factors``."""
-        return dataclasses.replace(
+        return attrs.evolve(
             self,
             m_t_kg=self.m_t_kg * factors.m_t, m_i_kg=self.m_i_kg * factors.m_i,
             j_t_kgm2=self.j_t_kgm2 * factors.j_t, j_i_kgm2=self.j_i_kgm2 * factors.j_i,
@@ -317,7 +277,7 @@ class VehicleParams(_Validated):
             implement_tire=self.implement_tire.scaled(factors.d_r_i))
 
 
-@record
+@attrs.frozen
 class PlantFactors(_Validated):
     """Multiplicative factors from the nominal model to the true plant (doc/model.md §8)."""
 
@@ -339,7 +299,7 @@ PERTURBED_FACTORS = PlantFactors(m_t=1.08, m_i=1.10, j_t=0.92, j_i=1.07, d_f_t=0
                                  d_r_t=0.90, d_r_i=0.90)
 
 
-@record
+@attrs.frozen
 class PlantParams(_Validated):
     """The simulated (true) plant: which parameters and which actuator form."""
 
@@ -353,7 +313,8 @@ class PlantParams(_Validated):
                               doc="how the driver's angle moves between control ticks: "
                                   'first_order (continuous steering wheel, default) or '
                                   'zero_order (held, as a Simulink zero-order hold)')
-    max_step_s: float = _num(0.001, unit='s', doc='largest internal RK4 step (doc/model.md §4: <= 1 ms)',
+    max_step_s: float = _num(0.001, unit='s',
+                             doc='largest internal RK4 step (doc/model.md §4: <= 1 ms)',
                              lo=0.0, hi=0.001, lo_open=True, source='assumption')
     factors: PlantFactors = _record(PlantFactors, doc="factors used when model is 'factors'")
 
@@ -371,7 +332,7 @@ def _ref_rear() -> TireParams:
     return TireParams(16.0, 1.5, 40000.0)
 
 
-@record
+@attrs.frozen
 class ReferenceParams(_Validated):
     """Ideal tractor (doc/model.md §5): nominal tractor, no implement, reference tires."""
 
@@ -384,7 +345,7 @@ class ReferenceParams(_Validated):
         hi=30.0, source='assumption')
 
 
-@record
+@attrs.frozen
 class ManeuverParams(_Validated):
     """Driver steering input, defined at the steering wheel and rate limited (doc/model.md §8)."""
 
@@ -418,7 +379,7 @@ class ManeuverParams(_Validated):
             raise ConfigError("ManeuverParams.csv_path must name a file when kind is 'csv'")
 
 
-@record
+@attrs.frozen
 class LimitParams(_Validated):
     """Actuator limits applied after the control law (assumptions: the paper gives none)."""
 
@@ -432,7 +393,7 @@ class LimitParams(_Validated):
                                            lo=0.0, hi=1.0e9, lo_open=True, source='assumption')
 
 
-@record
+@attrs.frozen
 class ControllerParams(_Validated):
     """Tracking control law (doc/model.md §6, §7)."""
 
@@ -455,7 +416,7 @@ class ControllerParams(_Validated):
     limits: LimitParams = _record(LimitParams, doc='actuator limits')
 
 
-@record
+@attrs.frozen
 class EstimatorParams(_Validated):
     """Super-twisting estimator per channel (doc/model.md §6, §7)."""
 
@@ -471,7 +432,7 @@ class EstimatorParams(_Validated):
                             lo_open=True, source='assumption')
 
 
-@record
+@attrs.frozen
 class ObserverParams(_Validated):
     """Lateral-velocity observer of the predictive law (``core/observer.py``, doc/model.md
     §11). Measurement variances come from ``sensors``; these are its process noise (random-walk
@@ -504,7 +465,7 @@ class ObserverParams(_Validated):
                                 source='assumption')
 
 
-@record
+@attrs.frozen
 class PredictiveParams(_Validated):
     """The predictive model-matching law (``core/predictive.py``, doc/model.md §11)."""
 
@@ -571,7 +532,7 @@ class PredictiveParams(_Validated):
                               'would be cut before the plan reached its own limit')
 
 
-@record
+@attrs.frozen
 class ScenarioParams(_Validated):
     """Operating point, speed profile and duration of a run (doc/model.md §8, §10).
 
@@ -610,7 +571,7 @@ class ScenarioParams(_Validated):
                               "speed_profile is 'csv'")
 
 
-@record
+@attrs.frozen
 class TerrainParams(_Validated):
     """Side slope and tire-road friction (doc/model.md §9).
 
@@ -647,7 +608,7 @@ class TerrainParams(_Validated):
                               f'patch_start ({self.patch_start:g})')
 
 
-@record
+@attrs.frozen
 class SensorChannelParams(_Validated):
     """One measured quantity: ``y_meas(t_k) = Q(y(t_k − L) + b + β + n)`` (doc/model.md §9).
 
@@ -694,7 +655,7 @@ def _sensor_field(name: str) -> Any:
     return _record(_sensor_channel, doc=f'{what} [{unit}]', source='assumption')
 
 
-@record
+@attrs.frozen
 class SensorParams(_Validated):
     """What the tractor measures: one :class:`SensorChannelParams` per channel and the seed of
     their noise (doc/model.md §9). The defaults are exact, instantaneous measurements."""
@@ -711,7 +672,7 @@ class SensorParams(_Validated):
     road_wheel_angle: SensorChannelParams = _sensor_field('road_wheel_angle')
 
 
-@record
+@attrs.frozen
 class AfsActuatorParams(_Validated):
     """AFS actuator: dead time, first-order lag, dead band (doc/model.md §9)."""
 
@@ -724,7 +685,7 @@ class AfsActuatorParams(_Validated):
                                 source='assumption')
 
 
-@record
+@attrs.frozen
 class RtvActuatorParams(_Validated):
     """RTV actuator: dead time, first-order lag, dead band (doc/model.md §9)."""
 
@@ -737,7 +698,7 @@ class RtvActuatorParams(_Validated):
                                source='assumption')
 
 
-@record
+@attrs.frozen
 class ActuatorParams(_Validated):
     """The by-wire actuators between the commands and the plant (doc/model.md §9). The
     defaults act at once and exactly (the paper's world)."""
@@ -750,7 +711,7 @@ def _gate_limits() -> LimitParams:
     return LimitParams()
 
 
-@record
+@attrs.frozen
 class SafetyParams(_Validated):
     """Safety gate between the control law and the by-wire actuators (``core/safety.py``).
 
@@ -846,7 +807,7 @@ class SafetyParams(_Validated):
                 f'({self.max_speed_mps - self.speed_hysteresis_mps:g} m/s)')
 
 
-@record
+@attrs.frozen
 class Config(_Validated):
     """Everything a closed-loop run needs."""
 
@@ -874,10 +835,18 @@ class Config(_Validated):
 # --- mapping <-> records ------------------------------------------------------------------
 
 
-def _merged(cls: type, data: Mapping[str, Any], path: str) -> dict[str, Any]:
-    """``data`` over the defaults of its nested records (a partial ``rear_tire`` keeps the rear
-    tire's other values, not TireParams's), with unknown keys refused (did you mean) and
-    integral floats of integer fields made integers (YAML ``8000.0``, a ROS double)."""
+def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
+    """Build record ``cls`` from a nested mapping, refusing unknown keys.
+
+    A nested mapping is laid over the defaults of its field (a partial ``rear_tire`` keeps
+    the rear tire's other values, not TireParams's).
+
+    Raises
+    ------
+    ConfigError
+        On an unknown key (naming the closest known one), a wrong type or an out-of-range
+        value; the message names the dotted parameter path.
+    """
     if not isinstance(data, Mapping):
         raise ConfigError(f'{path or "configuration"} must be a mapping, got {data!r}')
     fields = _fields(cls)
@@ -890,42 +859,31 @@ def _merged(cls: type, data: Mapping[str, Any], path: str) -> dict[str, Any]:
         hint = f' did you mean {path}{guess[0]}?' if guess else ''
         raise ConfigError(f'unknown parameter(s) {names};{hint} known: '
                           f'{", ".join(path + k for k in fields)}')
-    out: dict[str, Any] = {}
+    kwargs: dict[str, Any] = {}
     for name, value in data.items():
-        info = fields[name]
-        if _is_record(info):
+        f = fields[name]
+        if f.metadata.get('record'):
             if not isinstance(value, Mapping):
                 raise ConfigError(f'{path}{name} must be a mapping, got {value!r}')
-            base = info.default_factory()  # type: ignore[call-arg,misc]
-            value = _merged(type(base), {**to_mapping(base), **value}, f'{path}{name}.')
-        elif _meta(info).get('integer') and isinstance(value, float) and value.is_integer():
-            value = int(value)
-        out[name] = value
-    return out
-
-
-def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
-    """Build record ``cls`` from a nested mapping, refusing unknown keys.
-
-    Raises
-    ------
-    ConfigError
-        On an unknown key, a wrong type or an out-of-range value; the message names the
-        dotted parameter path.
-    """
-    merged = _merged(cls, data, path)
+            base = _default_record(f)
+            merged = {**to_mapping(base), **value}
+            kwargs[name] = from_mapping(type(base), merged, f'{path}{name}.')
+        else:
+            kwargs[name] = value
     try:
-        return cls.__pydantic_validator__.validate_python(merged)  # type: ignore[attr-defined,no-any-return]
-    except ValidationError as err:
-        raise _config_error(cls, err, path) from err
+        return cls(**kwargs)
+    except FieldError as err:
+        raise ConfigError(f'{path}{err.field} {err.detail}') from err
+    except ConfigError as err:
+        raise ConfigError(f'{path.rstrip(".")}: {err}' if path else str(err)) from err
 
 
 def to_mapping(record: Any) -> dict[str, Any]:
     """Nested plain-dict form of a record (inverse of :func:`from_mapping`)."""
     out: dict[str, Any] = {}
-    for f in dataclasses.fields(record):
+    for f in attrs.fields(type(record)):
         value = getattr(record, f.name)
-        out[f.name] = to_mapping(value) if dataclasses.is_dataclass(value) else value
+        out[f.name] = to_mapping(value) if attrs.has(type(value)) else value
     return out
 
 
@@ -964,10 +922,10 @@ def parameter_specs(cls: type = Config, prefix: str = '') -> list[tuple[str, Any
 def _specs(cls: type, prefix: str, defaults: Mapping[str, Any]
            ) -> list[tuple[str, Any, dict[str, Any]]]:
     specs: list[tuple[str, Any, dict[str, Any]]] = []
-    for name, info in _fields(cls).items():
-        meta = _meta(info)
-        if _is_record(info):
-            for leaf, default, sub in _specs(_record_type(info), f'{prefix}{name}.',
+    for name, f in _fields(cls).items():
+        meta = dict(f.metadata)
+        if meta.get('record'):
+            for leaf, default, sub in _specs(type(_default_record(f)), f'{prefix}{name}.',
                                              defaults[name]):
                 if meta.get('source'):
                     sub = {**sub, 'source': meta['source']}
@@ -980,10 +938,10 @@ def _specs(cls: type, prefix: str, defaults: Mapping[str, Any]
 def record_docs(cls: type = Config, prefix: str = '') -> list[tuple[str, str, str]]:
     """``(dotted_name, record class name, description)`` of every nested record of ``cls``."""
     out: list[tuple[str, str, str]] = []
-    for name, info in _fields(cls).items():
-        if _is_record(info):
-            sub = _record_type(info)
-            out.append((f'{prefix}{name}', sub.__name__, _meta(info).get('doc', '')))
+    for name, f in _fields(cls).items():
+        if f.metadata.get('record'):
+            sub = type(_default_record(f))
+            out.append((f'{prefix}{name}', sub.__name__, f.metadata.get('doc', '')))
             out.extend(record_docs(sub, f'{prefix}{name}.'))
     return out
 
@@ -1073,10 +1031,10 @@ def _resolve_paths(cfg: Config, base_dir: pathlib.Path) -> Config:
         p = pathlib.Path(name)
         return str(p if p.is_absolute() else (base_dir / p).resolve())
     if cfg.maneuver.kind == 'csv' and cfg.maneuver.csv_path:
-        cfg = dataclasses.replace(cfg, maneuver=dataclasses.replace(
+        cfg = attrs.evolve(cfg, maneuver=attrs.evolve(
             cfg.maneuver, csv_path=resolve(cfg.maneuver.csv_path)))
     if cfg.scenario.speed_profile == 'csv' and cfg.scenario.speed_csv_path:
-        cfg = dataclasses.replace(cfg, scenario=dataclasses.replace(
+        cfg = attrs.evolve(cfg, scenario=attrs.evolve(
             cfg.scenario, speed_csv_path=resolve(cfg.scenario.speed_csv_path)))
     return cfg
 

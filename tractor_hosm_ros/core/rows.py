@@ -14,11 +14,29 @@ from typing import Any
 import numpy as np
 
 from .simulate import COLUMNS
-from .topics import (AFS_ANGLE_CMD, AFS_FORCE, DELTA_TRUE, ESTIMATE_CHI1, ESTIMATE_CHI2,
-                     ESTIMATE_STATE, HITCH_ANGLE, IMPLEMENT_TWIST, ODOM, REFERENCE_TWIST, ROAD_WHEEL,
-                     RTV_MOMENT_CMD, STEER_WHEEL, TRACTOR_ACCEL, TRACTOR_TWIST, TRUE_ACTUATORS,
-                     TRUE_CONDITIONS, TRUE_HITCH, TRUE_IMPLEMENT, TRUE_REFERENCE,
-                     TRUE_ROAD_WHEEL)
+from .topics import (
+    AFS_ANGLE_CMD,
+    AFS_FORCE,
+    DELTA_TRUE,
+    ESTIMATE_CHI1,
+    ESTIMATE_CHI2,
+    ESTIMATE_STATE,
+    HITCH_ANGLE,
+    IMPLEMENT_TWIST,
+    ODOM,
+    REFERENCE_TWIST,
+    ROAD_WHEEL,
+    RTV_MOMENT_CMD,
+    STEER_WHEEL,
+    TRACTOR_ACCEL,
+    TRACTOR_TWIST,
+    TRUE_ACTUATORS,
+    TRUE_CONDITIONS,
+    TRUE_HITCH,
+    TRUE_IMPLEMENT,
+    TRUE_REFERENCE,
+    TRUE_ROAD_WHEEL,
+)
 
 
 def seconds_of(stamp: Any) -> float:

@@ -20,8 +20,8 @@ REFERENCE_TWIST = 'reference/twist'               # TwistStamped: v_y,ref, yaw r
 REFERENCE_ACCEL = 'reference/accel'               # AccelStamped: ṙ
 ESTIMATE_CHI1 = 'estimator/chi1'                  # TwistStamped: χ₁ (≈ e) per channel
 ESTIMATE_CHI2 = 'estimator/chi2'                  # AccelStamped: χ₂ (≈ δ) per channel
-ESTIMATE_STATE = 'estimator/tractor_twist'        # TwistStamped: observer's v_x (filtered), v_y, yaw rate
-ESTIMATE_SIGMA = 'estimator/chi2_std'             # AccelStamped: standard deviation of χ₂ (observer)
+ESTIMATE_STATE = 'estimator/tractor_twist'        # TwistStamped: observer's v_x (filtered), v_y, ω
+ESTIMATE_SIGMA = 'estimator/chi2_std'             # AccelStamped: std of χ₂ (observer)
 AFS_ANGLE_CMD = 'afs/steer_angle_cmd'             # Float64, rad (δ_c)
 RTV_MOMENT_CMD = 'rtv/yaw_moment_cmd'             # Float64, N m (M_z)
 AFS_FORCE = 'afs/lateral_force'                   # Float64, N (applied Δ_f)
@@ -36,10 +36,11 @@ DELTA_TRUE = 'ground_truth/delta'                 # AccelStamped: δ_y (linear.y
 TRUE_ROAD_WHEEL = 'ground_truth/road_wheel_angle'  # Float64, rad: the driver's true δ_d
 TRUE_IMPLEMENT = 'ground_truth/implement_twist'   # TwistStamped: true implement motion
 TRUE_HITCH = 'ground_truth/hitch_angle'           # Float64, rad: true θ
-TRUE_ACTUATORS = 'ground_truth/actuators'         # Vector3Stamped: x δ_c (rad), z M_z (N m) applied
+TRUE_ACTUATORS = 'ground_truth/actuators'         # Vector3Stamped: applied x δ_c (rad), z M_z (N m)
 TRUE_CONDITIONS = 'ground_truth/conditions'       # Vector3Stamped: x slope (rad), y friction, z a_y
 TRUE_REFERENCE = 'ground_truth/reference'         # TwistStamped: ideal tractor of the true inputs
-TRUE_ESTIMATE_ERROR = 'ground_truth/estimate_error'  # Vector3Stamped: x v_y, z yaw rate: estimate - truth
+# Vector3Stamped: estimate - truth of x v_y, z yaw rate
+TRUE_ESTIMATE_ERROR = 'ground_truth/estimate_error'
 CLOCK = '/clock'
 DIAGNOSTICS = '/diagnostics'
 

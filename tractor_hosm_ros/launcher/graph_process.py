@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(mine)
     rclpy.init(args=[argv[0], *ros_args])
     nodes = []
-    code = ExitCode.OK
+    code: int = ExitCode.OK
     try:
         for name in args.nodes:
             sim_time = Parameter('use_sim_time', value=name != 'sim_node')

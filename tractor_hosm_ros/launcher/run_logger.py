@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 
 from ..core.params import Config
@@ -32,7 +33,7 @@ class RunLogger(GraphNode):
                        if (estimator or not t.startswith('estimator/'))
                        and (observer or t != ESTIMATE_STATE))
         self.assembler = RowAssembler(cfg.controller.period_s, topics)
-        self.subscriptions_by_topic: dict[str, object] = {}
+        self.subscriptions_by_topic: dict[str, Subscription] = {}
         self.sim_time_s = 0.0
         self.t_first: float | None = None
         for topic in topics:

@@ -277,7 +277,7 @@ class Shadow:
         thread.start()
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         children: list[Child] = []
-        code = ExitCode.OK
+        code: int = ExitCode.OK
         try:
             code = self._run(children, monitor)
         finally:

@@ -175,7 +175,8 @@ def observer_estimate(state, chi2, sigma, m: Measurement) -> tuple[ObserverEstim
     chi2_std), and the measurement the law then uses: the observer's tractor motion at its
     filtered speed, the implement as measured."""
     est = ObserverEstimate(state.linear.y, state.angular.z, m.implement_yaw_rate_rps,
-                           m.hitch_angle_rad, chi2.linear.y, chi2.angular.z, math.nan,
+                           m.hitch_angle_rad, chi2.linear.y, chi2.angular.z,
+                           math.nan,  # type: ignore[arg-type]  # floats in a single run
                            sigma.linear.y, sigma.angular.z, sigma.linear.x,
                            sigma.angular.x > 0.5, chi2.angular.y, sigma.angular.y)
     return est, Measurement(state.linear.y, state.angular.z, m.implement_yaw_rate_rps,

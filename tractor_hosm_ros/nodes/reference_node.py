@@ -28,7 +28,6 @@ from ..ros.node import GraphNode
 from ..ros.parameters import TIMING_OPTIONS, declare_config, declare_options, require
 from ..ros.qos import SENSOR_QOS, TICK_QOS
 
-
 OPTIONS = TIMING_OPTIONS
 """Node options ``{name: (default, description)}`` (besides the shared configuration)."""
 

@@ -135,7 +135,7 @@ class SimNode(GraphNode):
                      'actuators': Vector3Stamped(), 'conditions': Vector3Stamped(),
                      'reference': twist(0.0, 0.0, 0.0, 0.0, 'base_link')}
         self.msgs['accel'].header.frame_id = 'base_link'
-        self.realtime = opt['mode'] == 'realtime' 
+        self.realtime = opt['mode'] == 'realtime'
         # Driver angle: the sample of tick k+1 arrives during tick k (first-order hold).
         self.inputs = TickInputs(self.h, (), INPUTS)
         self.latest = {name: 0.0 for name in INPUTS}

@@ -189,7 +189,7 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
         stop_requested = _install_stop_handlers(lambda: node)
     else:
         rclpy.init(args=args)
-    code = ExitCode.OK
+    code: int = ExitCode.OK
     try:
         node = node_factory()
         spin(make_executor(), [node], stop_requested=stop_requested)
