@@ -3,10 +3,10 @@
 
 Usage::
 
-    .venv/bin/python scripts/benchmarks.py                    # every section, full size
-    .venv/bin/python scripts/benchmarks.py --quick            # shorter runs, fewer plants
-    .venv/bin/python scripts/benchmarks.py --single-run       # only the named section(s)
-    .venv/bin/python scripts/benchmarks.py --doc              # also update doc/benchmarks.md
+    .venv/bin/python benchmarks/benchmarks.py                    # every section, full size
+    .venv/bin/python benchmarks/benchmarks.py --quick            # shorter runs, fewer plants
+    .venv/bin/python benchmarks/benchmarks.py --single-run       # only the named section(s)
+    .venv/bin/python benchmarks/benchmarks.py --doc              # also update doc/benchmarks.md
 
 Results go to a JSON file (``--json``, default ``out/benchmarks.json``); ``--doc`` replaces
 the text between ``<!-- benchmarks:begin -->`` and ``<!-- benchmarks:end -->`` in doc/benchmarks.md
@@ -33,14 +33,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from tractor_hosm_ros.core.params import Config, load_config, with_overrides
+from tractor_hosm_ros.core.resources import config_path
+from tractor_hosm_ros.core.simulate import simulate
 
-from tractor_hosm_ros.core.params import Config, load_config, with_overrides  # noqa: E402
-from tractor_hosm_ros.core.simulate import simulate  # noqa: E402
+ROOT = pathlib.Path(__file__).resolve().parent.parent  # the checkout: doc/ and out/
 
 BEGIN, END = '<!-- benchmarks:begin -->', '<!-- benchmarks:end -->'
-CONFIG = ROOT / 'config' / 'double_step.yaml'
+CONFIG = config_path('double_step.yaml')
 
 
 @dataclass
@@ -420,12 +420,11 @@ def bench_montecarlo(opt: Options) -> SectionResult:
          'simulate() loop, extrapolated', 'loop plant-runs/s', 'speed-up'), rows, notes)
 
 
-# --- the ROS graph and the recorder (scripts/graph_bench.py) --------------------------------
+# --- the ROS graph and the recorder (benchmarks/graph_bench.py) -----------------------------
 
 
 def _graph_bench() -> Any:
-    sys.path.insert(0, str(ROOT / 'scripts'))
-    import graph_bench
+    import graph_bench  # beside this file: on sys.path as the script's folder
 
     return graph_bench
 
@@ -551,7 +550,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         log(f'== {name}')
         results.append(SECTIONS[name].run(opt))
-    command = 'python scripts/benchmarks.py ' + ' '.join(argv if argv is not None
+    command = 'python benchmarks/benchmarks.py ' + ' '.join(argv if argv is not None
                                                          else sys.argv[1:])
     doc = {'machine': info, 'command': command.strip(), 'quick': args.quick,
            'sections': {n: r.data for n, r in zip(names, results)}}

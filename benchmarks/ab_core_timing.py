@@ -4,8 +4,8 @@ Run it on two checkouts in turn, under the same load, to compare commits (doc/be
 "Old commit against new"):
 
     git worktree add /tmp/old <commit>
-    PYTHONPATH=/tmp/old python scripts/ab_core_timing.py      # the old commit's package
-    PYTHONPATH=.        python scripts/ab_core_timing.py      # this one
+    PYTHONPATH=/tmp/old python benchmarks/ab_core_timing.py      # the old commit's package
+    PYTHONPATH=.        python benchmarks/ab_core_timing.py      # this one
 
 Prints one JSON line: the checkout's root and the process CPU time (s) of each case: the
 paper's 35 s double step with hosm at 1 ms, sampled at 10 ms and none at 1 ms (best of

@@ -1,7 +1,7 @@
 """ROS-graph benchmarks: bare rclpy round trip, the lockstep graph, the recorder.
 
-Used by scripts/benchmarks.py (sections ``roundtrip``, ``graph``, ``recorder``); also runnable
-alone: ``python scripts/graph_bench.py [--quick]``. Every measurement runs real processes on
+Used by benchmarks/benchmarks.py (sections ``roundtrip``, ``graph``, ``recorder``); also runnable
+alone: ``python benchmarks/graph_bench.py [--quick]``. Every measurement runs real processes on
 its own DDS domain, localhost only, and cleans up after itself.
 """
 
@@ -19,7 +19,6 @@ import tempfile
 import time
 from typing import Any
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
 _DOMAIN = [150 + os.getpid() % 40]
 
 
@@ -35,7 +34,6 @@ def _env(executor: str = 'events') -> dict[str, str]:
 
 def _executor(context: Any, kind: str | None = None) -> Any:
     """The executor our nodes use (``TRACTOR_HOSM_EXECUTOR``), for a like-for-like round trip."""
-    sys.path.insert(0, str(ROOT))
     from tractor_hosm_ros.ros.main import make_executor
 
     return make_executor(context, kind)
@@ -189,7 +187,6 @@ def _flood(rate_hz: float, seconds: float, topics: int, env: dict[str, str]) -> 
 def recorder(rates_hz: tuple[float, ...] = (5000, 10000, 20000), seconds: float = 5.0,
              topics: int = 10) -> list[dict[str, Any]]:
     """Messages per second recorder_node keeps with zero loss (sent vs in the bag)."""
-    sys.path.insert(0, str(ROOT))
     from tractor_hosm_ros.bag import io as bag_io
 
     rows = []
