@@ -59,6 +59,21 @@ def float_in(lo: float, hi: float, unit: str = '') -> Callable[[str], float]:
     return parse
 
 
+def float_list(lo: float, hi: float) -> Callable[[str], list[float]]:
+    """Comma-separated numbers, each in ``(lo, hi]``."""
+    def parse(text: str) -> list[float]:
+        try:
+            values = [float(v) for v in text.split(',') if v.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f'expected comma-separated numbers, got {text!r}') from None
+        if not values or any(not lo < v <= hi for v in values):
+            raise argparse.ArgumentTypeError(
+                f'each value must be in ({lo:g}, {hi:g}], got {text!r}')
+        return values
+    return parse
+
+
 def override(text: str) -> tuple[str, Any]:
     """``NAME=VALUE``: a dotted parameter name and a YAML value (``1e6`` is a number)."""
     if '=' not in text:

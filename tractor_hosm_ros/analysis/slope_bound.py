@@ -21,30 +21,26 @@ equilibrium without correction, at the uncorrected tractor's own heading, reprod
 simulated run without correction; both are printed, the check that the quasi-static picture
 holds for the scenario.
 
-    python scripts/slope_bound.py --markdown doc/study.md
-
-Prints one line per case as it completes. Exit status 0 when it ran, 2 for bad arguments.
+``tractor-hosm slope-bound`` runs it (doc/study.md: ``tractor-hosm slope-bound --markdown
+doc/study.md``); :func:`slope_bound_rows` is the library form.
 """
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import math
-import pathlib
-import sys
 import time
+from typing import Callable, Iterator, Sequence
 
+import attrs
 import numpy as np
 from scipy.optimize import least_squares, minimize
 
-from tractor_hosm_ros.analysis.study import write_table
-from tractor_hosm_ros.core.conditions import Conditions
-from tractor_hosm_ros.core.errors import ConfigError
-from tractor_hosm_ros.core.params import with_overrides
-from tractor_hosm_ros.core.plant import PlantModel
-from tractor_hosm_ros.core.scenarios import resolve
-from tractor_hosm_ros.core.simulate import simulate
+from ..core.conditions import Conditions
+from ..core.errors import ConfigError
+from ..core.params import with_overrides
+from ..core.plant import PlantModel
+from ..core.scenarios import resolve
+from ..core.simulate import simulate
 
 BEGIN, END = '<!-- slope-bound:begin -->', '<!-- slope-bound:end -->'
 WEIGHTS = np.logspace(-2, 2, 9)
@@ -60,7 +56,7 @@ class Case:
         cfg = resolve('double_step.yaml', scenario, {}).cfg
         self.cfg = cfg
         true = cfg.true_vehicle
-        front = dataclasses.replace(true, front_tire=true.front_tire.scaled(front_factor))
+        front = attrs.evolve(true, front_tire=true.front_tire.scaled(front_factor))
         self.tire = front.front_tire
         self.l_f = front.l_f_t_m
         self.plant = PlantModel(front, cfg.scenario.v_x_mps)
@@ -212,72 +208,48 @@ def bound(case: Case, reserve: float) -> tuple[float, float, float, int]:
     return (*min(results), missing)
 
 
-def floats(top: float):
-    """An argparse type: comma-separated numbers in ``(0, top]``."""
-    def parse(text: str) -> list[float]:
-        try:
-            values = [float(v) for v in text.split(',') if v.strip()]
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(
-                f'expected comma-separated numbers, got {text!r}') from exc
-        if not values or any(not (0.0 < v <= top) for v in values):
-            raise argparse.ArgumentTypeError(f'each value must be in (0, {top:g}], got {text!r}')
-        return values
-    return parse
+HEADER = ('| front tire peak force | exact tracking | front tire use / yaw moment it needs '
+          '| none RMS e_y, e_z: simulated / quasi-static | grip kept | bound ratio (y, z) |\n'
+          '|---|---|---|---|---|---|')
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument('--scenario', default='side_slope_wet',
-                    help='shipped scenario name or file (constant speed, uniform ground; '
-                         'default %(default)s)')
-    ap.add_argument('--front-factor', type=floats(2.0), default=[1.0, 0.95, 0.9],
-                    help="factors on the true front tire's peak force (default 1,0.95,0.9)")
-    ap.add_argument('--reserve', type=floats(1.0), default=[1.0, 0.9],
-                    help="most of the front tire's peak force the bound may use (default "
-                         '1,0.9: none kept, a tenth kept)')
-    ap.add_argument('--step-s', type=float, default=0.25,
-                    help='time between the evaluated instants, s (default %(default)s)')
-    ap.add_argument('--markdown', help='write the table into this file (between the '
-                                       f'{BEGIN} / {END} markers if it has them)')
-    args = ap.parse_args(argv)
-    if not 0.001 <= args.step_s <= 10.0:
-        ap.error(f'--step-s must be in [0.001, 10], got {args.step_s}')
+def slope_bound_rows(scenario: str, front_factors: Sequence[float], reserves: Sequence[float],
+                     step_s: float) -> Iterator[str]:
+    """One Markdown table row per (front factor, reserve), as each completes.
+
+    Raises
+    ------
+    ConfigError
+        If the scenario is unknown or has no constant speed and uniform ground.
+    """
+    for factor in front_factors:
+        case = Case(scenario, factor, step_s)
+        qs = uncorrected_check(case)
+        feasible, use, mz = exact_tracking(case)
+        for reserve in reserves:
+            ratio, r_y, r_z, missing = bound(case, reserve)
+            note = f'; no equilibrium at {missing} instants' if missing else ''
+            needs = (f'{use:.3f} / {mz / 1e3:.1f} kN·m' if feasible else
+                     'more than its peak force')
+            yield (f'| {factor:g} × | {"yes" if feasible else "no"} | {needs} | '
+                   f'{case.none_rms[0]:.4f}, {case.none_rms[1]:.4f} / '
+                   f'{qs[0]:.4f}, {qs[1]:.4f} | {1.0 - reserve:.0%} | {ratio:.3f} '
+                   f'({r_y:.3f}, {r_z:.3f}){note} |')
+
+
+def slope_bound_table(scenario: str, front_factors: Sequence[float],
+                      reserves: Sequence[float], step_s: float,
+                      progress: Callable[[str], None] | None = None) -> str:
+    """The Markdown table of doc/study.md's quasi-static bound, with its caption line."""
     start = time.perf_counter()
-    rows = ['| front tire peak force | exact tracking | front tire use / yaw moment it '
-            'needs | none RMS e_y, e_z: simulated / quasi-static | grip kept | bound ratio '
-            '(y, z) |', '|---|---|---|---|---|---|']
-    try:
-        for factor in args.front_factor:
-            case = Case(args.scenario, factor, args.step_s)
-            qs = uncorrected_check(case)
-            feasible, use, mz = exact_tracking(case)
-            for reserve in args.reserve:
-                ratio, r_y, r_z, missing = bound(case, reserve)
-                note = f'; no equilibrium at {missing} instants' if missing else ''
-                needs = (f'{use:.3f} / {mz / 1e3:.1f} kN·m' if feasible else
-                         'more than its peak force')
-                rows.append(
-                    f'| {factor:g} × | {"yes" if feasible else "no"} | {needs} | '
-                    f'{case.none_rms[0]:.4f}, {case.none_rms[1]:.4f} / '
-                    f'{qs[0]:.4f}, {qs[1]:.4f} | {1.0 - reserve:.0%} | {ratio:.3f} '
-                    f'({r_y:.3f}, {r_z:.3f}){note} |')
-                print(rows[-1], f'[{time.perf_counter() - start:.0f} s]', flush=True)
-    except ConfigError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
-    text = '\n'.join(rows) + (
-        f'\n\n{args.scenario}: true plant of the scenario (perturbed), quasi-static every '
-        f'{args.step_s:g} s at the ideal tractor\'s heading; AFS within '
-        f'±{math.degrees(case.afs_max):g}°, yaw moment within ±{case.mz_max / 1e3:g} kN·m; '
-        f'wall time {time.perf_counter() - start:.0f} s.\n')
-    if args.markdown:
-        md = pathlib.Path(args.markdown)
-        write_table(md, text.rstrip('\n'), BEGIN, END)
-        print(f'table: {md}')
-    return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())
+    rows = [HEADER]
+    for row in slope_bound_rows(scenario, front_factors, reserves, step_s):
+        rows.append(row)
+        if progress is not None:
+            progress(f'{row} [{time.perf_counter() - start:.0f} s]')
+    lim = resolve('double_step.yaml', scenario, {}).cfg.controller.limits
+    return '\n'.join(rows) + (
+        f'\n\n{scenario}: true plant of the scenario (perturbed), quasi-static every '
+        f'{step_s:g} s at the ideal tractor\'s heading; AFS within '
+        f'±{lim.afs_angle_max_deg:g}°, yaw moment within ±{lim.yaw_moment_max_nm / 1e3:g} kN·m; '
+        f'wall time {time.perf_counter() - start:.0f} s.')
