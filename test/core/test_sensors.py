@@ -20,7 +20,7 @@ from scipy import stats
 
 from tractor_hosm_ros.core.backend import BATCH
 from tractor_hosm_ros.core.params import SensorChannelParams, SensorParams
-from tractor_hosm_ros.core.sensors import CHANNEL_NAMES, SensorChannel, Sensors, Truth
+from tractor_hosm_ros.core.sensors import CHANNEL_NAMES, ChannelValues, SensorChannel, Sensors
 
 H_S = 0.01                        # control period of most tests (a 100 Hz bus)
 ALPHA = 1e-6                      # false-alarm probability of every statistical bound
@@ -57,7 +57,7 @@ def test_ideal_channel_and_ideal_sensors_are_exact() -> None:
         assert ch.measure(k * H_S, float(y)) == float(y) and ch.updated
     sensors = Sensors(SensorParams(), H_S)
     assert sensors.ideal
-    truth = Truth(*(float(v) for v in rng.normal(size=len(CHANNEL_NAMES))))
+    truth = ChannelValues(*(float(v) for v in rng.normal(size=len(CHANNEL_NAMES))))
     assert sensors.measure(0.0, truth) is truth
 
 
@@ -235,7 +235,7 @@ def test_same_seed_same_sequence_and_distinct_streams() -> None:
     # In Sensors every channel has its own stream.
     params = SensorParams(**{name: SensorChannelParams(noise_std=1.0)
                              for name in CHANNEL_NAMES}, seed=5)
-    measured = Sensors(params, H_S).measure(0.0, Truth(*([0.0] * len(CHANNEL_NAMES))))
+    measured = Sensors(params, H_S).measure(0.0, ChannelValues(*([0.0] * len(CHANNEL_NAMES))))
     assert len(set(measured)) == len(CHANNEL_NAMES)
 
 

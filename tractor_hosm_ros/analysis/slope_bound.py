@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import attrs
 import numpy as np
@@ -95,7 +95,7 @@ class Case:
                                      g.downhill_heading_rad)
         return [float(a[0]), float(a[1]), float(a[2])]
 
-    def alpha_f(self, k: int, v_y: float, w: float, delta_c: float) -> float:
+    def alpha_f(self, k: Any, v_y: float, w: float, delta_c: float) -> float:
         return float(self.columns['delta_d_rad'][k]) + delta_c - (v_y + self.l_f * w) / self.v_x
 
     def use(self, alpha: float) -> float:
@@ -137,7 +137,7 @@ def exact_tracking(case: Case) -> tuple[bool, float, float]:
         hi_c = alpha_peak - dd + (ry + case.l_f * rz) / case.v_x
         lo = [-0.8, max(-case.afs_max, lo_c), -case.mz_max / MZ_SCALE]
         hi = [0.8, min(case.afs_max, hi_c), case.mz_max / MZ_SCALE]
-        best = None
+        best: Any = None
         for start in (prev, [0.0, 0.5 * (lo[1] + hi[1]), 0.0]):
             x0 = np.clip(start, lo, hi)
             sol = least_squares(residual, x0, bounds=(lo, hi), xtol=1e-14, ftol=1e-14,
@@ -160,7 +160,7 @@ def bound(case: Case, reserve: float) -> tuple[float, float, float, int]:
                  math.tan(math.asin(reserve) / tire.c) / tire.b)
     n_y, n_z = case.none_rms
     z = case.columns
-    chosen = {lam: [] for lam in WEIGHTS}
+    chosen: dict[float, list[tuple[float, float]]] = {lam: [] for lam in WEIGHTS}
     warm: dict[float, np.ndarray | None] = {lam: None for lam in WEIGHTS}
     missing = 0
     bounds = [(-1.0, 1.0), (-0.5, 0.5), (-0.8, 0.8), (-case.afs_max, case.afs_max),

@@ -75,7 +75,7 @@ from .params import Config
 from .safety import (ESTIMATE, HITCH_ANGLE, IMPLEMENT_TWIST, REFERENCE, ROAD_WHEEL_ANGLE,
                      TRACTOR_ACCEL, TRACTOR_TWIST, GateError, GateState, GateStatus,
                      InputCheck, SafetyGate)
-from .sensors import Truth
+from .sensors import ChannelValues
 from .tick import EstimatorStage, ObserverStage, ReferenceStage
 
 LAW_INPUTS: tuple[str, ...] = (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL_ANGLE,
@@ -487,13 +487,13 @@ class ByWireObserver:
             self._quarantine_since = None
         return ObserverOutput(est, float(stage.v_x_mps), (v_y - parsed[0], w - parsed[1]))
 
-    def _measured(self) -> Truth:
+    def _measured(self) -> ChannelValues:
         """The latest accepted value of every channel (zero for one never received: it is
         then never new, so never fused)."""
         def value(ch: str, j: int) -> float:
             sample = self._latest.get(ch)
             return sample[0][j] if sample is not None else 0.0
-        return Truth(value(TRACTOR_TWIST, 0), value(TRACTOR_TWIST, 1), value(TRACTOR_TWIST, 2),
+        return ChannelValues(value(TRACTOR_TWIST, 0), value(TRACTOR_TWIST, 1), value(TRACTOR_TWIST, 2),
                      value(TRACTOR_ACCEL, 0), value(IMPLEMENT_TWIST, 1),
                      value(IMPLEMENT_TWIST, 2), value(HITCH_ANGLE, 0),
                      value(ROAD_WHEEL_ANGLE, 0))

@@ -162,8 +162,9 @@ class SensorChannel:
         self._walk = where(mask, 0.0, self._walk)
 
 
-class Truth(NamedTuple):
-    """The true values of every measured channel at one tick (SI; floats or ``(N,)``)."""
+class ChannelValues(NamedTuple):
+    """The value of every measured channel at one tick, true or measured (SI; floats or
+    ``(N,)``): what :meth:`Sensors.measure` takes and returns."""
 
     tractor_v_x: Any
     tractor_v_y: Any
@@ -198,12 +199,12 @@ class Sensors:
             for j, name in enumerate(CHANNEL_NAMES) if name in channels}
         self.ideal = all(c.ideal for c in self.channels.values())
 
-    def measure(self, t_s: float, truth: Truth) -> Truth:
+    def measure(self, t_s: float, truth: ChannelValues) -> ChannelValues:
         """Measured values at tick ``t_s`` (unselected channels: their true value)."""
         if self.ideal:
             return truth
         chans = self.channels
-        return Truth(*(chans[name].measure(t_s, y) if name in chans else y
+        return ChannelValues(*(chans[name].measure(t_s, y) if name in chans else y
                        for name, y in zip(CHANNEL_NAMES, truth)))
 
     def measure_channel(self, name: str, t_s: float, value: Any) -> Any:

@@ -50,7 +50,7 @@ from .plant import (
     implement_lateral_velocity,
 )
 from .reference import ReferenceModel, RefState, SpeedFilter
-from .sensors import DRIVER_CHANNELS, TRACTOR_CHANNELS, Sensors, Truth
+from .sensors import DRIVER_CHANNELS, TRACTOR_CHANNELS, ChannelValues, Sensors
 
 if TYPE_CHECKING:
     from .observer import ObserverEstimate
@@ -171,7 +171,7 @@ class ObserverStage:
         self._delta_d: Any = 0.0
         self._last: dict[str, np.ndarray] = {}
 
-    def update(self, measured: Truth, arrived: Mapping[str, bool] | None = None
+    def update(self, measured: ChannelValues, arrived: Mapping[str, bool] | None = None
                ) -> 'ObserverEstimate':
         """The estimate at this tick: predicted over the last period with the applied input,
         then corrected with the channels that took a new sample. Sets :attr:`v_x_mps` (the
@@ -211,7 +211,7 @@ class ObserverStage:
         self.observer.set_input(np.asarray(self._delta_d, float) + dc, mz)
         self.observer.predict(self.v_x_mps)
 
-    def restart(self, measured: Truth) -> None:
+    def restart(self, measured: ChannelValues) -> None:
         """Start the filter afresh at the measured tractor motion (after a gap: it has not
         been propagated meanwhile); the actuator model keeps the commands in flight."""
         start = np.zeros((self.n, 8))
@@ -322,7 +322,7 @@ class PlantStage:
         x = self.x
         return Measurement(x[0], x[1], x[2], x[3])
 
-    def truth(self, delta_d_rad: float | None = None) -> Truth:
+    def truth(self, delta_d_rad: float | None = None) -> ChannelValues:
         """The true value of every measured channel at the current tick (doc/model.md §9).
 
         The lateral specific force is that of the state now with the inputs applied just
@@ -342,7 +342,7 @@ class PlantStage:
         a_y = acc[0] + vx * x[1]
         if g.g_slope_mps2:
             a_y = a_y - g.g_slope_mps2 * self.xp.sin(g.downhill_heading_rad - x[4])
-        return Truth(vx, x[0], x[1], a_y, implement_lateral_velocity(x, self.vehicle, vx),
+        return ChannelValues(vx, x[0], x[1], a_y, implement_lateral_velocity(x, self.vehicle, vx),
                      x[2], x[3], self._delta_d_end if delta_d_rad is None else delta_d_rad)
 
     def _inputs(self, delta_d_rad: Any, delta_c_rad: Any,
@@ -458,8 +458,8 @@ class TickRecord(NamedTuple):
     estimate: Estimate
     command: Command
     truth: GroundTruth
-    measured: Truth
-    true_channels: Truth
+    measured: ChannelValues
+    true_channels: ChannelValues
     applied: tuple[Any, Any]
     """``(δ_c, M_z)`` the actuators applied at the start of the tick."""
     ground: Ground

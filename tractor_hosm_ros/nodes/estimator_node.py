@@ -221,7 +221,7 @@ class ObserverTick:
         return callback
 
     def _process(self) -> None:
-        from ..core.sensors import Truth
+        from ..core.sensors import ChannelValues
 
         get = self.inputs.get
         while self.inputs.has(self.k, self.STAMPED + self.ORDERED) and (
@@ -233,7 +233,7 @@ class ObserverTick:
                                         get(topics.RTV_MOMENT_CMD, k - 1))
             x = get(topics.TRACTOR_TWIST, k).twist
             imp = get(topics.IMPLEMENT_TWIST, k).twist
-            measured = Truth(x.linear.x, x.linear.y, x.angular.z,
+            measured = ChannelValues(x.linear.x, x.linear.y, x.angular.z,
                              get(topics.TRACTOR_ACCEL, k).accel.linear.y, imp.linear.y,
                              imp.angular.z, get(topics.HITCH_ANGLE, k),
                              get(topics.ROAD_WHEEL, k))
