@@ -23,13 +23,9 @@ Pacing (parameter ``pace_topic``):
 Before the first message it waits (up to ``wait_subscribers_s``) until every replayed topic
 has a matched subscription, so a reader that starts with the player loses nothing.
 
-History depth: a reliable writer forgets an unacknowledged sample once ``depth`` newer ones of
-its topic are published, and a sample the middleware dropped on a busy machine is resent only
-after the writer's next heartbeat (every 3 s by default in Fast DDS,
-``WriterTimes.heartbeat_period``). With 1000 (the graph's own depth), replays of
-the 1.2 s test bag at real time into a recorder on a loaded 2-core machine lost messages in 8
-of 24 runs (2 to 1035 of 27 606, always consecutive ticks early in the pass); keeping at least
-a whole pass, in none of 24. The cap bounds the memory a long bag takes.
+History depth: a reliable writer forgets an unacknowledged sample once ``depth`` newer ones
+are out, so keeping a whole pass lets a sample the middleware dropped on a busy machine be
+resent; the cap bounds a long bag's memory (measured losses: doc/recording.md, replay_node).
 """
 
 from __future__ import annotations
