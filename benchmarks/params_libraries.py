@@ -28,18 +28,20 @@ import sys
 import tempfile
 from typing import Any
 
+import attrs
+
 from tractor_hosm_ros.core import params
 
 
 def _fields(cls: type) -> list[tuple[str, Any, dict]]:
     """``(name, default or record class, metadata)`` of every field of record ``cls``."""
     out = []
-    for name, info in cls.__pydantic_fields__.items():
-        meta = params.field_metadata(cls, name)
+    for f in attrs.fields(cls):
+        meta = params.field_metadata(cls, f.name)
         if meta.get('record'):
-            out.append((name, type(info.default_factory()), meta))
+            out.append((f.name, type(f.default.factory()), meta))
         else:
-            out.append((name, info.default, meta))
+            out.append((f.name, f.default, meta))
     return out
 
 
@@ -221,12 +223,23 @@ def main() -> None:
                 f'(min {1e3 * min(t):.1f}, max {1e3 * max(t):.1f})'
             )
         print('error for controller.k_p_y = -1:')
-        for name, mod in (('pydantic', 'rec_pydantic'), ('attrs + cattrs', 'rec_attrs')):
+        bad = "{'controller': {'k_p_y': -1.0}}"
+        cases = (
+            (
+                'the package',
+                f'from tractor_hosm_ros.core.params import Config, from_mapping\n'
+                f'from_mapping(Config, {bad})',
+            ),
+            ('pydantic', f'import rec_pydantic as m\nm.build({bad})'),
+            ('attrs + cattrs', f'import rec_attrs as m\nm.build({bad})'),
+        )
+        for name, body in cases:
             code = (
-                f'import {mod} as m\n'
-                "try:\n    m.build({'controller': {'k_p_y': -1.0}})\n"
-                'except Exception as err:\n'
-                '    import traceback; print(repr(err)); print(str(err))\n'
+                'try:\n'
+                + ''.join(f'    {line}\n' for line in body.splitlines())
+                + 'except Exception as err:\n'
+                '    print(str(err) if str(err) != repr(err) else "")\n'
+                '    print(repr(err))\n'
             )
             out = subprocess.run(
                 [sys.executable, '-c', code],
