@@ -3,7 +3,7 @@
 A test module that uses the graph helpers (``graph_tools``, ``by_wire_tools``) or rclpy
 starts ROS 2 processes or joins a DDS domain: every test in it is marked ``ros``, so
 ``pytest -m "not ros"`` leaves the graph out without a list to keep up to date. ``slow`` is
-set by hand on the tests it fits (setup.cfg; doc/testing.md gives both definitions).
+set by hand on the tests it fits (pyproject.toml; doc/testing.md gives both definitions).
 """
 
 from __future__ import annotations
