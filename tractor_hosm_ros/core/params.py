@@ -22,9 +22,10 @@ hold that node's runtime options and are ignored here.
 from __future__ import annotations
 
 import math
+import os
 import pathlib
 import re
-from typing import Any, Mapping, TypeVar
+from typing import Any, Callable, Mapping, TypeVar
 
 import attrs
 import yaml
@@ -60,7 +61,7 @@ def load_yaml(text: str) -> Any:
     return yaml.load(text, Loader=_Yaml12Loader)  # noqa: S506 (a safe loader subclass)
 
 
-def yaml_error_line(path: Any, err: yaml.YAMLError) -> str:
+def yaml_error_line(path: str | os.PathLike[str], err: yaml.YAMLError) -> str:
     """One line for a file that is not YAML: ``"PATH line L, column C: not valid YAML (what)"``
     (PyYAML's own message spans several lines)."""
     mark = getattr(err, 'problem_mark', None) or getattr(err, 'context_mark', None)
@@ -95,24 +96,20 @@ class FieldError(ConfigError):
         super().__init__(f'{record}.{field_name} {detail}')
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _as_float(value: Any) -> Any:
+def _as_float(value: object) -> object:
     """An integer (YAML ``8000``, ROS ``-p x:=10``) becomes a float; anything else is left for
     the validator to judge."""
-    return float(value) if _is_number(value) else value
+    return float(value) if isinstance(value, int) and not isinstance(value, bool) else value
 
 
-def _as_int(value: Any) -> Any:
+def _as_int(value: object) -> object:
     """An integral float (YAML ``2.0``, a ROS double) becomes an integer."""
     if isinstance(value, float) and value.is_integer():
         return int(value)
     return value
 
 
-def _check_number(record: Any, field: attrs.Attribute[Any], value: Any) -> None:
+def _check_number(record: object, field: attrs.Attribute[Any], value: object) -> None:
     meta = field.metadata
     rng = _range_text(meta)
     if not isinstance(value, float):
@@ -127,7 +124,7 @@ def _check_number(record: Any, field: attrs.Attribute[Any], value: Any) -> None:
         raise FieldError(type(record).__name__, field.name, detail)
 
 
-def _check_integer(record: Any, field: attrs.Attribute[Any], value: Any) -> None:
+def _check_integer(record: object, field: attrs.Attribute[Any], value: object) -> None:
     meta = field.metadata
     if not isinstance(value, int) or isinstance(value, bool):
         detail = f'= {value!r} is not an integer (allowed range {_range_text(meta)})'
@@ -137,7 +134,7 @@ def _check_integer(record: Any, field: attrs.Attribute[Any], value: Any) -> None
         raise FieldError(type(record).__name__, field.name, detail)
 
 
-def _check_text(record: Any, field: attrs.Attribute[Any], value: Any) -> None:
+def _check_text(record: object, field: attrs.Attribute[Any], value: object) -> None:
     if not isinstance(value, str):
         raise FieldError(type(record).__name__, field.name, f'= {value!r} must be a string')
     choices = field.metadata.get('choices')
@@ -175,7 +172,7 @@ def _text(default: str, *, doc: str) -> Any:
                        metadata={'doc': doc, 'unit': '', 'source': 'assumption'})
 
 
-def _record(factory: Any, *, doc: str, source: str | None = None) -> Any:
+def _record(factory: Callable[[], object], *, doc: str, source: str | None = None) -> Any:
     """Nested record; ``source`` overrides the label of all its fields (paper/assumption)."""
     return attrs.field(factory=factory,
                        metadata={'doc': doc, 'source': source, 'record': True})
