@@ -21,10 +21,11 @@ repos:
         types: [python]
         pass_filenames: false
       - id: parameter-files
-        name: config/schema.json and doc/parameters.md follow the parameter records
+        name: the schemas in config/ and doc/parameters.md follow the parameter records
         entry: >-
           sh -c 'tractor-hosm config schema --out config/schema.json >/dev/null &&
+          tractor-hosm config schema --scenario --out config/scenario.schema.json >/dev/null &&
           tractor-hosm config doc --out doc/parameters.md >/dev/null'
         language: system
-        files: ^tractor_hosm_ros/core/(params|param_docs)\.py$
+        files: ^tractor_hosm_ros/core/(params|param_docs|presets)\.py$
         pass_filenames: false

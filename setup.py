@@ -18,7 +18,7 @@ setup(
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', sorted(glob('config/*.yaml')) + sorted(glob('config/*.csv'))
-         + ['config/schema.json']),
+         + ['config/schema.json', 'config/scenario.schema.json']),
         (f'share/{PACKAGE}/config/scenarios', sorted(glob('config/scenarios/*.yaml'))),
     ],
     # ROS itself comes from apt (colcon build) or from the 'ros' extra (pip workflow); it is

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../scenario.schema.json
 # Slow actuators (Autoware's sample vehicle: 0.27 s lag, 0.24 s dead time), every signal on a
 # 50 Hz bus, GNSS velocities at 10 Hz with 0.1 s latency (ISOBUS guidance messages are sent
 # every 100 ms, ISO 11783-7).

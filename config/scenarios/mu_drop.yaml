@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../scenario.schema.json
 # The friction falls to a third in the middle of the first steering step (at 6 s, a wet
 # patch to the end of the run), at 7 km/h on flat ground.
 description: "Double step at 7 km/h; friction falls to a third at 6 s."

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../scenario.schema.json
 # The paper's world: double-step steer at 7 km/h, the paper's 2 t implement, flat dry ground,
 # exact instantaneous measurements and actuators. Equal to double_step.yaml alone (a test
 # keeps it so).

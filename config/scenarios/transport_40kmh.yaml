@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../scenario.schema.json
 # Road transport: a single lane change (one period of a 1/3 Hz steering sine, 45 deg at the
 # steering wheel, about 3.5 m sideways) at 40 km/h with a loaded 14 t trailer on a dry road.
 # Tractor-trailer combinations of this kind lose stability near 18 m/s (Crolla & Hales).

@@ -1,5 +1,6 @@
-"""config/schema.json and the tables of doc/parameters.md are what the records generate, and
-the schema accepts every shipped parameter file and refuses what the loader refuses."""
+"""The schemas in config/ and the tables of doc/parameters.md are what the records generate,
+and the schemas accept every shipped parameter and scenario file and refuse what the loaders
+refuse."""
 
 from __future__ import annotations
 
@@ -11,23 +12,50 @@ import pytest
 
 from tractor_hosm_ros.core.param_docs import (
     DOC_FILE,
+    SCENARIO_SCHEMA_FILE,
     SCHEMA_FILE,
     config_schema,
     parameter_tables,
+    scenario_schema,
     schema_text,
     with_tables,
 )
 from tractor_hosm_ros.core.params import load_yaml, parameter_specs
+from tractor_hosm_ros.core.scenarios import KEYS
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 PARAMETER_FILES = sorted((ROOT / 'config').glob('*.yaml'))
+SCENARIO_FILES = sorted((ROOT / 'config' / 'scenarios').glob('*.yaml'))
 
 
-def test_shipped_schema_is_generated_from_the_records() -> None:
-    shipped = (ROOT / SCHEMA_FILE).read_text(encoding='utf-8')
-    assert shipped == schema_text(), (
-        f'{SCHEMA_FILE} differs from the records: run '
-        f'tractor-hosm config schema --out {SCHEMA_FILE}')
+@pytest.mark.parametrize('path, scenario, flag', [(SCHEMA_FILE, False, ''),
+                                                  (SCENARIO_SCHEMA_FILE, True, ' --scenario')])
+def test_shipped_schemas_are_generated_from_the_records(path: str, scenario: bool,
+                                                        flag: str) -> None:
+    shipped = (ROOT / path).read_text(encoding='utf-8')
+    assert shipped == schema_text(scenario), (
+        f'{path} differs from the records: run tractor-hosm config schema{flag} --out {path}')
+
+
+@pytest.mark.parametrize('path', SCENARIO_FILES, ids=lambda p: p.name)
+def test_shipped_scenarios_name_and_satisfy_their_schema(path: pathlib.Path) -> None:
+    text = path.read_text(encoding='utf-8')
+    assert text.splitlines()[0] == '# yaml-language-server: $schema=../scenario.schema.json'
+    jsonschema.validate(load_yaml(text), scenario_schema())
+
+
+def test_scenario_schema_knows_what_the_loader_knows() -> None:
+    schema = scenario_schema()
+    assert set(schema['properties']) == set(KEYS)
+    good = {'sensors': 'rtk_ins', 'parameters': {'terrain.slope_deg': 5.0,
+                                                 'scenario': {'v_x_kmh': 20.0}}}
+    jsonschema.validate(good, schema)
+    for bad in ({'sensor': 'rtk_ins'}, {'sensors': 'rtk'},
+                {'parameters': {'terrain.slope_deg': 45.0}},
+                {'parameters': {'terrain.slope_dg': 5.0}},
+                {'parameters': {'scenario': {'v_x_kmh': 0.0}}}):
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(bad, schema)
 
 
 def test_doc_tables_are_generated_from_the_records() -> None:

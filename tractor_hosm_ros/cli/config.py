@@ -15,9 +15,10 @@ Actions:
 
   check      load a parameter file (with --scenario and --set, as simulate does) and report
              the first bad parameter in one line, or that the file is valid
-  schema     write the JSON Schema of the parameter files (config/schema.json); editors that
-             read the '# yaml-language-server: $schema=...' line of a YAML file then check
-             names, types, ranges and choices while you type
+  schema     write the JSON Schema of the parameter files (config/schema.json; --scenario:
+             of the scenario files, config/scenario.schema.json); editors that read the
+             '# yaml-language-server: $schema=...' line of a YAML file then check names,
+             types, ranges and choices while you type
   doc        rewrite the generated parameter tables of doc/parameters.md
 
 Schema and tables are generated from the parameter records (tractor_hosm_ros.core.params);
@@ -40,6 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                        description='Write the JSON Schema generated from the parameter '
                                    'records (default: print it).')
     s.add_argument('--out', metavar='FILE', help='file to write (e.g. config/schema.json)')
+    s.add_argument('--scenario', action='store_true',
+                   help='the schema of scenario files instead (config/scenario.schema.json)')
     s.set_defaults(func=cmd_schema)
     d = sub.add_parser('doc', help='rewrite the generated tables of doc/parameters.md',
                        description='Replace the generated part of the page with the tables '
@@ -61,7 +64,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 def cmd_schema(args: argparse.Namespace) -> int:
     from ..core.param_docs import schema_text
 
-    text = schema_text()
+    text = schema_text(scenario=args.scenario)
     if args.out:
         pathlib.Path(args.out).write_text(text, encoding='utf-8')
         print(f'wrote {args.out}')
