@@ -2,8 +2,10 @@
 
 Every record is a frozen attrs class validated once at construction. Each numeric field carries
 its allowed range, unit, description and source (``paper`` or ``assumption``, as labelled in
-doc/model.md) in its metadata; the same metadata feeds the YAML loader here and the ROS parameter
-descriptors of the nodes, so the files, the code and the nodes cannot drift apart.
+doc/model.md) in its metadata; the same metadata feeds the YAML loader and ``--set`` here, the
+ROS parameter descriptors of the nodes (``ros/parameters.py``), the JSON Schemas in config/ and
+the tables of doc/parameters.md (``param_docs.py``), so the files, the code, the nodes and the
+docs cannot drift apart.
 
 Configuration files use the ROS 2 parameter-file form::
 
