@@ -27,7 +27,7 @@ import math
 import os
 import pathlib
 import re
-from typing import Any, Callable, Mapping, TypeVar
+from typing import Any, Callable, Mapping, TypedDict, TypeVar, cast
 
 import attrs
 import yaml
@@ -81,7 +81,25 @@ def yaml_error_line(path: str | os.PathLike[str], err: yaml.YAMLError) -> str:
 # in its record (doc/parameters.md, "Adding a parameter").
 
 
-def _range_text(meta: Mapping[str, Any]) -> str:
+class FieldMeta(TypedDict, total=False):
+    """What a field declares about itself (the helpers below write it)."""
+
+    unit: str
+    doc: str
+    source: str | None
+    lo: float | None
+    hi: float | None
+    lo_open: bool
+    integer: bool
+    choices: tuple[str, ...]
+    record: bool
+
+
+ParamValue = float | int | str
+"""The value of one (leaf) parameter."""
+
+
+def _range_text(meta: FieldMeta) -> str:
     lo, hi = meta.get('lo'), meta.get('hi')
     left = '(' if meta.get('lo_open') else '['
     lo_s = '-inf' if lo is None else f'{lo:g}'
@@ -111,8 +129,12 @@ def _as_int(value: object) -> object:
     return value
 
 
+def _meta(field: attrs.Attribute[Any]) -> FieldMeta:
+    return cast(FieldMeta, dict(field.metadata))
+
+
 def _check_number(record: object, field: attrs.Attribute[Any], value: object) -> None:
-    meta = field.metadata
+    meta = _meta(field)
     rng = _range_text(meta)
     if not isinstance(value, float):
         detail = f'= {value!r} is not a number (allowed range {rng} {meta["unit"]})'
@@ -127,11 +149,12 @@ def _check_number(record: object, field: attrs.Attribute[Any], value: object) ->
 
 
 def _check_integer(record: object, field: attrs.Attribute[Any], value: object) -> None:
-    meta = field.metadata
+    meta = _meta(field)
     if not isinstance(value, int) or isinstance(value, bool):
         detail = f'= {value!r} is not an integer (allowed range {_range_text(meta)})'
         raise FieldError(type(record).__name__, field.name, detail)
-    if not meta['lo'] <= value <= meta['hi']:
+    lo, hi = meta.get('lo'), meta.get('hi')
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
         detail = f'= {value!r} is outside the allowed range {_range_text(meta)}'
         raise FieldError(type(record).__name__, field.name, detail)
 
@@ -139,7 +162,7 @@ def _check_integer(record: object, field: attrs.Attribute[Any], value: object) -
 def _check_text(record: object, field: attrs.Attribute[Any], value: object) -> None:
     if not isinstance(value, str):
         raise FieldError(type(record).__name__, field.name, f'= {value!r} must be a string')
-    choices = field.metadata.get('choices')
+    choices = _meta(field).get('choices')
     if choices is not None and value not in choices:
         raise FieldError(type(record).__name__, field.name,
                          f'= {value!r} is not one of {", ".join(choices)}')
@@ -185,7 +208,7 @@ def _fields(cls: type) -> dict[str, attrs.Attribute[Any]]:
     return attrs.fields_dict(cls)
 
 
-def field_metadata(cls: type, name: str) -> dict[str, Any]:
+def field_metadata(cls: type, name: str) -> FieldMeta:
     """Unit, description, source, range or choices of field ``name`` of record ``cls``.
 
     Raises
@@ -193,7 +216,7 @@ def field_metadata(cls: type, name: str) -> dict[str, Any]:
     KeyError
         If ``cls`` has no field ``name``.
     """
-    return dict(_fields(cls)[name].metadata)
+    return _meta(_fields(cls)[name])
 
 
 def _default_record(field: attrs.Attribute[Any]) -> Any:
@@ -909,7 +932,8 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def parameter_specs(cls: type = Config, prefix: str = '') -> list[tuple[str, Any, dict[str, Any]]]:
+def parameter_specs(cls: type = Config, prefix: str = ''
+                    ) -> list[tuple[str, ParamValue, FieldMeta]]:
     """Flat list of ``(dotted_name, default, metadata)`` for every leaf field of ``cls``.
 
     The ROS nodes turn this into declared parameters with descriptors; config/schema.json
@@ -919,15 +943,16 @@ def parameter_specs(cls: type = Config, prefix: str = '') -> list[tuple[str, Any
 
 
 def _specs(cls: type, prefix: str, defaults: Mapping[str, Any]
-           ) -> list[tuple[str, Any, dict[str, Any]]]:
-    specs: list[tuple[str, Any, dict[str, Any]]] = []
+           ) -> list[tuple[str, ParamValue, FieldMeta]]:
+    specs: list[tuple[str, ParamValue, FieldMeta]] = []
     for name, f in _fields(cls).items():
-        meta = dict(f.metadata)
+        meta = field_metadata(cls, name)
         if meta.get('record'):
             for leaf, default, sub in _specs(type(_default_record(f)), f'{prefix}{name}.',
                                              defaults[name]):
                 if meta.get('source'):
-                    sub = {**sub, 'source': meta['source']}
+                    sub = sub.copy()
+                    sub['source'] = meta['source']
                 specs.append((leaf, default, sub))
         else:
             specs.append((f'{prefix}{name}', defaults[name], meta))

@@ -15,7 +15,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 
 from ..core.errors import ConfigError
-from ..core.params import Config, from_mapping, parameter_specs, unflatten
+from ..core.params import Config, FieldMeta, from_mapping, parameter_specs, unflatten
 
 # Node option shared by reference, estimator and controller.
 TIMING_OPTIONS = {'timing': ('tick', "tick: one output per tick of the simulated clock, "
@@ -24,7 +24,7 @@ TIMING_OPTIONS = {'timing': ('tick', "tick: one output per tick of the simulated
                              "clock (a tractor)")}
 
 
-def descriptor(name: str, meta: dict[str, Any]) -> ParameterDescriptor:
+def descriptor(name: str, meta: FieldMeta) -> ParameterDescriptor:
     unit = meta.get('unit') or ''
     text = meta.get('doc', '')
     if unit:
@@ -37,7 +37,8 @@ def descriptor(name: str, meta: dict[str, Any]) -> ParameterDescriptor:
     if 'choices' in meta:
         desc.additional_constraints = 'one of: ' + ', '.join(meta['choices'])
     elif meta.get('integer'):
-        desc.integer_range = [IntegerRange(from_value=int(meta['lo']), to_value=int(meta['hi']),
+        lo_i, hi_i = meta.get('lo'), meta.get('hi')  # an integer field declares both (_int)
+        desc.integer_range = [IntegerRange(from_value=int(lo_i or 0), to_value=int(hi_i or 0),
                                            step=1)]
     elif 'lo' in meta:
         lo = meta['lo'] if meta['lo'] is not None else -sys.float_info.max
