@@ -95,7 +95,7 @@ class Case:
                                      g.downhill_heading_rad)
         return [float(a[0]), float(a[1]), float(a[2])]
 
-    def alpha_f(self, k: Any, v_y: float, w: float, delta_c: float) -> float:
+    def alpha_f(self, k: int, v_y: float, w: float, delta_c: float) -> float:
         return float(self.columns['delta_d_rad'][k]) + delta_c - (v_y + self.l_f * w) / self.v_x
 
     def use(self, alpha: float) -> float:
@@ -147,7 +147,7 @@ def exact_tracking(case: Case) -> tuple[bool, float, float]:
         prev = list(best.x)
         if np.max(np.abs(best.fun)) > 1e-8:
             feasible = False
-        top_use = max(top_use, case.use(case.alpha_f(k, ry, rz, best.x[1])))
+        top_use = max(top_use, case.use(case.alpha_f(int(k), ry, rz, best.x[1])))
         top_mz = max(top_mz, abs(best.x[2]) * MZ_SCALE)
     return feasible, top_use, top_mz
 
@@ -173,7 +173,7 @@ def bound(case: Case, reserve: float) -> tuple[float, float, float, int]:
             return np.asarray(case.rates(u[0], u[1], u[2], dd + u[3], u[4] * MZ_SCALE, psi))
 
         def slip(u: np.ndarray) -> float:
-            return case.alpha_f(k, u[0], u[1], u[3])
+            return case.alpha_f(int(k), u[0], u[1], u[3])
         constraints = [{'type': 'eq', 'fun': equilibrium},
                        {'type': 'ineq', 'fun': lambda u: alpha_cap - slip(u)},
                        {'type': 'ineq', 'fun': lambda u: alpha_cap + slip(u)}]
