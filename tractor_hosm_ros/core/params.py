@@ -130,7 +130,7 @@ def _as_int(value: object) -> object:
 
 
 def _meta(field: attrs.Attribute[Any]) -> FieldMeta:
-    return cast(FieldMeta, dict(field.metadata))
+    return cast(FieldMeta, field.metadata)  # read-only (a mappingproxy)
 
 
 def _check_number(record: object, field: attrs.Attribute[Any], value: object) -> None:
@@ -216,7 +216,7 @@ def field_metadata(cls: type, name: str) -> FieldMeta:
     KeyError
         If ``cls`` has no field ``name``.
     """
-    return _meta(_fields(cls)[name])
+    return cast(FieldMeta, dict(_fields(cls)[name].metadata))
 
 
 def _default_record(field: attrs.Attribute[Any]) -> Any:
