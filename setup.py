@@ -31,6 +31,8 @@ setup(
         'plot': ['matplotlib'],
         'test': ['pytest', 'pytest-timeout', 'mypy', 'types-PyYAML',
                  'colcon-common-extensions', 'hypothesis', 'jsonschema', 'ruff'],
+        # benchmarks/params_libraries.py compares the records with these libraries
+        'bench': ['pydantic>=2', 'cattrs'],
     },
     zip_safe=True,
     entry_points={

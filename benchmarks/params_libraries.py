@@ -13,7 +13,7 @@ interleaved.
 
     python benchmarks/params_libraries.py [--repeat 15] [--before DIR]
 
-Needs pydantic and cattrs installed besides the package (``pip install pydantic cattrs``).
+Needs pydantic and cattrs besides the package (``pip install -e '.[bench]'``).
 """
 
 from __future__ import annotations
