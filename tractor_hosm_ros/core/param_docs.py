@@ -78,19 +78,11 @@ def config_schema() -> dict[str, Any]:
     (every record a closed object, every leaf with its type, range or choices, default, unit
     and source); sections named after a node hold that node's options and are left open.
     """
-    params = _object('parameters shared by every node (tractor_hosm_ros.core.params.Config)')
+    params = _config_object()
     params['properties']['use_sim_time'] = {
         'type': 'boolean',
         'description': 'ROS: nodes follow /clock (set by the launcher)',
     }
-    objects = {'': params}
-    for dotted, cls_name, doc in record_docs():
-        parent, _, name = dotted.rpartition('.')
-        objects[dotted] = _object(f'{doc} ({cls_name})')
-        objects[parent]['properties'][name] = objects[dotted]
-    for dotted, default, meta in parameter_specs():
-        parent, _, name = dotted.rpartition('.')
-        objects[parent]['properties'][name] = _leaf_schema(default, meta)
     node_section = {
         'type': 'object',
         'description': "a node's own options",
