@@ -8,14 +8,12 @@ from __future__ import annotations
 
 import argparse
 import math
-from dataclasses import fields
 from typing import Any, Callable
 
-from ..core.params import ControllerParams, load_yaml
+from ..core.params import ControllerParams, field_metadata, load_yaml
 from ..core.resources import DEFAULT_CONFIG, scenario_names
 
-CONTROLLERS: tuple[str, ...] = tuple(
-    next(f for f in fields(ControllerParams) if f.name == 'mode').metadata['choices'])
+CONTROLLERS: tuple[str, ...] = tuple(field_metadata(ControllerParams, 'mode')['choices'])
 """The controller modes (``controller.mode``)."""
 
 BUS_LAWS = ('sampled', 'predictive')
@@ -58,6 +56,21 @@ def float_in(lo: float, hi: float, unit: str = '') -> Callable[[str], float]:
             raise argparse.ArgumentTypeError(
                 f'{text!r} is outside the range [{lo:g}, {hi:g}]{" " + unit if unit else ""}')
         return value
+    return parse
+
+
+def float_list(lo: float, hi: float) -> Callable[[str], list[float]]:
+    """Comma-separated numbers, each in ``(lo, hi]``."""
+    def parse(text: str) -> list[float]:
+        try:
+            values = [float(v) for v in text.split(',') if v.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f'expected comma-separated numbers, got {text!r}') from None
+        if not values or any(not lo < v <= hi for v in values):
+            raise argparse.ArgumentTypeError(
+                f'each value must be in ({lo:g}, {hi:g}], got {text!r}')
+        return values
     return parse
 
 
