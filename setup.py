@@ -19,6 +19,8 @@ setup(
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', sorted(glob('config/*.yaml')) + sorted(glob('config/*.csv'))),
         (f'share/{PACKAGE}/config/scenarios', sorted(glob('config/scenarios/*.yaml'))),
+        (f'share/{PACKAGE}/config/foxglove', sorted(glob('config/foxglove/*.json'))),
+        (f'share/{PACKAGE}/launch', sorted(glob('launch/*.launch.xml'))),
     ],
     # ROS itself comes from apt (colcon build) or from the 'ros' extra (pip workflow); it is
     # never a hard requirement, so a colcon build next to apt's rclpy does not pull wheels.
@@ -28,8 +30,10 @@ setup(
         # zstandard and lz4 decompress chunks in bag_check (mcap's own requirements too)
         'bag': ['rosbags>=0.10.9', 'mcap>=1.6', 'mcap-ros2-support', 'zstandard', 'lz4'],
         'plot': ['matplotlib'],
+        # the live view: Foxglove's WebSocket server (--foxglove, foxglove_node)
+        'live': ['foxglove-sdk>=0.30'],
         'test': ['pytest', 'pytest-timeout', 'mypy', 'types-PyYAML',
-                 'colcon-common-extensions', 'hypothesis'],
+                 'colcon-common-extensions', 'hypothesis', 'websockets>=13'],
     },
     zip_safe=True,
     entry_points={

@@ -82,3 +82,27 @@ def add_config_options(p: argparse.ArgumentParser, default: str = DEFAULT_CONFIG
     p.add_argument('--set', action='append', type=override, default=[], metavar='NAME=VALUE',
                    help='override any parameter by its dotted name, applied last, e.g. '
                         '--set estimator.lambda2_z=5 (repeatable)')
+
+
+def port_number(text: str) -> int:
+    """A TCP port, 1..65535."""
+    value = int_at_least(1)(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f'{text!r} must be a TCP port in 1..65535')
+    return value
+
+
+def add_foxglove_options(p: argparse.ArgumentParser, what: str = 'every recorded topic') -> None:
+    """``--foxglove``, ``--foxglove-port`` and ``--foxglove-host`` (doc/foxglove.md)."""
+    p.add_argument('--foxglove', action='store_true',
+                   help=f'serve {what} live to Foxglove over its WebSocket protocol '
+                        '(ROS 2 schemas, CDR), each topic at most 50 Hz; open a connection to '
+                        'ws://127.0.0.1:8765 with the layout config/foxglove/tractor_hosm.json '
+                        '(needs the "live" extra, foxglove-sdk)')
+    p.add_argument('--foxglove-port', type=port_number, metavar='PORT',
+                   help='TCP port of the Foxglove server (default 8765); a port in use is '
+                        'refused before anything starts')
+    p.add_argument('--foxglove-host', metavar='ADDRESS',
+                   help='address the Foxglove server listens on (default 127.0.0.1, this '
+                        'machine only; 0.0.0.0 opens it to the network, without '
+                        'authentication: a warning is printed)')

@@ -7,7 +7,13 @@ import pathlib
 
 from ..core.resources import BY_WIRE_CONFIG, DEFAULT_CONFIG
 from ..nodes.registry import GRAPH_NODES
-from .args import CONTROLLERS, add_config_options, int_at_least, positive_float
+from .args import (
+    CONTROLLERS,
+    add_config_options,
+    add_foxglove_options,
+    int_at_least,
+    positive_float,
+)
 
 HELP = 'run the ROS 2 node graph (sim, steer, reference, estimator, controller)'
 DESCRIPTION = """\
@@ -80,6 +86,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         'from the first simulated tick (a simulation, the stand-in tractor) '
                         "or from the controller's first command (--by-wire); a simulation "
                         'cut short reports the ticks it completed')
+    add_foxglove_options(p, 'every topic of the run (simulated clock; by wire the wall clock)')
     p.set_defaults(config=DEFAULT_CONFIG)
 
 

@@ -9,7 +9,7 @@ import pathlib
 import sys
 
 from ..core.errors import ExitCode
-from .args import positive_float
+from .args import add_foxglove_options, positive_float
 
 HELP = 'the main job: paper scenario over the ROS graph, recorded, analysed'
 DESCRIPTION = """\
@@ -36,6 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='MCAP chunk compression of the bag (default: zstd)')
     p.add_argument('--single-process', action='store_true',
                    help='run the nodes in one process (faster on 2 cores)')
+    add_foxglove_options(p, 'the run live')
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
@@ -50,7 +51,9 @@ def cmd_paper(args: argparse.Namespace) -> int:
     opts = LaunchOptions(record=folder / 'bag', csv=str(folder / 'run.csv'),
                          json=str(folder / 'summary.json'), log_dir=str(folder / 'logs'),
                          duration=args.duration, single_process=args.single_process,
-                         record_compression=args.record_compression)
+                         record_compression=args.record_compression,
+                         foxglove=args.foxglove, foxglove_port=args.foxglove_port,
+                         foxglove_host=args.foxglove_host)
     code = Launch(opts).run()
     if code != ExitCode.OK:
         print(f'error: the graph run failed (exit status {code}); logs in {folder / "logs"}',

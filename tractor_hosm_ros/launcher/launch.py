@@ -98,6 +98,10 @@ class LaunchOptions:
     by_wire: bool = False
     stand_in: bool = False
     external_readers: int = 0
+    foxglove: bool = False
+    """Also run foxglove_node: every topic live on ws://foxglove_host:foxglove_port."""
+    foxglove_port: int | None = None
+    foxglove_host: str | None = None
     duration_wall: float | None = None
     """Stop after this much wall time of operation (s): counted from the first simulated
     tick, or in by-wire operation without a simulator from the controller's first command."""
@@ -153,6 +157,11 @@ def check_options(opt: LaunchOptions) -> None:
                 problems.append(f'{name}: needs --record DIR')
         if opt.record_flush != LaunchOptions.record_flush:
             problems.append('--record-flush: needs --record DIR')
+    if not opt.foxglove:
+        for name, value in (('--foxglove-port', opt.foxglove_port),
+                            ('--foxglove-host', opt.foxglove_host)):
+            if value is not None:
+                problems.append(f'{name}: needs --foxglove')
     if problems:
         raise ConfigError('; '.join(problems))
 
@@ -209,6 +218,11 @@ class Launch:
         if opt.record is not None and opt.record.exists():
             raise ConfigError(f'--record {opt.record}: exists already; refusing to overwrite '
                               'a bag')
+        if opt.foxglove:
+            from ..bag.foxglove import check_port, foxglove_address
+
+            # A taken port is refused here, before any process starts.
+            check_port(*foxglove_address(opt.foxglove_host, opt.foxglove_port))
         self.log_dir = pathlib.Path(opt.log_dir or tempfile.mkdtemp(prefix='tractor_hosm_'))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         # One resolved parameter file for every node: every value explicit, as the run used
@@ -236,7 +250,7 @@ class Launch:
         return (('controller_node' in self.nodes) + ('estimator_node' in self.nodes)
                 + ('reference_node' in self.nodes and not self.by_wire)
                 + bool(self.opt.record_rows) + bool(self.opt.record)
-                + self.opt.external_readers)
+                + bool(self.opt.foxglove) + self.opt.external_readers)
 
     def commands(self) -> list[tuple[str, list[str]]]:
         """``(name, argv)`` of every process to start, the recorder first."""
@@ -259,6 +273,9 @@ class Launch:
                 rec['topics'] = ','.join(opt.record_topics)
             out.append(('recorder_node', py + [NODES['recorder_node'].module]
                         + ros_args(self.parameters, rec, remaps)))
+        if opt.foxglove:
+            out.append(('foxglove_node', py + [NODES['foxglove_node'].module]
+                        + ros_args(self.parameters, self.foxglove_parameters(), remaps)))
         if opt.single_process:
             extra = sim_opts if 'sim_node' in self.nodes else {}
             return out + [('graph', py + ['tractor_hosm_ros.launcher.graph_process', *self.nodes]
@@ -276,6 +293,14 @@ class Launch:
             out.append((name, py + [NODES[name].module]
                         + ros_args(self.parameters, params, remaps)))
         return out
+
+    def foxglove_parameters(self) -> dict[str, Any]:
+        """foxglove_node's options: where it listens, and its clock."""
+        from ..bag.foxglove import foxglove_address
+
+        host, port = foxglove_address(self.opt.foxglove_host, self.opt.foxglove_port)
+        return {'host': host, 'port': port,
+                'sim_time': 'sim_node' in self.nodes and not self.by_wire}
 
     def remapped(self, topic: str) -> str:
         """Absolute name of ``topic`` after the launcher's remappings."""
@@ -365,6 +390,11 @@ class Launch:
                 'status line every second; Ctrl-C stops (the commands ramp to zero)'
                 + (f'; stops after {self.opt.duration_wall:g} s of operation'
                    if self.opt.duration_wall else ''))
+        if self.opt.foxglove:
+            from ..bag.foxglove import foxglove_view_note
+
+            for line in foxglove_view_note(**self.foxglove_parameters()):
+                self.console.event(line)
         for name, cmd in [c for c in cmds if c[0] != 'sim_node']:
             children.append(start(name, cmd, self.log_dir))
 

@@ -80,6 +80,9 @@ NODES: dict[str, NodeInfo] = {n.name: n for n in (
                                    '/diagnostics')),
     NodeInfo('recorder_node', 'RecorderNode', 'records topics into a rosbag2 bag (MCAP)', (),
              in_graph=False),
+    NodeInfo('foxglove_node', 'FoxgloveNode', 'serves the topics live to Foxglove '
+                                              '(WebSocket, ROS 2 schemas, CDR)', (),
+             in_graph=False),
     NodeInfo('replay_node', 'ReplayNode', 'plays a bag back (wall clock or lockstep)', (),
              in_graph=False),
 )}
