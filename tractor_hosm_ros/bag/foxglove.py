@@ -216,14 +216,17 @@ class FoxgloveView:
         t = self.topics[topic]
         return stamp_ns(data) if t.stamped and len(data) >= 12 else fallback_ns
 
-    def log(self, topic: str, data: bytes, log_ns: int, wall_ns: int) -> bool:
-        """Send one message unless its topic was sent less than ``1 / rate_hz`` ago on the
-        clock of ``wall_ns``. Returns whether it was sent."""
+    def log(self, topic: str, data: bytes, log_ns: int, wall_ns: int, thin: bool = True
+            ) -> bool:
+        """Send one message; with ``thin``, not if its topic was sent less than
+        ``1 / rate_hz`` ago on the clock of ``wall_ns`` (event topics are never thinned).
+        Returns whether it was sent."""
         t = self.topics[topic]
         t.offered += 1
         if t.latched:
             t.last, t.last_resent_ns = (data, log_ns), wall_ns
-        if t.thinned and t.last_sent_ns is not None and wall_ns - t.last_sent_ns < t.min_gap_ns:
+        if thin and t.thinned and t.last_sent_ns is not None and \
+                wall_ns - t.last_sent_ns < t.min_gap_ns:
             return False
         t.last_sent_ns = wall_ns
         t.sent += 1

@@ -91,6 +91,7 @@ class FoxgloveNode(GraphNode):
         self.skipped: dict[str, str] = {}
         self.definitions: dict[str, str] = {}
         self.clock_ns: int | None = None
+        self.polls = 0
         wall = RclClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(opt['discovery_period_s'], self._discover, clock=wall)
         self.create_timer(1.0 / opt['view_rate_hz'], self.poll, clock=wall)
@@ -118,10 +119,12 @@ class FoxgloveNode(GraphNode):
             self.skipped[topic] = f'{msgtype}: {err}'
             self.get_logger().warning(f'not serving {topic}: unknown type {msgtype}')
             return
-        latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                      for p in pubs)
+        # The per-tick topics are transient-local too (the lockstep's late joiners); a viewer
+        # wants none of their history: volatile and best effort, the newest sample only.
+        events = topic in EVENT_TOPICS
+        latched = events and all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                 for p in pubs)
         reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
-        events = topic in EVENT_TOPICS or latched
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=EVENT_DEPTH if events else 1,
                          reliability=ReliabilityPolicy.RELIABLE if events and reliable
                          else ReliabilityPolicy.BEST_EFFORT,
@@ -136,13 +139,14 @@ class FoxgloveNode(GraphNode):
         """Take the newest sample of each topic (every sample of an event topic) and send it;
         /clock first, so unstamped messages are shown at the time they belong to."""
         view = self.view
+        self.polls += 1
         sim_time = self.opt['sim_time']
         clock = self.subs.get(CLOCK)
         if clock is not None:
             for data, _ in _take_all(clock):
                 self.clock_ns = clock_ns_from_cdr(data)
                 if CLOCK in view.topics:
-                    view.log(CLOCK, data, self.clock_ns, time.monotonic_ns())
+                    view.log(CLOCK, data, self.clock_ns, time.monotonic_ns(), thin=False)
         wall_ns = time.monotonic_ns()
         for topic, sub in self.subs.items():
             if topic == CLOCK or topic not in view.topics:
@@ -150,7 +154,9 @@ class FoxgloveNode(GraphNode):
             for data, info in _take_all(sub):
                 arrival = int(info['received_timestamp'])
                 fallback = self.clock_ns if sim_time and self.clock_ns is not None else arrival
-                view.log(topic, data, view.log_time(topic, data, fallback), wall_ns)
+                # Thinned already: a per-tick topic holds its newest sample only.
+                view.log(topic, data, view.log_time(topic, data, fallback), wall_ns,
+                         thin=False)
         now = self.clock_ns if sim_time else time.time_ns()
         if now is not None:
             view.set_time(now)
@@ -160,7 +166,7 @@ class FoxgloveNode(GraphNode):
         stats = self.view.stats()
         self.view.close()
         lines = [f'[foxglove_node] served {len(stats.sent)} topics on {self.view.url} '
-                 '(sent of offered samples):'] + summary_lines(stats)
+                 f'(sent of taken samples, {self.polls} polls):'] + summary_lines(stats)
         print('\n'.join(lines), flush=True)
         self.reader.destroy_node()
         super().destroy_node()
