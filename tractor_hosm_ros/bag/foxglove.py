@@ -26,8 +26,9 @@ import errno
 import ipaddress
 import socket
 import struct
+import time
 from dataclasses import dataclass, field
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 from ..core.errors import InputError
 from ..core.topics import DIAGNOSTICS, ENGAGED, RUN_CONFIG
@@ -42,6 +43,8 @@ EVENT_TOPICS = frozenset({DIAGNOSTICS, '/' + RUN_CONFIG, '/' + ENGAGED, '/rosout
 """Topics sent whole: events and status, never per tick."""
 LATCHED_RESEND_S = 1.0
 """A latched topic's last message is sent again this often, for a client that joins late."""
+END_LINGER_S = 1.0
+"""Wall time the server stays up after the end of a play, for its queue to drain."""
 BACKLOG_MESSAGES = 4096
 """Messages queued per client before the oldest are dropped (a slow or stalled client)."""
 _STAMP_FIELDS = ('std_msgs/Header', 'Header', 'std_msgs/msg/Header', 'builtin_interfaces/Time',
@@ -136,6 +139,7 @@ class _Topic:
     last_sent_ns: int | None = None
     last: tuple[bytes, int] | None = None
     last_resent_ns: int = 0
+    held: tuple[bytes, int] | None = None
     sent: int = 0
     offered: int = 0
 
@@ -227,11 +231,20 @@ class FoxgloveView:
             t.last, t.last_resent_ns = (data, log_ns), wall_ns
         if thin and t.thinned and t.last_sent_ns is not None and \
                 wall_ns - t.last_sent_ns < t.min_gap_ns:
+            t.held = (data, log_ns)
             return False
-        t.last_sent_ns = wall_ns
+        t.last_sent_ns, t.held = wall_ns, None
         t.sent += 1
         t.channel.log(data, log_time=log_ns)
         return True
+
+    def flush_thinned(self) -> None:
+        """Send each topic's newest message if thinning held it back (the end of a play)."""
+        for t in self.topics.values():
+            if t.held is not None:
+                t.channel.log(t.held[0], log_time=t.held[1])
+                t.sent += 1
+                t.held = None
 
     def resend_latched(self, wall_ns: int) -> None:
         """Send each latched topic's last message again (every :data:`LATCHED_RESEND_S`)."""
@@ -272,3 +285,62 @@ def summary_lines(stats: ViewStats, topics: Iterable[str] | None = None) -> list
     """``sent/offered`` per topic, for the end of a view."""
     names = sorted(topics if topics is not None else stats.offered)
     return [f'  {stats.sent.get(n, 0):8d} of {stats.offered.get(n, 0):8d}  {n}' for n in names]
+
+
+def play_bag(path: str, view: FoxgloveView, rate: float = 1.0, wait_client: bool = True,
+             progress: Callable[[str], None] | None = None,
+             watch: SubscriptionWatch | None = None) -> ViewStats:
+    """Stream a bag to ``view`` on the bag's clock, ``rate`` bag seconds per wall second.
+
+    Each message goes out at its log time (the simulated time of a simulated run); the
+    server's time follows, so Foxglove's playhead shows the bag's clock. Per-tick topics are
+    thinned to the view's rate in wall time (every ``rate / rate_hz`` of bag time).
+
+    Raises
+    ------
+    BagError
+        If the bag cannot be read.
+    """
+    from .io import info, iter_messages
+
+    meta = info(path)
+    for topic, t in sorted(meta['topics'].items()):
+        view.add_topic(topic, t['type'], t['definition'] or _definition(t['type']),
+                       latched=topic in EVENT_TOPICS)
+    say = progress or (lambda _line: None)
+    if wait_client and watch is not None:
+        say(f'waiting for a Foxglove client on {view.url} (Ctrl-C stops)')
+        while watch.subscriptions <= 0:
+            time.sleep(0.05)
+        time.sleep(0.5)  # the client subscribes channel by channel, in one burst
+    t0_ns = meta['start_ns']
+    span_s = meta['duration_s']
+    wall0 = time.monotonic()
+    last_time = last_say = -1.0
+    for m in iter_messages(path):
+        bag_s = (m.log_time_ns - t0_ns) * 1e-9
+        ahead = wall0 + bag_s / rate - time.monotonic()
+        if ahead > 0.001:
+            time.sleep(ahead)
+        view.log(m.topic, m.data, m.log_time_ns, round((m.log_time_ns - t0_ns) / rate))
+        now = time.monotonic()
+        if now - last_time >= 1.0 / VIEW_RATE_HZ:
+            last_time = now
+            view.set_time(m.log_time_ns)
+            view.resend_latched(int((now - wall0) * 1e9))
+        if now - last_say >= 1.0:
+            last_say = now
+            say(f'  t = {bag_s:7.2f} s of {span_s:.2f} s of the bag (x{rate:g})')
+    view.flush_thinned()  # the last state of every topic
+    view.set_time(meta['end_ns'])
+    # The server sends from its own queue: give it a moment before it is stopped (which
+    # drops what is queued), so the clients see the end of the bag.
+    time.sleep(END_LINGER_S)
+    return view.stats()
+
+
+def _definition(msgtype: str) -> str:
+    from .io import typestore
+    from .msgdefs import message_definition
+
+    return message_definition(msgtype, typestore())[0]

@@ -183,7 +183,8 @@ def info(path: str | pathlib.Path) -> dict[str, Any]:
             schema = s.schemas.get(c.schema_id)
             t = topics.setdefault(c.topic, {
                 'type': schema.name if schema is not None else '', 'count': 0,
-                'qos': _qos_of(c), 'type_hash': c.metadata.get('topic_type_hash', '')})
+                'qos': _qos_of(c), 'type_hash': c.metadata.get('topic_type_hash', ''),
+                'definition': bytes(schema.data).decode() if schema is not None else ''})
             t['count'] += stats.channel_message_counts.get(cid, 0)
         n = stats.message_count
         header = bag.reader.get_header()

@@ -1,5 +1,5 @@
-"""``tractor-hosm bag info|check|recover``: look into a bag, verify its CRCs, rescue a killed
-recorder's bag."""
+"""``tractor-hosm bag info|check|recover|play``: look into a bag, verify its CRCs, rescue a
+killed recorder's bag, play it back (onto ROS topics, or live to Foxglove)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import argparse
 
 from ..core.errors import ExitCode
 
-HELP = 'inspect, check or recover a recorded bag'
+HELP = 'inspect, check, recover or play a recorded bag'
 DESCRIPTION = 'Work with rosbag2 bags written by recorder_node (MCAP storage).'
 
 
@@ -66,8 +66,55 @@ def cmd_recover(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
+def cmd_play(args: argparse.Namespace) -> int:
+    if not args.foxglove:
+        return _replay_onto_ros(args)
+    from ..bag.foxglove import (
+        FoxgloveView,
+        SubscriptionWatch,
+        foxglove_address,
+        foxglove_view_note,
+        play_bag,
+        summary_lines,
+    )
+    from ..bag.io import bag_dir
+
+    bag_dir(args.bag)  # a missing or unclosed bag: one line, before the server starts
+    host, port = foxglove_address(args.foxglove_host, args.foxglove_port)
+    watch = SubscriptionWatch()
+    view = FoxgloveView(host, port, listener=watch)
+    try:
+        print('\n'.join(foxglove_view_note(host, view.port)).replace(
+            'on the simulated clock', "on the bag's clock"), flush=True)
+        stats = play_bag(args.bag, view, rate=args.rate, wait_client=not args.no_wait,
+                         progress=lambda line: print(line, flush=True), watch=watch)
+    finally:
+        view.close()
+    print(f'played {args.bag} to Foxglove (sent of the bag\'s messages per topic):')
+    print('\n'.join(summary_lines(stats)))
+    return ExitCode.OK
+
+
+def _replay_onto_ros(args: argparse.Namespace) -> int:
+    """The bag onto ROS topics: replay_node, with /clock from the bag."""
+    import subprocess
+    import sys
+
+    from ..bag.io import bag_dir
+
+    if args.foxglove_port is not None or args.foxglove_host is not None or args.no_wait:
+        from ..core.errors import ConfigError
+
+        raise ConfigError('--foxglove-port/--foxglove-host/--no-wait: need --foxglove')
+    bag_dir(args.bag)
+    cmd = [sys.executable, '-m', 'tractor_hosm_ros.nodes.replay_node', '--ros-args',
+           '-p', f'bag_path:={args.bag}', '-p', f'rate_factor:={args.rate}']
+    return subprocess.call(cmd)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..bag.writer import COMPRESSIONS
+    from .args import add_foxglove_options, positive_float
 
     sub = p.add_subparsers(dest='bag_command', required=True, metavar='ACTION')
     i = sub.add_parser('info', help='topics, types, counts, QoS, size and time span of a bag',
@@ -93,3 +140,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument('--compression', choices=COMPRESSIONS, default=None,
                    help='chunk compression of the new bag (default: that of the source)')
     r.set_defaults(func=cmd_recover)
+    pl = sub.add_parser('play', help='play a bag onto ROS topics, or live to Foxglove',
+                        description='Play a complete bag in log-time order at --rate times '
+                                    'real time. Without --foxglove onto ROS topics with '
+                                    '/clock from the bag (replay_node, doc/recording.md); with '
+                                    '--foxglove to a Foxglove WebSocket server (no ROS '
+                                    'needed): it waits for a client, then streams every topic '
+                                    "on the bag's clock, each per-tick topic at most 50 "
+                                    'messages per wall second (doc/foxglove.md).')
+    pl.add_argument('bag', help='bag directory or its .mcap file')
+    pl.add_argument('--rate', type=positive_float, default=1.0, metavar='X',
+                    help='bag seconds per wall second (default 1)')
+    pl.add_argument('--no-wait', action='store_true',
+                    help='--foxglove: start at once, without waiting for a client')
+    add_foxglove_options(pl, 'the bag')
+    pl.set_defaults(func=cmd_play)
