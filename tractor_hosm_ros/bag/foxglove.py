@@ -13,10 +13,9 @@ and more than a browser keeps up with. Each topic is shown at most :data:`VIEW_R
 second of wall time; the topics in :data:`EVENT_TOPICS` (a gate change, the run's
 configuration, status) are shown whole. The bag keeps every message.
 
-Time: each message goes out with a log time, its header stamp for stamped types (the
-simulated clock in a simulation, the tractor's wall clock by wire), else the time of the
-latest ``/clock`` (a simulation) or of its arrival (by wire); the server's time (Foxglove's
-playhead) follows the same clock. No rclpy here: ``tractor-hosm bag play --foxglove`` needs no
+Time: each message goes out with a log time: in a simulation its header stamp for stamped
+types, else the time of the latest ``/clock``; by wire its arrival on the wall clock; from a
+bag its log time. The server's time (Foxglove's playhead) follows the same clock. No rclpy here: ``tractor-hosm bag play --foxglove`` needs no
 ROS.
 """
 

@@ -13,10 +13,12 @@ the graph's rate, with or without a client. Event topics (``/diagnostics``, the 
 configuration, the engagement flag) keep every sample (keep-last 100). Nothing here can make a
 publisher wait: no reader of this node is reliable on a per-tick topic.
 
-Time: a message is shown at its header stamp (the simulated clock in a simulation, the
-tractor's wall clock by wire); an unstamped one (``std_msgs/Float64``) at the latest ``/clock``
-(``sim_time: true``) or at its arrival (``sim_time: false``). Foxglove's playhead follows the
-same clock.
+Time (``sim_time: true``, a simulation): a message is shown at its header stamp, the simulated
+time of its tick; an unstamped one (``std_msgs/Float64``) at the latest ``/clock``. By wire
+(``sim_time: false``) every message is shown at its arrival on this machine's wall clock, the
+log time the recorder gives it by wire (the header stamps in the payload stay as published:
+the tractor's, and the gate's steady clock on ``controller/command_stamped``). Foxglove's
+playhead follows the same clock.
 """
 
 from __future__ import annotations
@@ -152,11 +154,13 @@ class FoxgloveNode(GraphNode):
             if topic == CLOCK or topic not in view.topics:
                 continue
             for data, info in _take_all(sub):
-                arrival = int(info['received_timestamp'])
-                fallback = self.clock_ns if sim_time and self.clock_ns is not None else arrival
+                if sim_time:
+                    log_ns = view.log_time(topic, data, self.clock_ns if self.clock_ns
+                                           is not None else int(info['received_timestamp']))
+                else:  # the wall clock, as the recorder's log time by wire
+                    log_ns = int(info['received_timestamp'])
                 # Thinned already: a per-tick topic holds its newest sample only.
-                view.log(topic, data, view.log_time(topic, data, fallback), wall_ns,
-                         thin=False)
+                view.log(topic, data, log_ns, wall_ns, thin=False)
         now = self.clock_ns if sim_time else time.time_ns()
         if now is not None:
             view.set_time(now)
