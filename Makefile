@@ -16,7 +16,7 @@ $(STAMP): setup.py setup.cfg package.xml Makefile
 	@test -n "$(PYTHON)" || { echo "error: need CPython 3.11, 3.12 or 3.13 (ROS 2 Jazzy wheels)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip 'setuptools<80' wheel
-	$(BIN)/python -m pip install --quiet -e '.[ros,bag,plot,test]'
+	$(BIN)/python -m pip install --quiet -e '.[ros,bag,plot,live,test]'
 	@touch $@
 
 env: $(STAMP)

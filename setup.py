@@ -30,8 +30,9 @@ setup(
         # zstandard and lz4 decompress chunks in bag_check (mcap's own requirements too)
         'bag': ['rosbags>=0.10.9', 'mcap>=1.6', 'mcap-ros2-support', 'zstandard', 'lz4'],
         'plot': ['matplotlib'],
-        # the live view: Foxglove's WebSocket server (--foxglove, foxglove_node)
-        'live': ['foxglove-sdk>=0.30'],
+        # the live view: Foxglove's WebSocket server (--foxglove, foxglove_node) and the
+        # headless client (bag/foxglove_client.py)
+        'live': ['foxglove-sdk>=0.30', 'websockets>=13'],
         'test': ['pytest', 'pytest-timeout', 'mypy', 'types-PyYAML',
                  'colcon-common-extensions', 'hypothesis', 'websockets>=13'],
     },
