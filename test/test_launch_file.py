@@ -18,14 +18,13 @@ import re
 import shutil
 import subprocess
 import xml.etree.ElementTree as ET
-from distutils.core import run_setup  # noqa: F401  (setuptools provides it)
 from typing import Any
 
 import pytest
 
 from tractor_hosm_ros.core.resources import BY_WIRE_CONFIG, DEFAULT_CONFIG
-from tractor_hosm_ros.launcher.launch import BY_WIRE_INPUTS, Launch, LaunchOptions
 from tractor_hosm_ros.core.topics import TRACTOR_ACCEL
+from tractor_hosm_ros.launcher.launch import BY_WIRE_INPUTS, Launch, LaunchOptions
 from tractor_hosm_ros.nodes.registry import BY_WIRE_NODES, GRAPH_NODES, NODES, PACKAGE
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -169,14 +168,16 @@ def test_launch_file_modes_cover_the_registry():
         [f'{SHARE}/config/{BY_WIRE_CONFIG}']
 
 
-def test_setup_installs_the_launch_file_and_the_layout():
-    cwd = os.getcwd()
-    try:
-        os.chdir(ROOT)
-        dist = run_setup('setup.py', stop_after='init')
-    finally:
-        os.chdir(cwd)
-    files = dict(dist.data_files)
+def test_setup_installs_the_launch_file_and_the_layout(monkeypatch):
+    import runpy
+
+    import setuptools
+
+    given: dict[str, Any] = {}
+    monkeypatch.setattr(setuptools, 'setup', lambda **kw: given.update(kw))
+    monkeypatch.chdir(ROOT)
+    runpy.run_path(str(ROOT / 'setup.py'))
+    files = dict(given['data_files'])
     assert 'launch/tractor_hosm.launch.xml' in files[f'share/{PACKAGE}/launch']
     assert 'config/foxglove/tractor_hosm.json' in files[f'share/{PACKAGE}/config/foxglove']
 

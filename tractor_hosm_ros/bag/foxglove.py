@@ -15,8 +15,8 @@ configuration, status) are shown whole. The bag keeps every message.
 
 Time: each message goes out with a log time: in a simulation its header stamp for stamped
 types, else the time of the latest ``/clock``; by wire its arrival on the wall clock; from a
-bag its log time. The server's time (Foxglove's playhead) follows the same clock. No rclpy here: ``tractor-hosm bag play --foxglove`` needs no
-ROS.
+bag its log time. The server's time (Foxglove's playhead) follows the same clock. No rclpy
+here: ``tractor-hosm bag play --foxglove`` needs no ROS.
 """
 
 from __future__ import annotations
