@@ -40,6 +40,33 @@ def _env(domain: int) -> dict[str, str]:
             'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
 
 
+GRAPH = ('sim_node', 'steer_node', 'reference_node', 'estimator_node', 'controller_node')
+_TICK_S = os.sysconf('SC_CLK_TCK')
+
+
+def _graph_cpu(domain: int, seen: dict[int, tuple[str, float]]) -> None:
+    """Update ``seen`` (pid -> (node, CPU seconds so far)) from /proc for the graph's nodes on
+    ``domain``: their CPU time is read until they exit."""
+    marker = f'ROS_DOMAIN_ID={domain}'.encode()
+    for d in os.scandir('/proc'):
+        if not d.name.isdigit():
+            continue
+        try:
+            with open(f'/proc/{d.name}/cmdline', 'rb') as f:
+                cmd = f.read().decode(errors='replace')
+            node = next((n for n in GRAPH + ('foxglove_node',) if f'nodes.{n}' in cmd), None)
+            if node is None:
+                continue
+            with open(f'/proc/{d.name}/environ', 'rb') as f:
+                if marker not in f.read().split(b'\0'):
+                    continue
+            with open(f'/proc/{d.name}/stat', encoding='ascii') as f:
+                fields = f.read().rsplit(')', 1)[1].split()
+            seen[int(d.name)] = (node, (int(fields[11]) + int(fields[12])) / _TICK_S)
+        except OSError:
+            continue
+
+
 def run_once(duration: float, foxglove: bool, domain: int, work: str) -> dict[str, float]:
     """One launch; its real-time factor and, with the view, what the client received."""
     summary = os.path.join(work, f'run_{domain}.json')
@@ -55,14 +82,23 @@ def run_once(duration: float, foxglove: bool, domain: int, work: str) -> dict[st
                                    f'ws://127.0.0.1:{port}', '--seconds', '3600',
                                    '--connect-timeout', '120', '--json', seen_path],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    out = subprocess.run(cmd, env=_env(domain), capture_output=True, text=True, timeout=1800)
+    proc = subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    cpu: dict[int, tuple[str, float]] = {}
+    while proc.poll() is None:
+        _graph_cpu(domain, cpu)
+        time.sleep(0.1)
+    stdout, stderr = proc.communicate()
+    out = subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
     if client is not None:
         client.wait(timeout=120)
     if out.returncode != 0:
         raise SystemExit(f'launch failed ({out.returncode}):\n{out.stdout}\n{out.stderr}')
     with open(summary, encoding='utf-8') as f:
         m = json.load(f)
-    result = {'rtf': float(m['real_time_factor']), 'wall_s': float(m['wall_time_s'])}
+    result = {'rtf': float(m['real_time_factor']), 'wall_s': float(m['wall_time_s']),
+              'graph_cpu_s': sum(c for n, c in cpu.values() if n in GRAPH),
+              'bridge_cpu_s': sum(c for n, c in cpu.values() if n == 'foxglove_node')}
     if client is not None:
         with open(seen_path, encoding='utf-8') as f:
             seen = json.load(f)
@@ -90,7 +126,8 @@ def main() -> int:
                 r['foxglove'] = foxglove
                 rows.append(r)
                 print(f'pair {i + 1}: {"with" if foxglove else "without"} view: real-time '
-                      f'factor {r["rtf"]:.3f}', file=sys.stderr, flush=True)
+                      f'factor {r["rtf"]:.3f}, graph CPU {r["graph_cpu_s"]:.1f} s, bridge '
+                      f'CPU {r["bridge_cpu_s"]:.1f} s', file=sys.stderr, flush=True)
     without = [r['rtf'] for r in rows if not r['foxglove']]
     with_view = [r['rtf'] for r in rows if r['foxglove']]
     pairs = [(rows[2 * i], rows[2 * i + 1]) for i in range(args.pairs)]
@@ -101,15 +138,20 @@ def main() -> int:
           f'CPython {platform.python_version()}, tractor_hosm_ros from '
           f'{os.path.dirname(tractor_hosm_ros.__file__)}; 1-minute load average {load:.1f} at '
           f'the start; {time.strftime("%Y-%m-%d")}.\n')
-    print('| pair | without view: real-time factor | with view + client: real-time factor | '
-          'ratio | messages received (channels) |')
-    print('|---|---|---|---|---|')
+    print('| pair | real-time factor without view | with view + client | ratio | CPU of the '
+          'five graph nodes without / with (s) | bridge CPU (s) | messages received '
+          '(channels) |')
+    print('|---|---|---|---|---|---|---|')
     for i, (a, b) in enumerate(pairs):
         off, on = (a, b) if b['foxglove'] else (b, a)
         print(f'| {i + 1} | {off["rtf"]:.3f} | {on["rtf"]:.3f} | {on["rtf"] / off["rtf"]:.3f} '
-              f'| {on.get("messages", 0)} ({on.get("channels", 0)}) |')
+              f'| {off["graph_cpu_s"]:.1f} / {on["graph_cpu_s"]:.1f} '
+              f'| {on["bridge_cpu_s"]:.1f} | {on.get("messages", 0)} ({on.get("channels", 0)}) |')
+    cpu_off = statistics.median(r['graph_cpu_s'] for r in rows if not r['foxglove'])
+    cpu_on = statistics.median(r['graph_cpu_s'] for r in rows if r['foxglove'])
     print(f'| median | {med_without:.3f} | {med_with:.3f} | {med_with / med_without:.3f} '
-          f'(median of the pair ratios {statistics.median(ratios):.3f}) | |')
+          f'(median of the pair ratios {statistics.median(ratios):.3f}) '
+          f'| {cpu_off:.1f} / {cpu_on:.1f} ({cpu_on / cpu_off:.3f}) | | |')
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump({'rows': rows, 'median_without': med_without,

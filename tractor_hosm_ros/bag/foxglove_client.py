@@ -179,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump(out, f)
     print(f'{args.url}: subprotocol {seen.subprotocol}, {len(seen.topics)} channels, '
-          f'{sum(t.count for t in seen.topics.values())} messages in {seen.wall_s:.1f} s')
+          f'{sum(t.count for t in seen.topics.values())} messages in {seen.wall_s:.1f} s '
+          f'({time.process_time():.2f} s CPU)')
     for name, t in sorted(seen.topics.items()):
         span = (f'{t.first_ns * 1e-9:.3f}..{t.last_ns * 1e-9:.3f} s'
                 if t.first_ns is not None and t.last_ns is not None else '-')

@@ -94,6 +94,7 @@ class FoxgloveNode(GraphNode):
         self.definitions: dict[str, str] = {}
         self.clock_ns: int | None = None
         self.polls = 0
+        self.cpu0, self.t0 = time.process_time(), time.monotonic()
         wall = RclClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(opt['discovery_period_s'], self._discover, clock=wall)
         self.create_timer(1.0 / opt['view_rate_hz'], self.poll, clock=wall)
@@ -169,8 +170,10 @@ class FoxgloveNode(GraphNode):
     def destroy_node(self) -> None:
         stats = self.view.stats()
         self.view.close()
-        lines = [f'[foxglove_node] served {len(stats.sent)} topics on {self.view.url} '
-                 f'(sent of taken samples, {self.polls} polls):'] + summary_lines(stats)
+        lines = [f'[foxglove_node] served {len(stats.sent)} topics on {self.view.url}: '
+                 f'{self.polls} polls, {time.process_time() - self.cpu0:.2f} s CPU '
+                 f'in {time.monotonic() - self.t0:.1f} s (sent of taken samples):']
+        lines += summary_lines(stats)
         print('\n'.join(lines), flush=True)
         self.reader.destroy_node()
         super().destroy_node()
