@@ -91,18 +91,24 @@ def _client(url: str, out: pathlib.Path, *extra: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def test_bag_play_streams_the_bag_to_a_websocket_client(bag, tmp_path):
+def _play_to_client(bag, tmp_path, rate: str) -> tuple[int, dict]:
+    """``bag play --foxglove`` with one client subscribed to everything: (port, what the
+    client received)."""
     port = free_port()
     seen_path = tmp_path / 'seen.json'
     client = _client(f'ws://127.0.0.1:{port}', seen_path, '--seconds', '60')
     player = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'bag', 'play',
                              str(bag), '--foxglove', '--foxglove-port', str(port),
-                             '--rate', '1'], capture_output=True, text=True, timeout=120)
+                             '--rate', rate], capture_output=True, text=True, timeout=120)
     out, _ = client.communicate(timeout=120)
     assert player.returncode == 0, player.stdout + player.stderr
     assert client.returncode == 0, out
     assert f'ws://127.0.0.1:{port}' in player.stdout
-    seen = json.loads(seen_path.read_text())
+    return port, json.loads(seen_path.read_text())
+
+
+def test_bag_play_streams_the_bag_to_a_websocket_client(bag, tmp_path):
+    _, seen = _play_to_client(bag, tmp_path, '1')
     assert seen['subprotocol'] in ('foxglove.sdk.v1', 'foxglove.websocket.v1')
     assert seen['closed_by_server']  # the player stops the server at the end of the bag
     topics = seen['topics']
@@ -135,15 +141,8 @@ def test_bag_play_streams_the_bag_to_a_websocket_client(bag, tmp_path):
 def test_bag_play_follows_the_rate(bag, tmp_path):
     """At rate 3 the 1.5 s bag plays in about 0.5 s of wall time, still at most 50 messages
     per wall second: every 60 ms of the bag."""
-    port = free_port()
-    seen_path = tmp_path / 'seen.json'
-    client = _client(f'ws://127.0.0.1:{port}', seen_path, '--seconds', '60')
-    player = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'bag', 'play',
-                             str(bag), '--foxglove', '--foxglove-port', str(port),
-                             '--rate', '3'], capture_output=True, text=True, timeout=120)
-    client.communicate(timeout=120)
-    assert player.returncode == 0, player.stdout + player.stderr
-    count = json.loads(seen_path.read_text())['topics']['/tractor/twist']['count']
+    _, seen = _play_to_client(bag, tmp_path, '3')
+    count = seen['topics']['/tractor/twist']['count']
     assert count == TICKS // 60 + 1  # bag times 0, 60, ..., 1440 ms and the last one
 
 
