@@ -225,6 +225,19 @@ def test_check_port_and_exposure():
     fx.check_port('127.0.0.1', free_port())
     assert fx.exposure_warning('127.0.0.1') is None and fx.exposure_warning('::1') is None
     assert 'anyone who can reach this machine' in fx.exposure_warning('0.0.0.0')
+    assert any('warning' in line for line in fx.foxglove_view_note('0.0.0.0', 8765))
+    assert not any('warning' in line for line in fx.foxglove_view_note('127.0.0.1', 8765))
+
+
+def test_launch_refuses_foxglove_options_without_foxglove():
+    from tractor_hosm_ros.core.errors import ConfigError
+    from tractor_hosm_ros.launcher.launch import LaunchOptions, check_options
+
+    with pytest.raises(ConfigError, match='--foxglove-port: needs --foxglove'):
+        check_options(LaunchOptions(foxglove_port=9000))
+    with pytest.raises(ConfigError, match='--foxglove-host: needs --foxglove'):
+        check_options(LaunchOptions(foxglove_host='0.0.0.0'))
+    check_options(LaunchOptions(foxglove=True, foxglove_port=9000, by_wire=True))
 
 
 def _layout_topics(node) -> set[str]:
