@@ -61,13 +61,13 @@
       <param name="use_sim_time" value="true"/>
     </node>
     <!-- sim_node waits until every reader of tractor/twist has matched: controller,
-         reference, estimator and the Foxglove bridge -->
+         reference and estimator (the Foxglove bridge subscribes only for a client) -->
     <node pkg="tractor_hosm_ros" exec="sim_node" name="sim_node" output="screen">
       <param from="$(var config)"/>
       <param name="mode" value="lockstep"/>
       <param name="rate_factor" value="1.0"/>
       <param name="min_tractor_subscribers"
-             value="$(eval &quot;2 + int('$(var estimator)' == 'true') + int('$(var foxglove)' == 'true')&quot;)"/>
+             value="$(eval &quot;2 + int('$(var estimator)' == 'true')&quot;)"/>
       <param name="observed" value="false"/>
     </node>
   </group>

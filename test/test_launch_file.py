@@ -99,6 +99,10 @@ def launcher_nodes(opt: LaunchOptions) -> dict[str, dict[str, Any]]:
     launch = Launch(opt)
     module_to_node = {info.module: name for name, info in NODES.items()}
     out = {}
+    if opt.foxglove:  # in the launcher's own process, with these options
+        out['foxglove_node'] = {'exec': 'foxglove_node', 'files': [], 'remaps': {},
+                                'params': launch.foxglove_parameters(),
+                                'config': launch.opt.config}
     for name, argv in launch.commands():
         module = argv[argv.index('-m') + 1]
         ros = argv[argv.index('--ros-args') + 1:]

@@ -25,6 +25,7 @@ import errno
 import ipaddress
 import socket
 import struct
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
@@ -268,16 +269,32 @@ class FoxgloveView:
 
 
 class SubscriptionWatch:
-    """A ``ServerListener`` that counts the clients' subscriptions (for waiting on one)."""
+    """A ``ServerListener`` that counts the clients' subscriptions, per topic.
+
+    Its callbacks run in the server's thread; readers in another thread see whole counts.
+    """
 
     def __init__(self) -> None:
-        self.subscriptions = 0
+        self._lock = threading.Lock()
+        self._by_topic: dict[str, int] = {}
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
-        self.subscriptions += 1
+        with self._lock:
+            self._by_topic[channel.topic] = self._by_topic.get(channel.topic, 0) + 1
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
-        self.subscriptions -= 1
+        with self._lock:
+            self._by_topic[channel.topic] = max(0, self._by_topic.get(channel.topic, 0) - 1)
+
+    @property
+    def subscriptions(self) -> int:
+        with self._lock:
+            return sum(self._by_topic.values())
+
+    def wanted(self) -> set[str]:
+        """The topics at least one client subscribes to."""
+        with self._lock:
+            return {t for t, n in self._by_topic.items() if n > 0}
 
 
 def summary_lines(stats: ViewStats, topics: Iterable[str] | None = None) -> list[str]:

@@ -99,7 +99,8 @@ class LaunchOptions:
     stand_in: bool = False
     external_readers: int = 0
     foxglove: bool = False
-    """Also run foxglove_node: every topic live on ws://foxglove_host:foxglove_port."""
+    """Also run foxglove_node (in the launcher's process): every topic live on
+    ws://foxglove_host:foxglove_port."""
     foxglove_port: int | None = None
     foxglove_host: str | None = None
     duration_wall: float | None = None
@@ -250,7 +251,7 @@ class Launch:
         return (('controller_node' in self.nodes) + ('estimator_node' in self.nodes)
                 + ('reference_node' in self.nodes and not self.by_wire)
                 + bool(self.opt.record_rows) + bool(self.opt.record)
-                + bool(self.opt.foxglove) + self.opt.external_readers)
+                + self.opt.external_readers)
 
     def commands(self) -> list[tuple[str, list[str]]]:
         """``(name, argv)`` of every process to start, the recorder first."""
@@ -273,9 +274,6 @@ class Launch:
                 rec['topics'] = ','.join(opt.record_topics)
             out.append(('recorder_node', py + [NODES['recorder_node'].module]
                         + ros_args(self.parameters, rec, remaps)))
-        if opt.foxglove:
-            out.append(('foxglove_node', py + [NODES['foxglove_node'].module]
-                        + ros_args(self.parameters, self.foxglove_parameters(), remaps)))
         if opt.single_process:
             extra = sim_opts if 'sim_node' in self.nodes else {}
             return out + [('graph', py + ['tractor_hosm_ros.launcher.graph_process', *self.nodes]
@@ -544,9 +542,22 @@ def recorder_summary(log_tail: str, bag: pathlib.Path | None) -> list[str]:
     return out
 
 
+def _foxglove_node(parameters: dict[str, Any]) -> Any:
+    """foxglove_node with these options, for the launcher's own executor."""
+    from rclpy.parameter import Parameter
+
+    from ..nodes.foxglove_node import FoxgloveNode
+
+    node = FoxgloveNode(parameter_overrides=[Parameter(k, value=v)
+                                             for k, v in parameters.items()])
+    node.report_on_close = False  # one line in the launcher's summary instead
+    return node
+
+
 class _Observers:
     """The launcher's own nodes, spun in a thread of the launcher process: the per-tick row
-    logger, the recorder monitor and, by wire, the gate and truth monitors."""
+    logger, the recorder monitor, by wire the gate and truth monitors, and the Foxglove
+    bridge."""
 
     def __init__(self, launch: Launch) -> None:
         import rclpy
@@ -575,8 +586,13 @@ class _Observers:
             self.truth = TruthMonitor(TrackingReport(), launch.remapped(ODOM),
                                       launch.remapped(TRUE_REFERENCE),
                                       launch.remapped(TRACKING_ERROR))
-        self.nodes = [n for n in (self.logger, self.monitor, self.gate, self.truth)
-                      if n is not None]
+        # The live view runs here, not in a process of its own: its readers then share the
+        # deliveries the row logger already receives (one per process and sample), so a
+        # client costs the lockstep's publishers next to nothing (doc/foxglove.md).
+        self.foxglove = _foxglove_node(launch.foxglove_parameters()) \
+            if launch.opt.foxglove else None
+        self.nodes = [n for n in (self.logger, self.monitor, self.gate, self.truth,
+                                  self.foxglove) if n is not None]
         self.executor = make_executor()
         for node in self.nodes:
             self.executor.add_node(node)
@@ -666,6 +682,8 @@ class _Observers:
             out.append(self.gate.summary())
         if self.truth is not None:
             out.append(self.truth.summary())
+        if self.foxglove is not None:
+            out.append(self.foxglove.report()[:1])
         return out
 
     def drain_logger(self, rows: int, quiet_s: float = DRAIN_QUIET_S) -> None:

@@ -5,13 +5,15 @@ Serves every discovered topic (or the listed ones) on ``ws://host:port`` with
 the recorder writes into a bag (:mod:`..bag.msgdefs`), its payloads the raw CDR bytes as
 published, never deserialised. The WebSocket server runs in the SDK's own thread.
 
-What it costs the graph: a subscription per topic that holds only the newest sample
-(best effort, keep-last 1; latched topics reliable and transient-local like their
-publishers), taken by a wall timer every ``1 / view_rate_hz``; so a 1 kHz topic is shown at
-``view_rate_hz`` (doc/foxglove.md) and the node wakes ``view_rate_hz`` times a second whatever
-the graph's rate, with or without a client. Event topics (``/diagnostics``, the run's
-configuration, the engagement flag) keep every sample (keep-last 100). Nothing here can make a
-publisher wait: no reader of this node is reliable on a per-tick topic.
+What it costs the graph: every discovered topic is advertised to the clients, but subscribed
+to only while a client subscribes to its channel (and ``/clock``, the view's time, always), as
+a reader that holds only the newest sample (best effort, keep-last 1), taken by a wall timer
+every ``1 / view_rate_hz``; so a 1 kHz topic is shown at ``view_rate_hz`` (doc/foxglove.md), a
+topic nobody watches costs its publisher nothing, and the node wakes ``view_rate_hz`` times a
+second whatever the graph's rate. Event topics (``/diagnostics``, the run's configuration, the
+engagement flag) keep every sample (keep-last 100; the latched ones reliable and
+transient-local like their publishers). Nothing here can make a publisher wait: no reader of
+this node is reliable on a per-tick topic.
 
 Time (``sim_time: true``, a simulation): a message is shown at its header stamp, the simulated
 time of its tick; an unstamped one (``std_msgs/Float64``) at the latest ``/clock``. By wire
@@ -37,6 +39,7 @@ from ..bag.foxglove import (
     EVENT_TOPICS,
     VIEW_RATE_HZ,
     FoxgloveView,
+    SubscriptionWatch,
     exposure_warning,
     summary_lines,
 )
@@ -80,7 +83,9 @@ class FoxgloveNode(GraphNode):
         self.wanted = {self.resolve_topic_name(t) for t in split_list(opt['topics'])}
         self.excluded = {self.resolve_topic_name(t) for t in split_list(opt['exclude'])}
         self.store = typestore()
-        self.view = FoxgloveView(opt['host'], opt['port'], rate_hz=opt['view_rate_hz'])
+        self.watch = SubscriptionWatch()
+        self.view = FoxgloveView(opt['host'], opt['port'], rate_hz=opt['view_rate_hz'],
+                                 listener=self.watch)
         warning = exposure_warning(opt['host'])
         if warning:
             self.get_logger().warning(warning)
@@ -90,10 +95,12 @@ class FoxgloveNode(GraphNode):
                            context=self.context, use_global_arguments=False,
                            start_parameter_services=False, enable_rosout=False)
         self.subs: dict[str, Any] = {}
+        self.offers: dict[str, tuple[Any, QoSProfile]] = {}  # topic -> (class, QoS)
         self.skipped: dict[str, str] = {}
         self.definitions: dict[str, str] = {}
         self.clock_ns: int | None = None
         self.polls = 0
+        self.report_on_close = True  # the launcher prints its own summary
         self.cpu0, self.t0 = time.process_time(), time.monotonic()
         wall = RclClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(opt['discovery_period_s'], self._discover, clock=wall)
@@ -105,15 +112,16 @@ class FoxgloveNode(GraphNode):
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self.subs or topic in self.skipped or topic in self.excluded:
+            if topic in self.offers or topic in self.skipped or topic in self.excluded:
                 continue
             if self.wanted and topic not in self.wanted and topic != CLOCK:
                 continue
             pubs = self.get_publishers_info_by_topic(topic)
             if pubs:
-                self._subscribe(topic, types[0], pubs)
+                self._offer(topic, types[0], pubs)
 
-    def _subscribe(self, topic: str, msgtype: str, pubs: list[Any]) -> None:
+    def _offer(self, topic: str, msgtype: str, pubs: list[Any]) -> None:
+        """Advertise ``topic`` to the clients; subscribe to /clock at once."""
         try:
             cls = message_class(msgtype)
             if msgtype not in self.definitions:
@@ -133,16 +141,32 @@ class FoxgloveNode(GraphNode):
                          else ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
                          else DurabilityPolicy.VOLATILE)
-        self.subs[topic] = self.reader.create_subscription(cls, topic, _never_called, qos,
-                                                           raw=True)
+        self.offers[topic] = (cls, qos)
         if not self.wanted or topic in self.wanted:
             self.view.add_topic(topic, msgtype, self.definitions[msgtype], latched=latched)
+        if topic == CLOCK and self.opt['sim_time']:
+            self._subscribe(topic)
+
+    def _subscribe(self, topic: str) -> None:
+        cls, qos = self.offers[topic]
+        self.subs[topic] = self.reader.create_subscription(cls, topic, _never_called, qos,
+                                                           raw=True)
+
+    def _follow_clients(self) -> None:
+        """Subscribe to what the clients watch, unsubscribe from what they no longer do."""
+        watched = self.watch.wanted() & set(self.offers)
+        keep = {CLOCK} if self.opt['sim_time'] else set()
+        for topic in watched - set(self.subs):
+            self._subscribe(topic)
+        for topic in set(self.subs) - watched - keep:
+            self.reader.destroy_subscription(self.subs.pop(topic))
 
     def poll(self) -> None:
         """Take the newest sample of each topic (every sample of an event topic) and send it;
         /clock first, so unstamped messages are shown at the time they belong to."""
         view = self.view
         self.polls += 1
+        self._follow_clients()
         sim_time = self.opt['sim_time']
         clock = self.subs.get(CLOCK)
         if clock is not None:
@@ -167,14 +191,20 @@ class FoxgloveNode(GraphNode):
             view.set_time(now)
         view.resend_latched(wall_ns)
 
-    def destroy_node(self) -> None:
+    def report(self) -> list[str]:
+        """What was served: the node's CPU time, sent of taken samples per topic."""
         stats = self.view.stats()
+        return [f'foxglove_node: served {len(stats.sent)} topics on {self.view.url}: '
+                f'{sum(stats.sent.values())} messages sent in {self.polls} polls over '
+                f'{time.monotonic() - self.t0:.1f} s'] + summary_lines(stats)
+
+    def destroy_node(self) -> None:
+        lines = self.report()
         self.view.close()
-        lines = [f'[foxglove_node] served {len(stats.sent)} topics on {self.view.url}: '
-                 f'{self.polls} polls, {time.process_time() - self.cpu0:.2f} s CPU '
-                 f'in {time.monotonic() - self.t0:.1f} s (sent of taken samples):']
-        lines += summary_lines(stats)
-        print('\n'.join(lines), flush=True)
+        if self.report_on_close:
+            head = lines[0].replace(': ', '] ', 1)
+            print('\n'.join([f'[{head}, {time.process_time() - self.cpu0:.2f} s CPU (sent '
+                              'of taken per topic):'] + lines[1:]), flush=True)
         self.reader.destroy_node()
         super().destroy_node()
 
