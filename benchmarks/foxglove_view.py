@@ -54,7 +54,8 @@ def _graph_cpu(domain: int, seen: dict[int, tuple[str, float]]) -> None:
         try:
             with open(f'/proc/{d.name}/cmdline', 'rb') as f:
                 cmd = f.read().decode(errors='replace')
-            node = next((n for n in GRAPH + ('foxglove_node',) if f'nodes.{n}' in cmd), None)
+            node = next((n for n in GRAPH + ('foxglove_node',) if f'nodes.{n}' in cmd),
+                        'launcher' if 'cli.main\0launch' in cmd else None)
             if node is None:
                 continue
             with open(f'/proc/{d.name}/environ', 'rb') as f:
@@ -98,7 +99,7 @@ def run_once(duration: float, foxglove: bool, domain: int, work: str) -> dict[st
         m = json.load(f)
     result = {'rtf': float(m['real_time_factor']), 'wall_s': float(m['wall_time_s']),
               'graph_cpu_s': sum(c for n, c in cpu.values() if n in GRAPH),
-              'bridge_cpu_s': sum(c for n, c in cpu.values() if n == 'foxglove_node')}
+              'launcher_cpu_s': sum(c for n, c in cpu.values() if n == 'launcher')}
     if client is not None:
         with open(seen_path, encoding='utf-8') as f:
             seen = json.load(f)
@@ -126,8 +127,8 @@ def main() -> int:
                 r['foxglove'] = foxglove
                 rows.append(r)
                 print(f'pair {i + 1}: {"with" if foxglove else "without"} view: real-time '
-                      f'factor {r["rtf"]:.3f}, graph CPU {r["graph_cpu_s"]:.1f} s, bridge '
-                      f'CPU {r["bridge_cpu_s"]:.1f} s', file=sys.stderr, flush=True)
+                      f'factor {r["rtf"]:.3f}, graph CPU {r["graph_cpu_s"]:.1f} s, launcher '
+                      f'CPU {r["launcher_cpu_s"]:.1f} s', file=sys.stderr, flush=True)
     without = [r['rtf'] for r in rows if not r['foxglove']]
     with_view = [r['rtf'] for r in rows if r['foxglove']]
     pairs = [(rows[2 * i], rows[2 * i + 1]) for i in range(args.pairs)]
@@ -139,14 +140,15 @@ def main() -> int:
           f'{os.path.dirname(tractor_hosm_ros.__file__)}; 1-minute load average {load:.1f} at '
           f'the start; {time.strftime("%Y-%m-%d")}.\n')
     print('| pair | real-time factor without view | with view + client | ratio | CPU of the '
-          'five graph nodes without / with (s) | bridge CPU (s) | messages received '
-          '(channels) |')
+          'five graph nodes without / with (s) | launcher CPU without / with (s), the bridge '
+          'runs there | messages received (channels) |')
     print('|---|---|---|---|---|---|---|')
     for i, (a, b) in enumerate(pairs):
         off, on = (a, b) if b['foxglove'] else (b, a)
         print(f'| {i + 1} | {off["rtf"]:.3f} | {on["rtf"]:.3f} | {on["rtf"] / off["rtf"]:.3f} '
               f'| {off["graph_cpu_s"]:.1f} / {on["graph_cpu_s"]:.1f} '
-              f'| {on["bridge_cpu_s"]:.1f} | {on.get("messages", 0)} ({on.get("channels", 0)}) |')
+              f'| {off["launcher_cpu_s"]:.1f} / {on["launcher_cpu_s"]:.1f} '
+              f'| {on.get("messages", 0)} ({on.get("channels", 0)}) |')
     cpu_off = statistics.median(r['graph_cpu_s'] for r in rows if not r['foxglove'])
     cpu_on = statistics.median(r['graph_cpu_s'] for r in rows if r['foxglove'])
     print(f'| median | {med_without:.3f} | {med_with:.3f} | {med_with / med_without:.3f} '

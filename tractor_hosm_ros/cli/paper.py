@@ -36,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='MCAP chunk compression of the bag (default: zstd)')
     p.add_argument('--single-process', action='store_true',
                    help='run the nodes in one process (faster on 2 cores)')
-    add_foxglove_options(p, 'the run live')
+    add_foxglove_options(p, 'every topic of the run')
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
