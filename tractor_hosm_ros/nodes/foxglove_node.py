@@ -58,8 +58,9 @@ OPTIONS = {
     'port': (DEFAULT_PORT, 'TCP port of the WebSocket server'),
     'topics': ('', 'topics to serve, comma separated (empty: every topic discovered)'),
     'exclude': ('/rosout,/parameter_events', 'topics never served, comma separated'),
-    'sim_time': (True, 'unstamped messages and the playhead on the latest /clock (a '
-                       'simulation); false: on the wall clock (by wire)'),
+    'sim_time': (True, 'messages and the playhead on the simulated clock (header stamps, '
+                       'else the latest /clock); false: every message at its arrival on the '
+                       'wall clock (by wire)'),
     'view_rate_hz': (VIEW_RATE_HZ, 'most messages per topic and wall second sent to viewers'),
     'discovery_period_s': (0.5, 'wall time between looks for new topics'),
 }
@@ -67,8 +68,8 @@ EVENT_DEPTH = 100
 
 
 class FoxgloveNode(GraphNode):
-    """Foxglove WebSocket bridge: the newest sample of every topic, ``view_rate_hz`` times a
-    second."""
+    """Foxglove WebSocket bridge: every topic advertised; of each one a client watches, the
+    newest sample ``view_rate_hz`` times a second."""
 
     OPTIONS = OPTIONS
     CORE_PARAMETERS = False  # its own options only
