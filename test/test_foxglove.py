@@ -269,3 +269,27 @@ def test_shipped_layout_shows_what_a_tuner_watches():
     for path in ('/controller/tracking_error.twist.linear.y',
                  '/controller/tracking_error.twist.angular.z'):
         assert path in text
+
+
+def test_paper_with_a_taken_port_makes_no_folder(tmp_path):
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        s.listen()
+        port = s.getsockname()[1]
+        out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'paper',
+                              '--foxglove', '--foxglove-port', str(port), '--out',
+                              str(tmp_path / 'out')], capture_output=True, text=True,
+                             timeout=60)
+    assert out.returncode == 2 and 'is in use' in out.stderr, out.stdout + out.stderr
+    assert out.stderr.strip().count('\n') == 0 and out.stdout == ''
+    assert not (tmp_path / 'out').exists()
+
+
+def test_a_missing_sdk_is_one_clear_error(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, 'find_spec',
+                        lambda name, *a: None if name == 'foxglove' else real(name, *a))
+    with pytest.raises(fx.InputError, match=r'needs the foxglove-sdk package.*\[live\]'):
+        fx.check_view(None, None)

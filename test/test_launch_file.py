@@ -132,7 +132,7 @@ MODES = {
 def test_launch_file_starts_what_the_launcher_starts(mode, tmp_path, monkeypatch):
     import tractor_hosm_ros.bag.foxglove as fx
 
-    monkeypatch.setattr(fx, 'check_port', lambda host, port: None)  # no server is started
+    monkeypatch.setattr(fx, 'check_view', lambda host, port: None)  # no server is started
     xml_args, opts = MODES[mode]
     xml = read_launch(xml_args)
     ours = launcher_nodes(LaunchOptions(record_rows=False, log_dir=str(tmp_path), **opts))

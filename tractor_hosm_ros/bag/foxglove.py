@@ -47,6 +47,7 @@ END_LINGER_S = 1.0
 """Wall time the server stays up after the end of a play, for its queue to drain."""
 BACKLOG_MESSAGES = 4096
 """Messages queued per client before the oldest are dropped (a slow or stalled client)."""
+_NO_SDK = '--foxglove needs the foxglove-sdk package: pip install "tractor_hosm_ros[live]"'
 _STAMP_FIELDS = ('std_msgs/Header', 'Header', 'std_msgs/msg/Header', 'builtin_interfaces/Time',
                  'builtin_interfaces/msg/Time')
 
@@ -73,6 +74,22 @@ def check_port(host: str, port: int) -> None:
                 if err.errno == errno.EADDRINUSE else f'cannot be bound: {err.strerror}'
             raise PortInUse(f'--foxglove-port {port}: {host}:{port} {why}; choose another '
                             'port with --foxglove-port') from None
+
+
+def check_view(host: str | None, port: int | None) -> None:
+    """Refuse a live view that could not start (no foxglove-sdk, the port taken), before
+    anything else is started.
+
+    Raises
+    ------
+    InputError
+        Naming what is missing or taken.
+    """
+    import importlib.util
+
+    if importlib.util.find_spec('foxglove') is None:
+        raise InputError(_NO_SDK)
+    check_port(*foxglove_address(host, port))
 
 
 def foxglove_address(host: str | None, port: int | None) -> tuple[str, int]:
@@ -178,8 +195,7 @@ class FoxgloveView:
             import foxglove
             from foxglove.websocket import Capability
         except ImportError as err:
-            raise InputError('--foxglove needs the foxglove-sdk package: pip install '
-                             '"tractor_hosm_ros[live]"') from err
+            raise InputError(_NO_SDK) from err
         if port:
             check_port(host, port)
         self._foxglove = foxglove

@@ -43,6 +43,10 @@ def cmd_paper(args: argparse.Namespace) -> int:
     from ..launcher.launch import Launch, LaunchOptions
     from .analyze import cmd_analyze
 
+    if args.foxglove:
+        from ..bag.foxglove import check_view
+
+        check_view(args.foxglove_host, args.foxglove_port)  # before the folder is made
     stamp = datetime.datetime.now().strftime('%Y%m%d_%H%M%S')
     folder = args.out / f'paper_{stamp}'
     folder.mkdir(parents=True, exist_ok=False)

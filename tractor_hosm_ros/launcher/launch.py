@@ -220,10 +220,10 @@ class Launch:
             raise ConfigError(f'--record {opt.record}: exists already; refusing to overwrite '
                               'a bag')
         if opt.foxglove:
-            from ..bag.foxglove import check_port, foxglove_address
+            from ..bag.foxglove import check_view
 
-            # A taken port is refused here, before any process starts.
-            check_port(*foxglove_address(opt.foxglove_host, opt.foxglove_port))
+            # No SDK or a taken port is refused here, before any process starts.
+            check_view(opt.foxglove_host, opt.foxglove_port)
         self.log_dir = pathlib.Path(opt.log_dir or tempfile.mkdtemp(prefix='tractor_hosm_'))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         # One resolved parameter file for every node: every value explicit, as the run used
