@@ -101,10 +101,12 @@ class FoxgloveNode(GraphNode):
         self.definitions: dict[str, str] = {}
         self.clock_ns: int | None = None
         self.polls = 0
+        self.errors: dict[str, int] = {}
         self.report_on_close = True  # the launcher prints its own summary
         self.cpu0, self.t0 = time.process_time(), time.monotonic()
         wall = RclClock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(opt['discovery_period_s'], self._discover, clock=wall)
+        self.create_timer(opt['discovery_period_s'], lambda: self._safely(self._discover),
+                          clock=wall)
         self.create_timer(1.0 / opt['view_rate_hz'], self.poll, clock=wall)
         self._discover()
         self.get_logger().info(
@@ -164,7 +166,23 @@ class FoxgloveNode(GraphNode):
 
     def poll(self) -> None:
         """Take the newest sample of each topic (every sample of an event topic) and send it;
-        /clock first, so unstamped messages are shown at the time they belong to."""
+        /clock first, so unstamped messages are shown at the time they belong to.
+
+        A view never stops the run it shows: an error here is logged (once per kind) and the
+        next poll goes on.
+        """
+        self._safely(self._poll)
+
+    def _safely(self, work: Any) -> None:
+        try:
+            work()
+        except Exception as err:  # the graph must not fail for its viewer
+            kind = type(err).__name__
+            if kind not in self.errors:
+                self.get_logger().warning(f'Foxglove view: {kind}: {err} (the run goes on)')
+            self.errors[kind] = self.errors.get(kind, 0) + 1
+
+    def _poll(self) -> None:
         view = self.view
         self.polls += 1
         self._follow_clients()
