@@ -164,18 +164,31 @@ def test_a_client_that_leaves_does_not_stop_the_play(bag, tmp_path):
     assert b['topics']['/tractor/twist']['last_ns'] == last_t
 
 
-def test_port_in_use_is_one_line_and_exit_2(bag):
+def _with_taken_port(*args: str) -> tuple[int, subprocess.CompletedProcess]:
+    """``tractor-hosm ARGS --foxglove --foxglove-port P`` while P is taken."""
     with socket.socket() as s:
         s.bind(('127.0.0.1', 0))
         s.listen()
         port = s.getsockname()[1]
-        out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'bag',
-                              'play', str(bag), '--foxglove', '--foxglove-port', str(port)],
+        out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', *args,
+                              '--foxglove', '--foxglove-port', str(port)],
                              capture_output=True, text=True, timeout=60)
+    return port, out
+
+
+def test_port_in_use_is_one_line_and_exit_2(bag):
+    port, out = _with_taken_port('bag', 'play', str(bag))
     assert out.returncode == 2
     assert out.stderr.strip().count('\n') == 0, out.stderr
     assert f'127.0.0.1:{port} is in use' in out.stderr and 'Traceback' not in out.stderr
     assert out.stdout == ''
+
+
+def test_paper_with_a_taken_port_makes_no_folder(tmp_path):
+    _, out = _with_taken_port('paper', '--out', str(tmp_path / 'out'))
+    assert out.returncode == 2 and 'is in use' in out.stderr, out.stdout + out.stderr
+    assert out.stderr.strip().count('\n') == 0 and out.stdout == ''
+    assert not (tmp_path / 'out').exists()
 
 
 def test_foxglove_options_need_foxglove(bag):
@@ -269,20 +282,6 @@ def test_shipped_layout_shows_what_a_tuner_watches():
     for path in ('/controller/tracking_error.twist.linear.y',
                  '/controller/tracking_error.twist.angular.z'):
         assert path in text
-
-
-def test_paper_with_a_taken_port_makes_no_folder(tmp_path):
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        s.listen()
-        port = s.getsockname()[1]
-        out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'paper',
-                              '--foxglove', '--foxglove-port', str(port), '--out',
-                              str(tmp_path / 'out')], capture_output=True, text=True,
-                             timeout=60)
-    assert out.returncode == 2 and 'is in use' in out.stderr, out.stdout + out.stderr
-    assert out.stderr.strip().count('\n') == 0 and out.stdout == ''
-    assert not (tmp_path / 'out').exists()
 
 
 def test_a_missing_sdk_is_one_clear_error(monkeypatch):
