@@ -292,3 +292,34 @@ def test_a_missing_sdk_is_one_clear_error(monkeypatch):
                         lambda name, *a: None if name == 'foxglove' else real(name, *a))
     with pytest.raises(fx.InputError, match=r'needs the foxglove-sdk package.*\[live\]'):
         fx.check_view(None, None)
+
+
+def _camel(name: str) -> str:
+    head, *rest = name.split('_')
+    return head + ''.join(p[:1].upper() + p[1:] for p in rest)
+
+
+def test_shipped_layout_uses_the_panels_config_keys():
+    """Every key of every panel's config (and of each plotted series) is one the Foxglove
+    SDK's typed layout model of that panel writes, with values of its allowed literals."""
+    import dataclasses
+
+    fl = pytest.importorskip('foxglove.layouts')
+    models = {'Plot': (fl.PlotConfig, fl.PlotSeries), 'Gauge': (fl.GaugeConfig, None),
+              'StateTransitions': (fl.StateTransitionsConfig, fl.StateTransitionsSeries),
+              'RawMessages': (fl.RawMessagesConfig, None)}
+
+    def keys(model) -> set[str]:
+        return {_camel(f.name) for f in dataclasses.fields(model)}
+    layout = json.loads(LAYOUT.read_text())
+    assert layout['configById']
+    for panel_id, config in layout['configById'].items():
+        kind = panel_id.split('!')[0]
+        config_model, series_model = models[kind]
+        assert set(config) - {'foxglovePanelTitle'} <= keys(config_model), panel_id
+        for series in config.get('paths', []):
+            assert set(series) <= keys(series_model), panel_id
+            assert series.get('timestampMethod', 'receiveTime') in (
+                'receiveTime', 'publishTime', 'headerStamp', 'customField')
+    mosaic = json.dumps(layout['layout'])
+    assert all(f'"{panel_id}"' in mosaic for panel_id in layout['configById'])
