@@ -110,7 +110,7 @@ def test_live_view_of_a_simulated_run(tmp_path):
 def test_live_view_by_wire_is_on_the_wall_clock(tmp_path):
     env = graph_env()
     t0 = time.time_ns()
-    out, seen, _ = _launch_with_clients(tmp_path, env, '--stand-in', '--duration', '2')
+    out, seen, _ = _launch_with_clients(tmp_path, env, '--stand-in', '--duration', '4')
     t1 = time.time_ns()
     assert out.returncode == 0, out.stdout + out.stderr
     assert_no_orphans(env)
