@@ -103,6 +103,11 @@ class LaunchOptions:
     by_wire: bool = False
     stand_in: bool = False
     external_readers: int = 0
+    foxglove: bool = False
+    """Also run foxglove_node (in the launcher's process): every topic live on
+    ws://foxglove_host:foxglove_port."""
+    foxglove_port: int | None = None
+    foxglove_host: str | None = None
     duration_wall: float | None = None
     """Stop after this much wall time of operation (s): counted from the first simulated
     tick, or in by-wire operation without a simulator from the controller's first command."""
@@ -158,6 +163,11 @@ def check_options(opt: LaunchOptions) -> None:
                 problems.append(f'{name}: needs --record DIR')
         if opt.record_flush != LaunchOptions.record_flush:
             problems.append('--record-flush: needs --record DIR')
+    if not opt.foxglove:
+        for name, value in (('--foxglove-port', opt.foxglove_port),
+                            ('--foxglove-host', opt.foxglove_host)):
+            if value is not None:
+                problems.append(f'{name}: needs --foxglove')
     if problems:
         raise ConfigError('; '.join(problems))
 
@@ -214,6 +224,11 @@ class Launch:
         if opt.record is not None and opt.record.exists():
             raise ConfigError(f'--record {opt.record}: exists already; refusing to overwrite '
                               'a bag')
+        if opt.foxglove:
+            from ..bag.foxglove import check_view
+
+            # No SDK or a taken port is refused here, before any process starts.
+            check_view(opt.foxglove_host, opt.foxglove_port)
         self.log_dir = pathlib.Path(opt.log_dir or tempfile.mkdtemp(prefix='tractor_hosm_'))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         # One resolved parameter file for every node: every value explicit, as the run used
@@ -282,6 +297,14 @@ class Launch:
             out.append((name, py + [NODES[name].module]
                         + ros_args(self.parameters, params, remaps)))
         return out
+
+    def foxglove_parameters(self) -> dict[str, Any]:
+        """foxglove_node's options: where it listens, and its clock."""
+        from ..bag.foxglove import foxglove_address
+
+        host, port = foxglove_address(self.opt.foxglove_host, self.opt.foxglove_port)
+        return {'host': host, 'port': port,
+                'sim_time': 'sim_node' in self.nodes and not self.by_wire}
 
     def remapped(self, topic: str) -> str:
         """Absolute name of ``topic`` after the launcher's remappings."""
@@ -376,6 +399,11 @@ class Launch:
                 'status line every second; Ctrl-C stops (the commands ramp to zero)'
                 + (f'; stops after {self.opt.duration_wall:g} s of operation'
                    if self.opt.duration_wall else ''))
+        if self.opt.foxglove:
+            from ..bag.foxglove import foxglove_view_note
+
+            for line in foxglove_view_note(**self.foxglove_parameters()):
+                self.console.event(line)
         for name, cmd in [c for c in cmds if c[0] != 'sim_node']:
             children.append(start(name, cmd, self.log_dir))
 
@@ -520,9 +548,22 @@ def recorder_summary(log_tail: str, bag: pathlib.Path | None) -> list[str]:
     return out
 
 
+def _foxglove_node(parameters: dict[str, Any]) -> Any:
+    """foxglove_node with these options, for the launcher's own executor."""
+    from rclpy.parameter import Parameter
+
+    from ..nodes.foxglove_node import FoxgloveNode
+
+    node = FoxgloveNode(parameter_overrides=[Parameter(k, value=v)
+                                             for k, v in parameters.items()])
+    node.report_on_close = False  # one line in the launcher's summary instead
+    return node
+
+
 class _Observers:
     """The launcher's own nodes, spun in a thread of the launcher process: the per-tick row
-    logger, the recorder monitor and, by wire, the gate and truth monitors."""
+    logger, the recorder monitor, by wire the gate and truth monitors, and the Foxglove
+    bridge."""
 
     def __init__(self, launch: Launch) -> None:
         import rclpy
@@ -549,8 +590,13 @@ class _Observers:
             self.truth = TruthMonitor(TrackingReport(), launch.remapped(ODOM),
                                       launch.remapped(TRUE_REFERENCE),
                                       launch.remapped(TRACKING_ERROR))
-        self.nodes = [n for n in (self.logger, self.monitor, self.gate, self.truth)
-                      if n is not None]
+        # The live view runs here, not in a process of its own: its readers then share the
+        # deliveries the row logger already receives (one per process and sample), so a
+        # client costs the lockstep's publishers next to nothing (doc/foxglove.md).
+        self.foxglove = _foxglove_node(launch.foxglove_parameters()) \
+            if launch.opt.foxglove else None
+        self.nodes = [n for n in (self.logger, self.monitor, self.gate, self.truth,
+                                  self.foxglove) if n is not None]
         # sim_node starts last once the logger sees the others' writers (not in one process:
         # it starts with them); any start-up waits for the recorder to subscribe to them.
         separate = not launch.opt.single_process
@@ -641,6 +687,8 @@ class _Observers:
             out.append(self.gate.summary())
         if self.truth is not None:
             out.append(self.truth.summary())
+        if self.foxglove is not None:
+            out.append(self.foxglove.report()[:1])
         return out
 
     def drain_logger(self, rows: int, quiet_s: float = DRAIN_QUIET_S) -> None:
