@@ -1,9 +1,11 @@
 """Parameter records of the tractor–implement model, its controller and the test scenario.
 
-Every record is a frozen dataclass validated once at construction. Each numeric field carries
+Every record is a frozen attrs class validated once at construction. Each numeric field carries
 its allowed range, unit, description and source (``paper`` or ``assumption``, as labelled in
-doc/model.md) in its metadata; the same metadata feeds the YAML loader here and the ROS parameter
-descriptors of the nodes, so the files, the code and the nodes cannot drift apart.
+doc/model.md) in its metadata; the same metadata feeds the YAML loader and ``--set`` here, the
+ROS parameter descriptors of the nodes (``ros/parameters.py``), the JSON Schemas in config/ and
+the tables of doc/parameters.md (``param_docs.py``), so the files, the code, the nodes and the
+docs cannot drift apart.
 
 Configuration files use the ROS 2 parameter-file form::
 
@@ -21,13 +23,13 @@ hold that node's runtime options and are ignored here.
 
 from __future__ import annotations
 
-import dataclasses
 import math
+import os
 import pathlib
 import re
-from dataclasses import dataclass, field
-from typing import Any, Mapping, TypeVar
+from typing import Any, Callable, Mapping, TypedDict, TypeVar, cast
 
+import attrs
 import yaml
 
 from .errors import ConfigError
@@ -61,7 +63,7 @@ def load_yaml(text: str) -> Any:
     return yaml.load(text, Loader=_Yaml12Loader)  # noqa: S506 (a safe loader subclass)
 
 
-def yaml_error_line(path: Any, err: yaml.YAMLError) -> str:
+def yaml_error_line(path: str | os.PathLike[str], err: yaml.YAMLError) -> str:
     """One line for a file that is not YAML: ``"PATH line L, column C: not valid YAML (what)"``
     (PyYAML's own message spans several lines)."""
     mark = getattr(err, 'problem_mark', None) or getattr(err, 'context_mark', None)
@@ -71,37 +73,33 @@ def yaml_error_line(path: Any, err: yaml.YAMLError) -> str:
     return f'{path}{where}: not valid YAML' + (f' ({what})' if what else '')
 
 
-def _num(default: float, *, unit: str, doc: str, lo: float | None = None,
-         hi: float | None = None, lo_open: bool = False, source: str = 'paper') -> Any:
-    """Declare a validated float field (``lo < x`` when ``lo_open`` else ``lo <= x``)."""
-    return field(default=default, metadata={
-        'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi, 'lo_open': lo_open, 'source': source})
+# --- declaring a parameter ---------------------------------------------------------------
+# Each helper returns an attrs field whose metadata (unit, description, source, range,
+# choices) is the one description the validators here, parameter_specs (the ROS parameter
+# descriptors), config/schema.json and the tables of doc/parameters.md are made from. A new
+# parameter is one line ``name_unit: float = _num(default, unit=..., doc=..., lo=..., hi=...)``
+# in its record (doc/parameters.md, "Adding a parameter").
 
 
-def _int(default: int, *, unit: str, doc: str, lo: int, hi: int,
-         source: str = 'assumption') -> Any:
-    """Declare a validated integer field ``lo <= n <= hi`` (an integral float is accepted)."""
-    return field(default=default, metadata={
-        'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi, 'lo_open': False, 'source': source,
-        'integer': True})
+class FieldMeta(TypedDict, total=False):
+    """What a field declares about itself (the helpers below write it)."""
+
+    unit: str
+    doc: str
+    source: str | None
+    lo: float | None
+    hi: float | None
+    lo_open: bool
+    integer: bool
+    choices: tuple[str, ...]
+    record: bool
 
 
-def _choice(default: str, choices: tuple[str, ...], *, doc: str, source: str = 'assumption') -> Any:
-    """Declare a string field restricted to ``choices``."""
-    return field(default=default, metadata={'choices': choices, 'doc': doc, 'source': source,
-                                            'unit': ''})
+ParamValue = float | int | str
+"""The value of one (leaf) parameter."""
 
 
-def _text(default: str, *, doc: str) -> Any:
-    return field(default=default, metadata={'doc': doc, 'unit': '', 'source': 'assumption'})
-
-
-def _record(factory: Any, *, doc: str, source: str | None = None) -> Any:
-    """Nested record; ``source`` overrides the label of all its fields (paper/assumption)."""
-    return field(default_factory=factory, metadata={'doc': doc, 'source': source})
-
-
-def _range_text(meta: Mapping[str, Any]) -> str:
+def _range_text(meta: FieldMeta) -> str:
     lo, hi = meta.get('lo'), meta.get('hi')
     left = '(' if meta.get('lo_open') else '['
     lo_s = '-inf' if lo is None else f'{lo:g}'
@@ -118,48 +116,127 @@ class FieldError(ConfigError):
         super().__init__(f'{record}.{field_name} {detail}')
 
 
-class _Validated:
-    """Mixin: range-check every field from its metadata in ``__post_init__``."""
+def _as_float(value: object) -> object:
+    """An integer (YAML ``8000``, ROS ``-p x:=10``) becomes a float; anything else is left for
+    the validator to judge."""
+    return float(value) if isinstance(value, int) and not isinstance(value, bool) else value
 
-    def __post_init__(self) -> None:
-        name = type(self).__name__
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            value = getattr(self, f.name)
-            meta = f.metadata
-            if 'choices' in meta:
-                if value not in meta['choices']:
-                    raise FieldError(name, f.name, f'= {value!r} is not one of '
-                                                   f'{", ".join(meta["choices"])}')
-            elif meta.get('integer'):
-                if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                        or not (math.isfinite(value) and value == int(value)):
-                    raise FieldError(name, f.name, f'= {value!r} is not an integer (allowed '
-                                                   f'range {_range_text(meta)})')
-                value = int(value)
-                object.__setattr__(self, f.name, value)
-                if not meta['lo'] <= value <= meta['hi']:
-                    raise FieldError(name, f.name, f'= {value!r} is outside the allowed range '
-                                                   f'{_range_text(meta)}')
-            elif 'lo' in meta:
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise FieldError(name, f.name, f'= {value!r} is not a number (allowed '
-                                                   f'range {_range_text(meta)} {meta["unit"]})')
-                value = float(value)
-                object.__setattr__(self, f.name, value)
-                lo, hi = meta['lo'], meta['hi']
-                bad = not math.isfinite(value)
-                bad = bad or (lo is not None and (value <= lo if meta['lo_open'] else value < lo))
-                bad = bad or (hi is not None and value > hi)
-                if bad:
-                    raise FieldError(name, f.name, f'= {value!r} is outside the allowed range '
-                                                   f'{_range_text(meta)} {meta["unit"]}'.rstrip())
+
+def _as_int(value: object) -> object:
+    """An integral float (YAML ``2.0``, a ROS double) becomes an integer."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def _meta(field: attrs.Attribute[Any]) -> FieldMeta:
+    return cast(FieldMeta, field.metadata)  # read-only (a mappingproxy)
+
+
+def _check_number(record: object, field: attrs.Attribute[Any], value: object) -> None:
+    meta = _meta(field)
+    rng = _range_text(meta)
+    if not isinstance(value, float):
+        detail = f'= {value!r} is not a number (allowed range {rng} {meta["unit"]})'
+        raise FieldError(type(record).__name__, field.name, detail)
+    lo, hi = meta['lo'], meta['hi']
+    bad = not math.isfinite(value)
+    bad = bad or (lo is not None and (value <= lo if meta['lo_open'] else value < lo))
+    bad = bad or (hi is not None and value > hi)
+    if bad:
+        detail = f'= {value!r} is outside the allowed range {rng} {meta["unit"]}'.rstrip()
+        raise FieldError(type(record).__name__, field.name, detail)
+
+
+def _check_integer(record: object, field: attrs.Attribute[Any], value: object) -> None:
+    meta = _meta(field)
+    if not isinstance(value, int) or isinstance(value, bool):
+        detail = f'= {value!r} is not an integer (allowed range {_range_text(meta)})'
+        raise FieldError(type(record).__name__, field.name, detail)
+    lo, hi = meta.get('lo'), meta.get('hi')
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        detail = f'= {value!r} is outside the allowed range {_range_text(meta)}'
+        raise FieldError(type(record).__name__, field.name, detail)
+
+
+def _check_text(record: object, field: attrs.Attribute[Any], value: object) -> None:
+    if not isinstance(value, str):
+        raise FieldError(type(record).__name__, field.name, f'= {value!r} must be a string')
+    choices = _meta(field).get('choices')
+    if choices is not None and value not in choices:
+        raise FieldError(type(record).__name__, field.name,
+                         f'= {value!r} is not one of {", ".join(choices)}')
+
+
+def _num(default: float, *, unit: str, doc: str, lo: float | None = None,
+         hi: float | None = None, lo_open: bool = False, source: str = 'paper') -> Any:
+    """Declare a finite float field (``lo < x`` when ``lo_open`` else ``lo <= x``; ``x <= hi``);
+    an integer is stored as a float, a bool or a string is refused."""
+    return attrs.field(default=float(default), converter=_as_float, validator=_check_number,
+                       metadata={'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi,
+                                 'lo_open': lo_open, 'source': source})
+
+
+def _int(default: int, *, unit: str, doc: str, lo: int, hi: int,
+         source: str = 'assumption') -> Any:
+    """Declare an integer field ``lo <= n <= hi`` (an integral float is accepted)."""
+    return attrs.field(default=default, converter=_as_int, validator=_check_integer,
+                       metadata={'unit': unit, 'doc': doc, 'lo': lo, 'hi': hi,
+                                 'lo_open': False, 'source': source, 'integer': True})
+
+
+def _choice(default: str, choices: tuple[str, ...], *, doc: str, source: str = 'assumption') -> Any:
+    """Declare a string field restricted to ``choices``."""
+    return attrs.field(default=default, validator=_check_text,
+                       metadata={'choices': choices, 'doc': doc, 'source': source, 'unit': ''})
+
+
+def _text(default: str, *, doc: str) -> Any:
+    """Declare a free string field (a file name, a label)."""
+    return attrs.field(default=default, validator=_check_text,
+                       metadata={'doc': doc, 'unit': '', 'source': 'assumption'})
+
+
+def _record(factory: Callable[[], object], *, doc: str, source: str | None = None) -> Any:
+    """Nested record; ``source`` overrides the label of all its fields (paper/assumption)."""
+    return attrs.field(factory=factory,
+                       metadata={'doc': doc, 'source': source, 'record': True})
+
+
+def _fields(cls: type) -> dict[str, attrs.Attribute[Any]]:
+    """The declared fields of record ``cls``, in order."""
+    return attrs.fields_dict(cls)
+
+
+def field_metadata(cls: type, name: str) -> FieldMeta:
+    """Unit, description, source, range or choices of field ``name`` of record ``cls``.
+
+    Raises
+    ------
+    KeyError
+        If ``cls`` has no field ``name``.
+    """
+    return cast(FieldMeta, dict(_fields(cls)[name].metadata))
+
+
+def _default_record(field: attrs.Attribute[Any]) -> Any:
+    """The default value of a nested-record field (its factory's record)."""
+    factory: Any = field.default
+    return factory.factory()
+
+
+class _Validated:
+    """Mixin of every record (``@attrs.frozen class X(_Validated)``): attrs checks each field
+    at construction (converter, then validator); cross-field checks run after them."""
+
+    def __attrs_post_init__(self) -> None:
         self._check()
 
     def _check(self) -> None:
         """Cross-field checks; override where needed."""
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class TireParams(_Validated):
     """Simplified Pacejka tire ``F(α) = D sin(C arctan(B α))`` (doc/model.md §3)."""
 
@@ -189,7 +266,7 @@ def _implement_tire() -> TireParams:
     return TireParams(16.0, 1.5, 18680.0)
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class VehicleParams(_Validated):
     """Tractor and towed implement, single-track model (doc/model.md §2)."""
 
@@ -213,7 +290,7 @@ class VehicleParams(_Validated):
 
     def scaled(self, factors: 'PlantFactors') -> 'VehicleParams':
         """Return the true plant obtained by multiplying the nominal values by ``factors``."""
-        return dataclasses.replace(
+        return attrs.evolve(
             self,
             m_t_kg=self.m_t_kg * factors.m_t, m_i_kg=self.m_i_kg * factors.m_i,
             j_t_kgm2=self.j_t_kgm2 * factors.j_t, j_i_kgm2=self.j_i_kgm2 * factors.j_i,
@@ -222,7 +299,7 @@ class VehicleParams(_Validated):
             implement_tire=self.implement_tire.scaled(factors.d_r_i))
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class PlantFactors(_Validated):
     """Multiplicative factors from the nominal model to the true plant (doc/model.md §8)."""
 
@@ -244,7 +321,7 @@ PERTURBED_FACTORS = PlantFactors(m_t=1.08, m_i=1.10, j_t=0.92, j_i=1.07, d_f_t=0
                                  d_r_t=0.90, d_r_i=0.90)
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class PlantParams(_Validated):
     """The simulated (true) plant: which parameters and which actuator form."""
 
@@ -258,7 +335,8 @@ class PlantParams(_Validated):
                               doc="how the driver's angle moves between control ticks: "
                                   'first_order (continuous steering wheel, default) or '
                                   'zero_order (held, as a Simulink zero-order hold)')
-    max_step_s: float = _num(0.001, unit='s', doc='largest internal RK4 step (doc/model.md §4: <= 1 ms)',
+    max_step_s: float = _num(0.001, unit='s',
+                             doc='largest internal RK4 step (doc/model.md §4: <= 1 ms)',
                              lo=0.0, hi=0.001, lo_open=True, source='assumption')
     factors: PlantFactors = _record(PlantFactors, doc="factors used when model is 'factors'")
 
@@ -276,7 +354,7 @@ def _ref_rear() -> TireParams:
     return TireParams(16.0, 1.5, 40000.0)
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class ReferenceParams(_Validated):
     """Ideal tractor (doc/model.md §5): nominal tractor, no implement, reference tires."""
 
@@ -289,7 +367,7 @@ class ReferenceParams(_Validated):
         hi=30.0, source='assumption')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class ManeuverParams(_Validated):
     """Driver steering input, defined at the steering wheel and rate limited (doc/model.md §8)."""
 
@@ -323,7 +401,7 @@ class ManeuverParams(_Validated):
             raise ConfigError("ManeuverParams.csv_path must name a file when kind is 'csv'")
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class LimitParams(_Validated):
     """Actuator limits applied after the control law (assumptions: the paper gives none)."""
 
@@ -337,7 +415,7 @@ class LimitParams(_Validated):
                                            lo=0.0, hi=1.0e9, lo_open=True, source='assumption')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class ControllerParams(_Validated):
     """Tracking control law (doc/model.md §6, §7)."""
 
@@ -360,7 +438,7 @@ class ControllerParams(_Validated):
     limits: LimitParams = _record(LimitParams, doc='actuator limits')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class EstimatorParams(_Validated):
     """Super-twisting estimator per channel (doc/model.md §6, §7)."""
 
@@ -376,7 +454,7 @@ class EstimatorParams(_Validated):
                             lo_open=True, source='assumption')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class ObserverParams(_Validated):
     """Lateral-velocity observer of the predictive law (``core/observer.py``, doc/model.md
     §11). Measurement variances come from ``sensors``; these are its process noise (random-walk
@@ -409,7 +487,7 @@ class ObserverParams(_Validated):
                                 source='assumption')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class PredictiveParams(_Validated):
     """The predictive model-matching law (``core/predictive.py``, doc/model.md §11)."""
 
@@ -476,7 +554,7 @@ class PredictiveParams(_Validated):
                               'would be cut before the plan reached its own limit')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class ScenarioParams(_Validated):
     """Operating point, speed profile and duration of a run (doc/model.md §8, §10).
 
@@ -515,7 +593,7 @@ class ScenarioParams(_Validated):
                               "speed_profile is 'csv'")
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class TerrainParams(_Validated):
     """Side slope and tire-road friction (doc/model.md §9).
 
@@ -552,7 +630,7 @@ class TerrainParams(_Validated):
                               f'patch_start ({self.patch_start:g})')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class SensorChannelParams(_Validated):
     """One measured quantity: ``y_meas(t_k) = Q(y(t_k − L) + b + β + n)`` (doc/model.md §9).
 
@@ -599,7 +677,7 @@ def _sensor_field(name: str) -> Any:
     return _record(_sensor_channel, doc=f'{what} [{unit}]', source='assumption')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class SensorParams(_Validated):
     """What the tractor measures: one :class:`SensorChannelParams` per channel and the seed of
     their noise (doc/model.md §9). The defaults are exact, instantaneous measurements."""
@@ -616,7 +694,7 @@ class SensorParams(_Validated):
     road_wheel_angle: SensorChannelParams = _sensor_field('road_wheel_angle')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class AfsActuatorParams(_Validated):
     """AFS actuator: dead time, first-order lag, dead band (doc/model.md §9)."""
 
@@ -629,7 +707,7 @@ class AfsActuatorParams(_Validated):
                                 source='assumption')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class RtvActuatorParams(_Validated):
     """RTV actuator: dead time, first-order lag, dead band (doc/model.md §9)."""
 
@@ -642,7 +720,7 @@ class RtvActuatorParams(_Validated):
                                source='assumption')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class ActuatorParams(_Validated):
     """The by-wire actuators between the commands and the plant (doc/model.md §9). The
     defaults act at once and exactly (the paper's world)."""
@@ -655,7 +733,7 @@ def _gate_limits() -> LimitParams:
     return LimitParams()
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class SafetyParams(_Validated):
     """Safety gate between the control law and the by-wire actuators (``core/safety.py``).
 
@@ -688,6 +766,21 @@ class SafetyParams(_Validated):
         0.2, unit='s', doc='estimator output older than this is stale (fault; only where the '
                            'law uses the estimate)', lo=0.0, hi=10.0, lo_open=True,
         source='assumption')
+    tractor_accel_timeout_s: float = _num(
+        0.2, unit='s', doc='tractor lateral specific force older than this is stale (fault; '
+                           'only where the law needs it: predictive)', lo=0.0, hi=10.0,
+        lo_open=True, source='assumption')
+    latch_faults: int = _int(
+        3, unit='', doc='this many counted faults (implausible or inconsistent data, a stage '
+                        'restart) within latch_window_s latch the gate disengaged until the '
+                        'engage service re-engages it', lo=1, hi=1000)
+    latch_window_s: float = _num(
+        30.0, unit='s', doc='window of the counted faults that latch the gate', lo=0.0,
+        hi=3600.0, lo_open=True, source='assumption')
+    health_clear_ratio: float = _num(
+        0.75, unit='', doc="a degraded observer is consistent again once its health average is "
+                           'back below this fraction of observer.health_limit (hysteresis)',
+        lo=0.0, hi=1.0, lo_open=True, source='assumption')
     hold_s: float = _num(
         0.5, unit='s', doc='every engagement condition must hold this long before the law '
                            "output is used again (the estimator re-converges meanwhile)",
@@ -751,7 +844,7 @@ class SafetyParams(_Validated):
                 f'({self.max_speed_mps - self.speed_hysteresis_mps:g} m/s)')
 
 
-@dataclass(frozen=True)
+@attrs.frozen
 class Config(_Validated):
     """Everything a closed-loop run needs."""
 
@@ -782,15 +875,18 @@ class Config(_Validated):
 def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
     """Build record ``cls`` from a nested mapping, refusing unknown keys.
 
+    A nested mapping is laid over the defaults of its field (a partial ``rear_tire`` keeps
+    the rear tire's other values, not TireParams's).
+
     Raises
     ------
     ConfigError
-        On an unknown key, a wrong type or an out-of-range value; the message names the
-        dotted parameter path.
+        On an unknown key (naming the closest known one), a wrong type or an out-of-range
+        value; the message names the dotted parameter path.
     """
     if not isinstance(data, Mapping):
         raise ConfigError(f'{path or "configuration"} must be a mapping, got {data!r}')
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    fields = _fields(cls)
     unknown = sorted(set(data) - set(fields))
     if unknown:
         import difflib
@@ -803,15 +899,13 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         f = fields[name]
-        if f.default_factory is not dataclasses.MISSING:  # a nested record
+        if f.metadata.get('record'):
             if not isinstance(value, Mapping):
                 raise ConfigError(f'{path}{name} must be a mapping, got {value!r}')
-            base = f.default_factory()
+            base = _default_record(f)
             merged = {**to_mapping(base), **value}
             kwargs[name] = from_mapping(type(base), merged, f'{path}{name}.')
         else:
-            if 'lo' not in f.metadata and not isinstance(value, str):
-                raise ConfigError(f'{path}{name} = {value!r} must be a string')
             kwargs[name] = value
     try:
         return cls(**kwargs)
@@ -824,9 +918,9 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], path: str = '') -> T:
 def to_mapping(record: Any) -> dict[str, Any]:
     """Nested plain-dict form of a record (inverse of :func:`from_mapping`)."""
     out: dict[str, Any] = {}
-    for f in dataclasses.fields(record):
+    for f in attrs.fields(type(record)):
         value = getattr(record, f.name)
-        out[f.name] = to_mapping(value) if dataclasses.is_dataclass(value) else value
+        out[f.name] = to_mapping(value) if attrs.has(type(value)) else value
     return out
 
 
@@ -853,25 +947,42 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def parameter_specs(cls: type = Config, prefix: str = '') -> list[tuple[str, Any, dict[str, Any]]]:
+def parameter_specs(cls: type = Config, prefix: str = ''
+                    ) -> list[tuple[str, ParamValue, FieldMeta]]:
     """Flat list of ``(dotted_name, default, metadata)`` for every leaf field of ``cls``.
 
-    The ROS nodes turn this into declared parameters with descriptors.
+    The ROS nodes turn this into declared parameters with descriptors; config/schema.json
+    and doc/parameters.md are made from it.
     """
-    specs: list[tuple[str, Any, dict[str, Any]]] = []
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-        if f.default_factory is not dataclasses.MISSING:
-            sub = f.default_factory()
-            if dataclasses.is_dataclass(sub):
-                defaults = to_mapping(sub)
-                for name, default, meta in parameter_specs(type(sub), f'{prefix}{f.name}.'):
-                    rel = name[len(prefix) + len(f.name) + 1:]
-                    if f.metadata.get('source'):
-                        meta = {**meta, 'source': f.metadata['source']}
-                    specs.append((name, flatten(defaults).get(rel, default), meta))
-                continue
-        specs.append((f'{prefix}{f.name}', f.default, dict(f.metadata)))
+    return _specs(cls, prefix, to_mapping(cls()))
+
+
+def _specs(cls: type, prefix: str, defaults: Mapping[str, Any]
+           ) -> list[tuple[str, ParamValue, FieldMeta]]:
+    specs: list[tuple[str, ParamValue, FieldMeta]] = []
+    for name, f in _fields(cls).items():
+        meta = field_metadata(cls, name)
+        if meta.get('record'):
+            for leaf, default, sub in _specs(type(_default_record(f)), f'{prefix}{name}.',
+                                             defaults[name]):
+                if meta.get('source'):
+                    sub = sub.copy()
+                    sub['source'] = meta['source']
+                specs.append((leaf, default, sub))
+        else:
+            specs.append((f'{prefix}{name}', defaults[name], meta))
     return specs
+
+
+def record_docs(cls: type = Config, prefix: str = '') -> list[tuple[str, str, str]]:
+    """``(dotted_name, record class name, description)`` of every nested record of ``cls``."""
+    out: list[tuple[str, str, str]] = []
+    for name, f in _fields(cls).items():
+        if f.metadata.get('record'):
+            sub = type(_default_record(f))
+            out.append((f'{prefix}{name}', sub.__name__, f.metadata.get('doc', '')))
+            out.extend(record_docs(sub, f'{prefix}{name}.'))
+    return out
 
 
 def read_parameter_file(path: str | pathlib.Path) -> dict[str, Any]:
@@ -959,10 +1070,10 @@ def _resolve_paths(cfg: Config, base_dir: pathlib.Path) -> Config:
         p = pathlib.Path(name)
         return str(p if p.is_absolute() else (base_dir / p).resolve())
     if cfg.maneuver.kind == 'csv' and cfg.maneuver.csv_path:
-        cfg = dataclasses.replace(cfg, maneuver=dataclasses.replace(
+        cfg = attrs.evolve(cfg, maneuver=attrs.evolve(
             cfg.maneuver, csv_path=resolve(cfg.maneuver.csv_path)))
     if cfg.scenario.speed_profile == 'csv' and cfg.scenario.speed_csv_path:
-        cfg = dataclasses.replace(cfg, scenario=dataclasses.replace(
+        cfg = attrs.evolve(cfg, scenario=attrs.evolve(
             cfg.scenario, speed_csv_path=resolve(cfg.scenario.speed_csv_path)))
     return cfg
 
