@@ -37,17 +37,42 @@ from tractor_hosm_ros.core.scenarios import load_scenario_config, read_scenario
 
 BEGIN, END = '<!-- cluster-measured:begin -->', '<!-- cluster-measured:end -->'
 LAWS = 'none,pi,hosm,sampled,predictive'
-BASE = ('--scenario', 'transport_40kmh', '--sensors', 'rtk_ins', '--actuators', 'typical',
-        '--controller', LAWS, '--seeds', '1', '--no-png', '--quiet')
+BASE = (
+    '--scenario',
+    'transport_40kmh',
+    '--sensors',
+    'rtk_ins',
+    '--actuators',
+    'typical',
+    '--controller',
+    LAWS,
+    '--seeds',
+    '1',
+    '--no-png',
+    '--quiet',
+)
 DO_NO_HARM_VARIANTS = 60
 """7 scenarios × 3 sensor × 4 actuator presets, the paper family's three as one: 5 × 12."""
 
 
 def study(workers: int, cells: pathlib.Path, json_path: pathlib.Path, *args: str) -> float:
     """Wall time (s) of one ``tractor-hosm study`` process."""
-    cmd = [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'study', *BASE, *args,
-           '--workers', str(workers), '--cells', str(cells), '--json', str(json_path),
-           '--markdown', str(json_path.with_suffix('.md'))]
+    cmd = [
+        sys.executable,
+        '-m',
+        'tractor_hosm_ros.cli.main',
+        'study',
+        *BASE,
+        *args,
+        '--workers',
+        str(workers),
+        '--cells',
+        str(cells),
+        '--json',
+        str(json_path),
+        '--markdown',
+        str(json_path.with_suffix('.md')),
+    ]
     start = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - start
@@ -59,7 +84,8 @@ def mean_variant_duration_s() -> float:
     base = config_path('double_step.yaml')
     return statistics.mean(
         load_scenario_config(read_scenario(scenario_path(n)), base).scenario.duration_s
-        for n in names)
+        for n in names
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,14 +93,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--plants', type=int, default=4, help='plants of the speedup study')
     ap.add_argument('--chunk', type=int, default=2, help='runs per task of the speedup study')
     ap.add_argument('--pairs', type=int, default=2, help='A B pairs of the speedup study')
-    ap.add_argument('--duration', type=float, default=5.0,
-                    help='simulated seconds of the speedup study (default 5)')
-    ap.add_argument('--cost-plants', type=int, default=10,
-                    help='plants of the time-per-run study (one task per law)')
+    ap.add_argument(
+        '--duration',
+        type=float,
+        default=5.0,
+        help='simulated seconds of the speedup study (default 5)',
+    )
+    ap.add_argument(
+        '--cost-plants',
+        type=int,
+        default=10,
+        help='plants of the time-per-run study (one task per law)',
+    )
     ap.add_argument('--doc', default=None, help='Markdown file to write the block into')
     args = ap.parse_args(argv)
-    small = ('--plants', str(args.plants), '--chunk', str(args.chunk), '--set',
-             f'scenario.duration_s={args.duration:g}')
+    small = (
+        '--plants',
+        str(args.plants),
+        '--chunk',
+        str(args.chunk),
+        '--set',
+        f'scenario.duration_s={args.duration:g}',
+    )
     with tempfile.TemporaryDirectory() as tmp:
         root = pathlib.Path(tmp)
         times: dict[int, list[float]] = {1: [], 2: []}
@@ -86,11 +126,17 @@ def main(argv: list[str] | None = None) -> int:
         speedup = statistics.median(ratios)
         load = os.getloadavg()
         cost_json = root / 'cost.json'
-        cost_wall = study(2, root / 'cost_cells', cost_json, '--plants', str(args.cost_plants),
-                          '--chunk', str(args.cost_plants))
+        cost_wall = study(
+            2,
+            root / 'cost_cells',
+            cost_json,
+            '--plants',
+            str(args.cost_plants),
+            '--chunk',
+            str(args.cost_plants),
+        )
         doc = json.loads(cost_json.read_text())
-    duration = doc['scenarios'][next(iter(doc['scenarios']))]['config']['scenario'][
-        'duration_s']
+    duration = doc['scenarios'][next(iter(doc['scenarios']))]['config']['scenario']['duration_s']
     per_run = {c['controller']: c['cpu_time_s'] / c['seeds'] for c in doc['cells']}
     per_sim_s = {m: t / duration for m, t in per_run.items()}
     mean_s = mean_variant_duration_s()
@@ -113,11 +159,13 @@ def main(argv: list[str] | None = None) -> int:
         '',
         '| workers | wall time, each run (s) | median (s) |',
         '|---|---|---|',
-        *(f"| {w} | {', '.join(f'{t:.1f}' for t in ts)} | {statistics.median(ts):.1f} |"
-          for w, ts in times.items()),
+        *(
+            f'| {w} | {", ".join(f"{t:.1f}" for t in ts)} | {statistics.median(ts):.1f} |'
+            for w, ts in times.items()
+        ),
         '',
         f'Speedup 2 workers over 1: {speedup:.2f} (median of the pairs: '
-        f"{', '.join(f'{r:.2f}' for r in ratios)}); the wall time includes starting the "
+        f'{", ".join(f"{r:.2f}" for r in ratios)}); the wall time includes starting the '
         'LocalCluster (a few seconds). The other jobs of the shared machine load it unevenly, '
         'so single pairs scatter widely; the projection takes the efficiency as '
         f'{efficiency:.0%} (the measured speedup over 2, at most 100 %).',
@@ -127,11 +175,14 @@ def main(argv: list[str] | None = None) -> int:
         '',
         '| law | period | s per run of 15 s | s per simulated second per run |',
         '|---|---|---|---|',
-        *(f"| {c['controller']} | {c['period_s'] * 1e3:g} ms | {per_run[c['controller']]:.3f} | "
-          f"{per_sim_s[c['controller']]:.4f} |" for c in doc['cells']),
+        *(
+            f'| {c["controller"]} | {c["period_s"] * 1e3:g} ms | {per_run[c["controller"]]:.3f} | '
+            f'{per_sim_s[c["controller"]]:.4f} |'
+            for c in doc['cells']
+        ),
         '',
         f'**The full grid**: 1000 plants × {DO_NO_HARM_VARIANTS} do-no-harm variants × 5 laws '
-        f'= {n_runs} runs of {mean_s:.0f} s on average (the variants\' scenarios), at the '
+        f"= {n_runs} runs of {mean_s:.0f} s on average (the variants' scenarios), at the "
         f'costs above: {total_cpu_s / 3600:.1f} core-hours of this machine. At the measured '
         f'parallel efficiency ({efficiency:.0%}):',
         '',
@@ -139,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         '|---|---|',
         *(f'| {n} | {total_cpu_s / (n * efficiency) / 3600:.2f} h |' for n in (10, 100)),
         '',
-        'A projection from this machine\'s per-core cost, not a measurement on 10 or 100 '
+        "A projection from this machine's per-core cost, not a measurement on 10 or 100 "
         'machines: a faster core, or the compiled engine, divides it. The grid is '
         f'{n_runs // 50} tasks of 50 runs (the default chunk), enough to keep 100 workers busy; '
         f'the cost per run was measured at {args.cost_plants} runs per task.',

@@ -8,13 +8,12 @@ import math
 import pathlib
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from tractor_hosm_ros.analysis.geometry import implement_off_tracking_m
-from dataclasses import replace
-
 from tractor_hosm_ros.analysis.study import (
     STUDY_METRICS,
     Cell,

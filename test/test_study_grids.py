@@ -15,8 +15,7 @@ import yaml
 
 from tractor_hosm_ros.analysis.grids import GRIDS, by_wire_law
 from tractor_hosm_ros.analysis.study import StudyResult, run_study
-from tractor_hosm_ros.cli.main import build_parser
-from tractor_hosm_ros.cli.main import main as cli_main
+from tractor_hosm_ros.cli.main import build_parser, main as cli_main
 from tractor_hosm_ros.cli.study import build_spec
 from tractor_hosm_ros.core.montecarlo import FACTOR_NAMES, simulate_batch
 from tractor_hosm_ros.core.params import load_config, with_overrides

@@ -116,7 +116,7 @@ def run_task(task: Task) -> Chunk:
     """Run ``task`` with the core's batch (all its runs at once); the study's metrics."""
     cfg = task.cfg
     every = max(1, round(POSE_INTERVAL_S / cfg.controller.period_s))
-    extra = {} if task.engine is None else {'engine': task.engine}
+    extra: dict[str, Any] = {} if task.engine is None else {'engine': task.engine}
     cpu = time.process_time()
     batch = simulate_batch(cfg, task.factors, seeds=task.seeds, record=POSE_COLUMNS,
                            record_every=every, **extra)
@@ -205,6 +205,7 @@ class CellStore:
         self.folder.mkdir(parents=True, exist_ok=True)
         tmp = self.folder / f'.{key}.{os.getpid()}.tmp'
         try:
+            metrics: dict[str, Any] = {f'metric_{k}': v for k, v in chunk.metrics.items()}
             with open(tmp, 'wb') as f:
                 np.savez(f, seeds=chunk.seeds, diverged=chunk.diverged,
                          divergence_t_s=chunk.divergence_t_s,
@@ -212,7 +213,7 @@ class CellStore:
                          wall_time_s=np.float64(chunk.wall_time_s),
                          cpu_time_s=np.float64(chunk.cpu_time_s),
                          source=np.str_(chunk.source),
-                         **{f'metric_{name}': v for name, v in chunk.metrics.items()})
+                         **metrics)
             os.replace(tmp, self.path(key))
         finally:
             tmp.unlink(missing_ok=True)

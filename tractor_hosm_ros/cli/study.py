@@ -256,8 +256,14 @@ def _check_engine(engine: str | None) -> None:
 
 def cmd_study(args: argparse.Namespace) -> int:
     from ..analysis.grids import GRIDS
-    from ..analysis.study import describe, markdown_table, plan_study, run_study, \
-        study_document, write_table
+    from ..analysis.study import (
+        describe,
+        markdown_table,
+        plan_study,
+        run_study,
+        study_document,
+        write_table,
+    )
     from ..analysis.study_engine import CellStore, default_workers
 
     if args.jobs is not None:
@@ -320,7 +326,7 @@ class _Bar:
     """One progress bar on stderr: cells done / total, runs per second, ETA, failures."""
 
     def __init__(self, total: int, reused: int, quiet: bool) -> None:
-        from tqdm import tqdm
+        from tqdm import tqdm  # type: ignore[import-untyped]
 
         self.bar = tqdm(total=total, initial=reused, unit='cell', desc='cells', file=sys.stderr,
                         disable=quiet, dynamic_ncols=True, smoothing=0.1,
