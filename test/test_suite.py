@@ -56,7 +56,10 @@ def module_level_origins(tree: ast.Module) -> tuple[set[str], set[str]]:
     """Top-level module names of :data:`ROS_ORIGINS` imported at module level and inside
     functions or classes of ``tree``."""
     top, nested = set(), set()
+    marked = {id(n) for f in ast.walk(tree) if _marked_ros(f) for n in ast.walk(f)}
     for node in ast.walk(tree):
+        if id(node) in marked:
+            continue  # inside a test marked ``ros`` by hand: the marker is already there
         names = []
         if isinstance(node, ast.Import):
             names = [a.name.split('.')[0] for a in node.names]
@@ -66,6 +69,12 @@ def module_level_origins(tree: ast.Module) -> tuple[set[str], set[str]]:
         if hits:
             (top if node in tree.body else nested).update(hits)
     return top, nested
+
+
+def _marked_ros(node: ast.AST) -> bool:
+    """Whether ``node`` is a function decorated ``@pytest.mark.ros``."""
+    return isinstance(node, ast.FunctionDef) and any(
+        ast.unparse(d) == 'pytest.mark.ros' for d in node.decorator_list)
 
 
 def unmarked_ros_use(path: pathlib.Path) -> str | None:
@@ -100,6 +109,10 @@ def test_the_marker_rule_and_its_check_catch_what_they_must(tmp_path) -> None:
     eager = tmp_path / 'test_eager.py'
     eager.write_text('import rclpy\n\n\ndef test_x():\n    from graph_tools import graph_env\n')
     assert unmarked_ros_use(eager) is None
+    by_hand = tmp_path / 'test_by_hand.py'
+    by_hand.write_text('import pytest\n\n\n@pytest.mark.ros\ndef test_x():\n'
+                       '    from graph_tools import graph_env\n')
+    assert unmarked_ros_use(by_hand) is None
 
 
 def test_markers_select_the_subsets() -> None:

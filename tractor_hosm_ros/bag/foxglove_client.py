@@ -92,12 +92,14 @@ async def watch(url: str, seconds: float, topics: set[str] | None = None,
     messages, or leave after ``disconnect_after`` seconds)."""
     import websockets
     import websockets.exceptions
+    from websockets.typing import Subprotocol
 
     seen = Seen()
     decoders: dict[int, tuple[str, Any]] = {}
     t0 = time.monotonic()
     limit = seconds if disconnect_after is None else min(seconds, disconnect_after)
-    async with websockets.connect(url, subprotocols=list(SUBPROTOCOLS), proxy=None,
+    async with websockets.connect(url, subprotocols=[Subprotocol(p) for p in SUBPROTOCOLS],
+                                  proxy=None,
                                   max_size=None) as ws:
         seen.subprotocol = ws.subprotocol
         next_id = 1

@@ -229,7 +229,7 @@ class FoxgloveNode(GraphNode):
 
 
 def _take_all(sub: Any) -> list[tuple[bytes, Any]]:
-    out = []
+    out: list[tuple[bytes, Any]] = []
     take = sub.handle.take_message
     while True:
         got = take(sub.msg_type, True)
