@@ -176,6 +176,15 @@ class PlantModel:
         self._m_t, self._m_i = m_t, m_i
         self._sin, self._cos, self._atan = self.xp.sin, self.xp.cos, self.xp.atan
 
+    def constants(self) -> np.ndarray:
+        """The model as the kernels take it (:mod:`.kernels`' plant layout): ``(34,)``, or
+        ``(N, 34)`` for a batch of parameter sets."""
+        parts = (*self._n_flat, *self._geometry, *self._tires, self._neg_m, self._m_t,
+                 self._m_i, *self._g, *self._g_inv)
+        cols = [np.broadcast_to(np.asarray(v, dtype=float), (self.size,)) for v in parts]
+        out = np.ascontiguousarray(np.stack(cols, axis=-1))
+        return out[0] if self.size == 1 and not self.xp.batched else out
+
     @property
     def front_tire_d_n(self) -> Any:
         """Peak force ``D`` of the front tire (N): a float, or ``(N,)`` for a batch."""

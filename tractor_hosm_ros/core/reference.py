@@ -47,6 +47,12 @@ class ReferenceModel:
         self._constants = (vehicle.l_f_t_m, vehicle.l_r_t_m, vehicle.m_t_kg, vehicle.j_t_kgm2,
                            ft.b, ft.c, ft.d_n, rt.b, rt.c, rt.d_n)
 
+    def constants(self) -> Any:
+        """The model as the kernels take it (:mod:`.kernels`' reference layout)."""
+        import numpy as np
+
+        return np.array(self._constants, dtype=float)
+
     def derivative(self, r: RefState, delta_d_rad: Any, v_x_mps: Any = None) -> RefState:
         """``ṙ = (v̇_y,ref, ω̇_ref)`` at state ``r``, road-wheel angle ``δ_d`` and speed."""
         lf, lr, m_t, j_t, bf, cf, df, br, cr, dr = self._constants

@@ -1,0 +1,361 @@
+"""The closed loop on the compiled kernels: the thin Python side of :mod:`.kernels`.
+
+Everything that is not arithmetic happens here, once per block of ticks: the records of a run
+unpacked into the kernels' flat arrays, the driver's and the field's inputs of the block
+evaluated, the output allocated. The kernels then run the block without Python per tick.
+
+Engines (``engine`` of :func:`run`, :func:`run_batch` and the commands' ``--engine``):
+
+``compiled``
+    the kernels compiled with numba (cached on disk: the first run in a fresh environment
+    compiles for some seconds and says so on stderr, the next ones load the cache);
+``python``
+    the same kernel functions uncompiled (:func:`.kernels.python_twin`), for debugging with a
+    Python debugger or a profiler; equal to ``compiled`` to round-off;
+``stages``
+    the stage classes of :mod:`.tick` — the executable specification that the ROS nodes run,
+    and the only engine of what the kernels do not cover yet (:func:`unsupported`);
+``auto``
+    ``compiled`` where it covers the run, else ``stages`` (the default).
+
+The kernels cover the ``none``, ``pi`` and ``hosm`` laws with exact sensors and actuators, on
+any speed profile and ground, in both plant forms.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from . import kernels as K
+from .conditions import Conditions
+from .errors import ConfigError
+from .maneuvers import SteerGenerator
+from .metrics import T_SETTLE_S
+from .params import Config
+from .plant import PlantModel
+from .reference import ReferenceModel
+
+ENGINES = ('auto', 'compiled', 'python', 'stages')
+KERNEL_MODES = {'none': K.MODE_NONE, 'pi': K.MODE_PI, 'hosm': K.MODE_HOSM}
+BLOCK_TICKS = 8192
+"""Ticks per block: the inputs and the rows of one block are in memory at a time."""
+
+
+def unsupported(cfg: Config) -> str | None:
+    """Why the kernels cannot run ``cfg`` (None: they can)."""
+    from .sensors import Sensors
+
+    if cfg.controller.mode not in KERNEL_MODES:
+        return f'controller.mode {cfg.controller.mode} runs on the stage classes only'
+    if not Sensors(cfg.sensors, cfg.controller.period_s).ideal:
+        return 'sensor models (noise, rate, latency, ...) run on the stage classes only'
+    a = cfg.actuators
+    for name, act in (('afs', a.afs), ('rtv', a.rtv)):
+        if act.lag_s > 0.0 or act.dead_time_s > 0.0 or \
+                (act.dead_band_deg if name == 'afs' else act.dead_band_nm) > 0.0:
+            return f'actuator models (actuators.{name}) run on the stage classes only'
+    return None
+
+
+def choose(cfg: Config, engine: str) -> str:
+    """The engine that runs ``cfg`` for the requested ``engine`` (one of :data:`ENGINES`).
+
+    Raises
+    ------
+    ConfigError
+        On an unknown engine, or ``compiled``/``python`` for a run the kernels do not cover.
+    """
+    if engine not in ENGINES:
+        raise ConfigError(f'unknown engine {engine!r}; choose one of {", ".join(ENGINES)}')
+    if engine == 'stages':
+        return engine
+    why = unsupported(cfg)
+    if why is None:
+        return 'compiled' if engine == 'auto' else engine
+    if engine == 'auto':
+        return 'stages'
+    raise ConfigError(f'--engine {engine}: {why}; use --engine stages or auto')
+
+
+def kernels(engine: str) -> Any:
+    """The kernel module of ``engine``: compiled (announcing a first compilation), or its
+    uncompiled twin."""
+    if engine == 'python':
+        return K.python_twin()
+    warm_up()
+    return K
+
+
+_WARM = False
+
+
+def warm_up(announce: bool = True) -> float:
+    """Compile (or load from the disk cache) the kernels by running one tiny block; returns
+    the seconds it took. When that is a real compilation (over 1 s), one line on stderr says
+    so. Call before any timing starts (a node: before it reports ready)."""
+    global _WARM
+    if _WARM:
+        return 0.0
+    from .params import load_config, with_overrides
+    from .resources import config_path
+
+    start = time.perf_counter()
+    if announce and not _cache_present():
+        print('compiling the closed loop ...', end=' ', file=sys.stderr, flush=True)
+        announce_done = True
+    else:
+        announce_done = False
+    cfg = with_overrides(load_config(config_path()), {'controller.mode': 'hosm'})
+    one = _Run(cfg, K, None)
+    one.advance(0, 2, keep=True)
+    batch = _Run(cfg, K, np.ones((2, 7)))
+    batch.advance(0, 2, keep=True)
+    _WARM = True
+    took = time.perf_counter() - start
+    if announce_done:
+        print(f'{took:.0f} s, cached for next time', file=sys.stderr, flush=True)
+    return took
+
+
+def _cache_present() -> bool:
+    folder = os.path.join(os.path.dirname(K.__file__), '__pycache__')
+    try:
+        return any(n.startswith('kernels.advance_batch') and n.endswith('.nbc')
+                   for n in os.listdir(folder))
+    except OSError:
+        return False
+
+
+# --- the records unpacked -------------------------------------------------------------------
+
+def law_constants(cfg: Config) -> np.ndarray:
+    """The law's and the estimator's parameters in :mod:`.kernels`' layout."""
+    c, e = cfg.controller, cfg.estimator
+    lim = c.limits
+    tire = cfg.vehicle.front_tire
+    out = np.zeros(K.LAW_SIZE)
+    out[K.L_MODE] = KERNEL_MODES[c.mode]
+    out[[K.L_KPY, K.L_KIY, K.L_KPZ, K.L_KIZ]] = c.k_p_y, c.k_i_y, c.k_p_z, c.k_i_z
+    out[K.L_AFS_MAX] = lim.afs_angle_max_deg * K.DEG
+    out[K.L_AFS_STEP] = lim.afs_rate_max_deg_s * K.DEG * c.period_s
+    out[K.L_MZ_MAX] = lim.yaw_moment_max_nm
+    out[K.L_MZ_STEP] = lim.yaw_moment_rate_max_nm_s * c.period_s
+    out[[K.L_TB, K.L_TC, K.L_TD, K.L_TAMAX]] = tire.b, tire.c, tire.d_n, tire.alpha_max_rad
+    out[K.L_FORCE_FORM] = cfg.plant.form == 'force'
+    out[[K.L_L1Y, K.L_L2Y, K.L_L1Z, K.L_L2Z]] = e.lambda1_y, e.lambda2_y, e.lambda1_z, \
+        e.lambda2_z
+    out[K.L_IMPLICIT] = e.discretisation == 'implicit'
+    return out
+
+
+def run_constants(cfg: Config, exact_reference: bool) -> np.ndarray:
+    h = cfg.controller.period_s
+    tau = cfg.reference.speed_filter_s
+    out = np.zeros(K.RUN_SIZE)
+    out[K.U_H] = h
+    out[K.U_NSUB] = PlantModel.substep_count(h, cfg.plant.max_step_s)
+    out[K.U_MAX_STEP] = cfg.plant.max_step_s
+    out[K.U_FIRST_ORDER] = cfg.plant.steer_hold == 'first_order'
+    out[K.U_SPEED_A] = 1.0 - np.exp(-h / tau) if tau > 0.0 else 1.0
+    out[K.U_EXACT_REF] = exact_reference
+    out[K.U_VX0] = cfg.scenario.v_x_mps
+    out[K.U_T_SETTLE] = T_SETTLE_S
+    return out
+
+
+class _Inputs:
+    """The driver's and the field's values of a block of ticks (open loop: functions of
+    time only), evaluated as the stage classes do (the plant's clock accumulates ``h``)."""
+
+    def __init__(self, cfg: Config, n_sub: int) -> None:
+        self.h = cfg.controller.period_s
+        self.n_sub = n_sub
+        self.driver = SteerGenerator(cfg.maneuver)
+        self.cond = Conditions(cfg)
+        self.trivial = self.cond.trivial
+        self.vx = cfg.scenario.v_x_mps
+        self._next = self.driver.sample(0.0)
+        self._clock = 0.0
+        self._k = 0
+
+    def block(self, k0: int, k1: int) -> tuple[np.ndarray, ...]:
+        assert k0 == self._k, 'blocks are evaluated in order'
+        n, h, ns = k1 - k0, self.h, self.n_sub
+        t = np.arange(k0, k1) * h
+        steer = np.empty(n + 1)
+        road = np.empty(n + 1)
+        steer[0], road[0] = self._next
+        sample = self.driver.sample
+        for j in range(1, n + 1):
+            steer[j], road[j] = sample((k0 + j) * h)
+        self._next = (steer[-1], road[-1])
+        ground = np.empty((n, 4))
+        if self.trivial:
+            vx_t = np.full(n, self.vx)
+            ground[:] = (0.0, 0.0, 1.0, 0.0)
+            vx_sub = np.full((n, ns), self.vx)
+            mu_sub = np.ones((n, ns))
+            gs_sub = np.zeros((n, ns))
+            down_sub = np.zeros((n, ns))
+            self._clock += n * h  # unused on trivial ground
+        else:
+            vx_t = np.empty(n)
+            vx_sub, mu_sub = np.empty((n, ns)), np.empty((n, ns))
+            gs_sub, down_sub = np.empty((n, ns)), np.empty((n, ns))
+            speed, terrain = self.cond.speed, self.cond.terrain
+            dt = h / ns
+            for j in range(n):
+                clock = self._clock
+                g = terrain.at(clock)
+                vx_t[j] = speed(clock)
+                ground[j] = g.g_slope_mps2, g.downhill_heading_rad, g.friction_factor, \
+                    g.slope_rad
+                vx_sub[j], mu_sub[j], gs_sub[j], down_sub[j] = self.cond.substeps(clock, dt,
+                                                                                 ns)
+                self._clock = clock + h
+        self._k = k1
+        return t, steer, road, vx_t, ground, vx_sub, mu_sub, gs_sub, down_sub
+
+
+class _Run:
+    """One vehicle (``factors`` None) or ``N`` (an ``(N, 7)`` array), advanced in blocks."""
+
+    def __init__(self, cfg: Config, mod: Any, factors: Any) -> None:
+        from .tick import exact_reference_inputs
+
+        self.cfg = cfg
+        self.mod = mod
+        v_x = cfg.scenario.v_x_mps
+        self.nom = PlantModel(cfg.vehicle, v_x).constants()
+        if factors is None:
+            self.plants = PlantModel(cfg.true_vehicle, v_x).constants()[None, :]
+        else:
+            self.plants = np.atleast_2d(PlantModel(cfg.vehicle, v_x, factors).constants())
+        self.n = self.plants.shape[0]
+        self.batch = factors is not None
+        self.q = ReferenceModel(cfg.vehicle, cfg.reference, v_x).constants()
+        self.law = law_constants(cfg)
+        self.run = run_constants(cfg, exact_reference_inputs(cfg))
+        self.states = np.zeros((self.n, K.STATE_SIZE))
+        self.accs = np.zeros((self.n, K.ACC_SIZE))
+        self.bad = np.full((self.n, K.N_COLUMNS), np.nan)
+        self.alive = np.ones(self.n, dtype=np.bool_)
+        self.died = np.full(self.n, -1, dtype=np.int64)
+        self.inputs = _Inputs(cfg, int(self.run[K.U_NSUB]))
+
+    def advance(self, k0: int, k1: int, keep: bool) -> tuple[np.ndarray, int]:
+        """Ticks ``k0 … k1 − 1``: the rows ``(N, k1 − k0, 38)`` (or the invalid tick's
+        rows ``(N, 1, 38)`` when not ``keep``) and, for one vehicle, the valid ticks."""
+        inp = self.inputs.block(k0, k1)
+        size = k1 - k0 if keep else 1
+        rows = np.full((self.n, size, K.N_COLUMNS), np.nan)
+        if not self.batch:
+            done = self.mod.advance(self.states[0], self.plants[0], self.nom, self.q,
+                                    self.law, self.run, k0, k1, *inp, rows[0], keep,
+                                    self.accs[0])
+            if done < k1 - k0:
+                self.alive[0] = False
+                self.died[0] = k0 + done
+            return rows, int(done)
+        self.mod.advance_batch(self.states, self.plants, self.nom, self.q, self.law,
+                               self.run, k0, k1, *inp, rows, keep, self.accs, self.alive,
+                               self.died, self.bad)
+        return rows, k1 - k0
+
+
+def blocks(total: int, size: int = BLOCK_TICKS) -> Iterator[tuple[int, int]]:
+    for k0 in range(0, total, size):
+        yield k0, min(total, k0 + size)
+
+
+@dataclass
+class KernelRun:
+    """What :func:`run` returns: the kept rows, the metric sums, the outcome."""
+
+    rows: np.ndarray
+    """``(ticks, 38)``: every valid tick when kept, else ``(0, 38)``."""
+    acc: np.ndarray
+    ticks: int
+    invalid_row: np.ndarray | None
+    """The row of the tick that left the model's validity (None: the run completed)."""
+    wall_time_s: float
+
+
+def run(cfg: Config, engine: str = 'compiled', keep: bool = True,
+        on_rows: Callable[[np.ndarray], None] | None = None,
+        progress: Callable[[float], None] | None = None,
+        block_ticks: int = BLOCK_TICKS) -> KernelRun:
+    """The closed loop of ``cfg`` on the kernels of ``engine`` (``compiled`` or ``python``).
+
+    ``keep``: keep every row (else only the metric sums and, on divergence, the invalid
+    row); ``on_rows``: called with each block's valid rows as they are produced (a CSV
+    written in blocks).
+    """
+    from .simulate import n_ticks
+
+    mod = kernels(engine)
+    one = _Run(cfg, mod, None)
+    total = n_ticks(cfg)
+    kept: list[np.ndarray] = []
+    bad = None
+    start = time.perf_counter()
+    for k0, k1 in blocks(total, block_ticks):
+        rows, done = one.advance(k0, k1, keep=keep or on_rows is not None)
+        valid = rows[0, :done]
+        if on_rows is not None:
+            on_rows(valid)
+        if keep:
+            kept.append(valid)
+        if done < k1 - k0:
+            bad = rows[0, done] if (keep or on_rows is not None) else rows[0, 0]
+            break
+        if progress is not None:
+            progress(k1 / total)
+    wall = time.perf_counter() - start
+    ticks = int(one.accs[0, K.A_ROWS])
+    data = np.concatenate(kept) if kept else np.empty((0, K.N_COLUMNS))
+    return KernelRun(data, one.accs[0].copy(), ticks, bad, wall)
+
+
+@dataclass
+class KernelBatch:
+    """What :func:`run_batch` returns (per sample: ``accs``, ``alive``, ``died`` tick)."""
+
+    accs: np.ndarray
+    alive: np.ndarray
+    died: np.ndarray
+    invalid_rows: np.ndarray
+    """``(N, 38)``: each diverged sample's invalid row (NaN for the others)."""
+    columns: np.ndarray | None
+    """``(N, ticks, 38)`` when recorded (NaN from a sample's divergence on)."""
+    wall_time_s: float
+
+
+def run_batch(cfg: Config, factors: np.ndarray, engine: str = 'compiled',
+              record: bool = False, progress: Callable[[float], None] | None = None,
+              block_ticks: int = BLOCK_TICKS) -> KernelBatch:
+    """``N`` true plants (``factors``: ``(N, 7)``, :data:`~.plant.FACTOR_NAMES`) on the
+    kernels of ``engine``, in parallel over the samples; the same :func:`.kernels.advance`
+    as the single run."""
+    from .simulate import n_ticks
+
+    mod = kernels(engine)
+    batch = _Run(cfg, mod, factors)
+    total = n_ticks(cfg)
+    cols = []
+    start = time.perf_counter()
+    for k0, k1 in blocks(total, block_ticks):
+        rows, _ = batch.advance(k0, k1, keep=record)
+        if record:
+            cols.append(rows)
+        if progress is not None:
+            progress(k1 / total)
+    wall = time.perf_counter() - start
+    columns = np.concatenate(cols, axis=1) if record else None
+    return KernelBatch(batch.accs, batch.alive, batch.died, batch.bad, columns, wall)

@@ -1,0 +1,502 @@
+"""Compiled kernels of the closed loop: plain functions over floats and float arrays.
+
+Each stage of a tick is one function here — the Pacejka curve, the plant's right-hand side
+and its RK4 step, the reference model, the super-twisting estimator, the cancelling law with
+its limiter, the metrics' running sums — and :func:`advance` chains them over a block of ticks
+of one vehicle, :func:`advance_batch` runs that same function over ``N`` vehicles with
+``prange``. Records, validation and random draws stay in the thin Python functions that call
+them (:mod:`.engine`); a kernel only does arithmetic and fills the arrays it is given.
+
+The functions are compiled with numba (``njit(cache=True)``: compiled once, cached on disk next
+to this file). The same source, loaded under the module name ``…kernels_python``
+(:func:`python_twin`), runs uncompiled: the debugging engine, tested against the compiled one.
+
+Layouts of the flat arrays (indices are the module's constants):
+
+- a plant: :data:`PLANT_SIZE` floats, ``N⁻¹`` row by row, geometry, tyres, masses;
+- the reference model: :data:`REF_SIZE` floats;
+- the law and the estimator: :data:`LAW_SIZE` floats;
+- the state of a run between blocks: :data:`STATE_SIZE` floats (:data:`S_X` …).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+DEG = math.pi / 180.0
+"""Radians per degree: the one definition of the package."""
+
+_COMPILED = not __name__.endswith('_python')
+
+if _COMPILED:
+    from numba import njit as _njit, prange
+
+    def kernel(fn):  # type: ignore[no-untyped-def]
+        """Compile ``fn`` (nopython, cached on disk, fastmath off: IEEE results)."""
+        return _njit(cache=True, nogil=True)(fn)
+
+    def parallel_kernel(fn):  # type: ignore[no-untyped-def]
+        return _njit(cache=True, nogil=True, parallel=True)(fn)
+else:  # the python twin: the same functions, uncompiled
+    prange = range
+
+    def kernel(fn):  # type: ignore[no-untyped-def]
+        return fn
+
+    parallel_kernel = kernel
+
+# --- plant layout ------------------------------------------------------------------------
+P_N = 0          # N = M⁻¹, 9 entries row by row
+P_LF, P_LR, P_LP, P_LFI, P_LI = 9, 10, 11, 12, 13
+P_TIRES = 14     # bf, cf, df, br, cr, dr, bi, ci, di
+P_NEG_M, P_MT, P_MI = 23, 24, 25
+P_G = 26         # G = N₁₂ B, 4 entries
+P_GINV = 30      # G⁻¹, 4 entries
+PLANT_SIZE = 34
+
+# --- reference layout --------------------------------------------------------------------
+R_LF, R_LR, R_MT, R_JT, R_TIRES = 0, 1, 2, 3, 4  # tyres: bf, cf, df, br, cr, dr
+REF_SIZE = 10
+
+# --- law and estimator layout -------------------------------------------------------------
+MODE_NONE, MODE_PI, MODE_HOSM = 0, 1, 2
+L_MODE, L_KPY, L_KIY, L_KPZ, L_KIZ = 0, 1, 2, 3, 4
+L_AFS_MAX, L_AFS_STEP, L_MZ_MAX, L_MZ_STEP = 5, 6, 7, 8
+L_TB, L_TC, L_TD, L_TAMAX = 9, 10, 11, 12   # the nominal front tyre
+L_FORCE_FORM = 13
+L_L1Y, L_L2Y, L_L1Z, L_L2Z, L_IMPLICIT = 14, 15, 16, 17, 18
+LAW_SIZE = 19
+
+# --- run layout (scalars of a run) ---------------------------------------------------------
+U_H, U_NSUB, U_MAX_STEP, U_FIRST_ORDER, U_SPEED_A, U_EXACT_REF, U_VX0, U_T_SETTLE = range(8)
+RUN_SIZE = 8
+
+# --- state between blocks -------------------------------------------------------------------
+S_X = 0                 # plant state, 7
+S_R = 7                 # the controller's reference, 2
+S_RT = 9                # the ideal tractor of the true inputs, 2
+S_VF, S_VF_SET = 11, 12  # the reference's speed filter
+S_CHI = 13              # chi1_y, chi2_y, chi1_z, chi2_z
+S_EST_SET = 17
+S_NU = 18               # ν of the last tick, 2
+S_I = 20                # integrators, 2
+S_DC, S_MZ = 22, 23     # the limiter's last outputs
+S_PREV = 24             # applied δ_c, Δ_f, M_z of the last substep
+S_DD_END = 27           # the driver's angle at the end of the last tick
+S_VX_PREV, S_VX_PREV_SET = 28, 29
+S_LAST_DD, S_LAST_DD_SET = 30, 31
+STATE_SIZE = 32
+
+# --- metric accumulator ---------------------------------------------------------------------
+# sums of squares e_y, e_z, δ_c, M_z; late sums δ_y, δ_z, χ₂−δ_y, χ₂−δ_z; peaks e_y, e_z, δ_c,
+# Δ_f, M_z, θ; rows, late rows; saturated ticks.
+A_SUMS, A_LATE, A_PEAKS, A_ROWS, A_LATE_ROWS, A_SAT = 0, 4, 8, 14, 15, 16
+ACC_SIZE = 17
+
+N_COLUMNS = 38
+"""Columns of a row (:data:`.simulate.COLUMNS`)."""
+
+MAX_ABS_V_Y_MPS = 50.0
+MAX_ABS_YAW_RATE_RPS = 20.0
+MAX_ABS_HITCH_RAD = math.pi / 2.0
+
+
+# === the stages ==============================================================================
+
+@kernel
+def tire_force(b, c, d, alpha):
+    """The simplified Pacejka curve ``F = D sin(C arctan(B α))`` (N; doc/model.md §3)."""
+    return d * math.sin(c * math.atan(b * alpha))
+
+
+@kernel
+def plant_accelerations(p, v_y, w_t, w_i, theta, delta_f, afs_force, yaw_moment, v_x,
+                        friction, g_slope, psi, downhill):
+    """``(v̇_y, ω̇_t, ω̇_i)`` of the plant ``p`` (doc/model.md §4, §9): :meth:`.plant.PlantModel.
+    accelerations` over a flat constant array."""
+    lf, lr, lp, lfi, l_i = p[P_LF], p[P_LR], p[P_LP], p[P_LFI], p[P_LI]
+    t = P_TIRES
+    a_f = delta_f - (v_y + lf * w_t) / v_x
+    a_r = -(v_y - lr * w_t) / v_x
+    a_i = -theta - (v_y - lp * w_t - l_i * w_i) / v_x
+    f_f = tire_force(p[t], p[t + 1], p[t + 2] * friction, a_f)
+    f_r = tire_force(p[t + 3], p[t + 4], p[t + 5] * friction, a_r)
+    f_i = tire_force(p[t + 6], p[t + 7], p[t + 8] * friction, a_i)
+    mi_vx_w = (p[P_MI] * v_x) * w_t
+    r1 = (p[P_NEG_M] * v_x) * w_t + f_f + f_r + f_i + afs_force
+    r2 = lp * mi_vx_w + lf * f_f - lr * f_r - lp * f_i + lf * afs_force + yaw_moment
+    r3 = lfi * mi_vx_w - l_i * f_i
+    if g_slope != 0.0:
+        rel = downhill - psi
+        f_gt = p[P_MT] * g_slope * math.sin(rel)
+        f_gi = p[P_MI] * g_slope * math.sin(rel + theta)
+        r1 = r1 + f_gt + f_gi
+        r2 = r2 - lp * f_gi
+        r3 = r3 - lfi * f_gi
+    n = P_N
+    return (p[n] * r1 + p[n + 1] * r2 + p[n + 2] * r3,
+            p[n + 3] * r1 + p[n + 4] * r2 + p[n + 5] * r3,
+            p[n + 6] * r1 + p[n + 7] * r2 + p[n + 8] * r3)
+
+
+@kernel
+def plant_step(p, x, h, n_sub, delta0, slope, vx, mu, gs, down, fz, mz, dc):
+    """``x`` (7 floats) advanced by ``h`` in ``n_sub`` RK4 substeps; returns the new state.
+
+    The driver's front angle is ``delta0 + slope·t`` plus the AFS angle ``dc[i]`` of substep
+    ``i``; ``vx``, ``mu``, ``gs``, ``down`` (speed and ground) and ``fz``, ``mz`` (the
+    actuators' force and moment) hold one value per substep (:meth:`.plant.PlantModel.step`).
+    """
+    dt = h / n_sub
+    half, dt6 = 0.5 * dt, dt / 6.0
+    v, wt, wi, th, psi, px, py = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
+    for i in range(n_sub):
+        u, f, m, g, s, dn = vx[i], fz[i], mz[i], mu[i], gs[i], down[i]
+        da = delta0 + slope * (i * dt) + dc[i]
+        db = da + slope * (0.5 * dt)
+        dd = da + slope * dt
+        psi2 = psi + half * wt
+        a0, a1, a2 = plant_accelerations(p, v, wt, wi, th, da, f, m, u, g, s, psi, dn)
+        a3 = wt - wi
+        v2, wt2, wi2, th2 = v + half * a0, wt + half * a1, wi + half * a2, th + half * a3
+        psi3 = psi + half * wt2
+        b0, b1, b2 = plant_accelerations(p, v2, wt2, wi2, th2, db, f, m, u, g, s, psi2, dn)
+        b3 = wt2 - wi2
+        v3, wt3, wi3, th3 = v + half * b0, wt + half * b1, wi + half * b2, th + half * b3
+        psi4 = psi + dt * wt3
+        c0, c1, c2 = plant_accelerations(p, v3, wt3, wi3, th3, db, f, m, u, g, s, psi3, dn)
+        c3 = wt3 - wi3
+        v4, wt4, wi4, th4 = v + dt * c0, wt + dt * c1, wi + dt * c2, th + dt * c3
+        e0, e1, e2 = plant_accelerations(p, v4, wt4, wi4, th4, dd, f, m, u, g, s, psi4, dn)
+        e3 = wt4 - wi4
+        ca, sa = math.cos(psi), math.sin(psi)
+        cb, sb = math.cos(psi2), math.sin(psi2)
+        cc, sc = math.cos(psi3), math.sin(psi3)
+        cd, sd = math.cos(psi4), math.sin(psi4)
+        xa, ya = u * ca - v * sa, u * sa + v * ca
+        xb, yb = u * cb - v2 * sb, u * sb + v2 * cb
+        xc, yc = u * cc - v3 * sc, u * sc + v3 * cc
+        xd, yd = u * cd - v4 * sd, u * sd + v4 * cd
+        psi = psi + dt6 * (wt + 2.0 * wt2 + 2.0 * wt3 + wt4)
+        px = px + dt6 * (xa + 2.0 * xb + 2.0 * xc + xd)
+        py = py + dt6 * (ya + 2.0 * yb + 2.0 * yc + yd)
+        v = v + dt6 * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
+        wt = wt + dt6 * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
+        wi = wi + dt6 * (a2 + 2.0 * b2 + 2.0 * c2 + e2)
+        th = th + dt6 * (a3 + 2.0 * b3 + 2.0 * c3 + e3)
+    return v, wt, wi, th, psi, px, py
+
+
+@kernel
+def reference_derivative(q, v_y, w, delta_d, v_x):
+    """``ṙ`` of the ideal tractor ``q`` (doc/model.md §5)."""
+    lf, lr, t = q[R_LF], q[R_LR], R_TIRES
+    a_f = delta_d - (v_y + lf * w) / v_x
+    a_r = -(v_y - lr * w) / v_x
+    f_f = tire_force(q[t], q[t + 1], q[t + 2], a_f)
+    f_r = tire_force(q[t + 3], q[t + 4], q[t + 5], a_r)
+    return -v_x * w + (f_f + f_r) / q[R_MT], (lf * f_f - lr * f_r) / q[R_JT]
+
+
+@kernel
+def reference_step(q, y0, y1, h, n_sub, delta_d, slope, vx):
+    """The reference advanced by ``h`` in ``n_sub`` RK4 substeps, ``δ_d`` ramping at
+    ``slope``; ``vx``: one speed per substep (:meth:`.reference.ReferenceModel.step`)."""
+    dt = h / n_sub
+    for i in range(n_sub):
+        u = vx[i]
+        da = delta_d + slope * (i * dt)
+        db = da + slope * (0.5 * dt)
+        dc = da + slope * dt
+        a0, a1 = reference_derivative(q, y0, y1, da, u)
+        b0, b1 = reference_derivative(q, y0 + 0.5 * dt * a0, y1 + 0.5 * dt * a1, db, u)
+        c0, c1 = reference_derivative(q, y0 + 0.5 * dt * b0, y1 + 0.5 * dt * b1, db, u)
+        d0, d1 = reference_derivative(q, y0 + dt * c0, y1 + dt * c1, dc, u)
+        y0 = y0 + dt / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+        y1 = y1 + dt / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+    return y0, y1
+
+
+@kernel
+def super_twisting(chi1, chi2, y, nu, h, l1, l2, implicit):
+    """One super-twisting channel advanced one period (:class:`.estimator.SuperTwisting`)."""
+    if implicit:
+        b = y - chi1 - h * chi2 - h * nu
+        h2l2 = h * h * l2
+        chi2 = chi2 + h * l2 * min(1.0, max(-1.0, b / h2l2))
+        r = max(abs(b) - h2l2, 0.0)
+        q = 2.0 * r / (h * l1 + math.sqrt(h * h * l1 * l1 + 4.0 * r))
+        return y - math.copysign(q * q, b), chi2
+    s = chi1 - y
+    sign = float((s > 0.0) - (s < 0.0))
+    return (chi1 + h * (-l1 * math.sqrt(abs(s)) * sign + chi2 + nu),
+            chi2 - h * l2 * sign)
+
+
+@kernel
+def _clip_rate(value, previous, magnitude, step):
+    """``value`` within ``±magnitude`` and ``previous ± step``; and whether it was clipped."""
+    lo = max(-magnitude, previous - step)
+    hi = min(magnitude, previous + step)
+    if lo <= value <= hi:
+        return value, False
+    return min(hi, max(lo, value)), True
+
+
+@kernel
+def limit(law, alpha_d, afs_request, mz_request, dc_prev, mz_prev, angle_request):
+    """The actuator limits (:meth:`.control.Controller._limit`): ``(δ_c, Δ_f, M_z,
+    saturated)`` from an angle or force request, at the driver-only front slip ``alpha_d``."""
+    b, c, d, alpha_max = law[L_TB], law[L_TC], law[L_TD], law[L_TAMAX]
+    f_d = tire_force(b, c, d, alpha_d)
+    saturated = False
+    if angle_request:
+        delta_c = afs_request
+    else:
+        ratio = (f_d + afs_request) / d
+        saturated = abs(ratio) >= 1.0
+        if saturated:
+            delta_c = math.copysign(alpha_max, ratio) - alpha_d
+        else:
+            delta_c = math.tan(math.asin(ratio) / c) / b - alpha_d
+    delta_c, out = _clip_rate(delta_c, dc_prev, law[L_AFS_MAX], law[L_AFS_STEP])
+    force = tire_force(b, c, d, alpha_d + delta_c) - f_d
+    mz, out_mz = _clip_rate(mz_request, mz_prev, law[L_MZ_MAX], law[L_MZ_STEP])
+    return delta_c, force, mz, saturated or out or out_mz
+
+
+@kernel
+def cancelling_request(law, nom, e_y, e_z, i_y, i_z, rdot_y, rdot_z, chi2_y, chi2_z,
+                       phi_y, phi_z):
+    """The force and moment of the cancelling law ``u = G⁻¹(−K_p e − K_i I + ṙ − χ₂ − φ)``
+    (doc/model.md §6); ``χ₂ = 0`` for the ``pi`` mode."""
+    a_y = -law[L_KPY] * e_y - law[L_KIY] * i_y + rdot_y - chi2_y - phi_y
+    a_z = -law[L_KPZ] * e_z - law[L_KIZ] * i_z + rdot_z - chi2_z - phi_z
+    g = P_GINV
+    return nom[g] * a_y + nom[g + 1] * a_z, nom[g + 2] * a_y + nom[g + 3] * a_z
+
+
+@kernel
+def invalid_row(row):
+    """Whether a row is outside the model's validity (:func:`.simulate.invalid`)."""
+    total = 0.0
+    for j in range(row.shape[0]):
+        total += row[j]
+    if not math.isfinite(total):
+        return True
+    return (abs(row[4]) > MAX_ABS_V_Y_MPS or abs(row[5]) > MAX_ABS_YAW_RATE_RPS
+            or abs(row[6]) > MAX_ABS_YAW_RATE_RPS or abs(row[7]) > MAX_ABS_HITCH_RAD)
+
+
+@kernel
+def accumulate(acc, t, late_from, e_y, e_z, delta_c, force, moment, hitch, d_y, d_z, c_y, c_z):
+    """Add one tick to the metric sums (:class:`.metrics.MetricAccumulator`)."""
+    acc[A_SUMS] += e_y * e_y
+    acc[A_SUMS + 1] += e_z * e_z
+    acc[A_SUMS + 2] += delta_c * delta_c
+    acc[A_SUMS + 3] += moment * moment
+    k = A_PEAKS
+    for j, v in enumerate((e_y, e_z, delta_c, force, moment, hitch)):
+        a = abs(v)
+        if a > acc[k + j] or acc[k + j] != acc[k + j]:
+            acc[k + j] = a
+    acc[A_ROWS] += 1.0
+    if t >= late_from:
+        acc[A_LATE] += d_y * d_y
+        acc[A_LATE + 1] += d_z * d_z
+        acc[A_LATE + 2] += c_y * c_y
+        acc[A_LATE + 3] += c_z * c_z
+        acc[A_LATE_ROWS] += 1.0
+
+
+# === the tick ==================================================================================
+
+@kernel
+def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, ground, vx_prev_t,
+         vx_sub, mu_sub, gs_sub, down_sub, row, scratch):
+    """One control tick of one vehicle with exact sensors and actuators
+    (:meth:`.tick.ClosedLoop.tick`): reads and updates the state ``s``, fills ``row``.
+
+    ``ground``: ``g sin φ``, downhill heading, friction factor, slope ``φ`` at this tick;
+    ``*_sub``: speed and ground per plant substep of the coming period; ``vx_prev_t``: the
+    true speed of the previous tick (the reference's input). ``scratch``: 3 × n_sub floats.
+    """
+    h, n_sub = run[U_H], int(run[U_NSUB])
+    gs, down, mu, slope_rad = ground[0], ground[1], ground[2], ground[3]
+    x0, x1, x2, x3, x4 = s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3], s[S_X + 4]
+    force_form = law[L_FORCE_FORM] != 0.0
+    # The sensors: the truth at this tick, the inputs applied just before.
+    dc_prev, f_prev, mz_prev = s[S_PREV], s[S_PREV + 1], s[S_PREV + 2]
+    d_end = s[S_DD_END]
+    if force_form:
+        acc0 = plant_accelerations(true_p, x0, x1, x2, x3, d_end, f_prev, mz_prev, vx_t, mu,
+                                   gs, x4, down)
+    else:
+        acc0 = plant_accelerations(true_p, x0, x1, x2, x3, d_end + dc_prev, 0.0, mz_prev,
+                                   vx_t, mu, gs, x4, down)
+    a_y = acc0[0] + vx_t * x1
+    if gs != 0.0:
+        a_y = a_y - gs * math.sin(down - x4)
+    # The reference of tick k at the speed of tick k - 1, through its speed filter.
+    v_ref = vx_t if k == 0 else vx_prev_t
+    a = run[U_SPEED_A]
+    if s[S_VF_SET] == 0.0 or a == 1.0:
+        s[S_VF] = v_ref
+    else:
+        s[S_VF] = s[S_VF] + a * (v_ref - s[S_VF])
+    s[S_VF_SET] = 1.0
+    v_f = s[S_VF]
+    if s[S_LAST_DD_SET] != 0.0:
+        last = s[S_LAST_DD]
+        slope = (dd - last) / h if run[U_FIRST_ORDER] != 0.0 else 0.0
+        for i in range(n_sub):
+            scratch[i] = v_f
+        s[S_R], s[S_R + 1] = reference_step(q, s[S_R], s[S_R + 1], h, n_sub, last, slope,
+                                            scratch)
+    s[S_LAST_DD], s[S_LAST_DD_SET] = dd, 1.0
+    r0, r1 = s[S_R], s[S_R + 1]
+    rd0, rd1 = reference_derivative(q, r0, r1, dd, v_f)
+    # The estimator, with ν of the last tick.
+    e_y, e_z = x0 - r0, x1 - r1
+    mode = int(law[L_MODE])
+    if mode == MODE_HOSM:
+        if s[S_EST_SET] == 0.0:
+            s[S_CHI], s[S_CHI + 1], s[S_CHI + 2], s[S_CHI + 3] = e_y, 0.0, e_z, 0.0
+            s[S_EST_SET] = 1.0
+        else:
+            imp = law[L_IMPLICIT] != 0.0
+            s[S_CHI], s[S_CHI + 1] = super_twisting(s[S_CHI], s[S_CHI + 1], e_y, s[S_NU], h,
+                                                    law[L_L1Y], law[L_L2Y], imp)
+            s[S_CHI + 2], s[S_CHI + 3] = super_twisting(s[S_CHI + 2], s[S_CHI + 3], e_z,
+                                                        s[S_NU + 1], h, law[L_L1Z],
+                                                        law[L_L2Z], imp)
+    chi1_y, chi2_y, chi1_z, chi2_z = s[S_CHI], s[S_CHI + 1], s[S_CHI + 2], s[S_CHI + 3]
+    # The law at the measured state (exact: the true one) and speed.
+    phi_y, phi_z = plant_accelerations(nom, x0, x1, x2, x3, dd, 0.0, 0.0, vx_t, 1.0, 0.0,
+                                       0.0, 0.0)[:2]
+    if mode == MODE_NONE:
+        force_des, mz_des = 0.0, 0.0
+    else:
+        c2y, c2z = (chi2_y, chi2_z) if mode == MODE_HOSM else (0.0, 0.0)
+        force_des, mz_des = cancelling_request(law, nom, e_y, e_z, s[S_I], s[S_I + 1], rd0,
+                                               rd1, c2y, c2z, phi_y, phi_z)
+    alpha_d = dd - (x0 + nom[P_LF] * x1) / vx_t
+    delta_c, force, mz, saturated = limit(law, alpha_d, force_des, mz_des, s[S_DC], s[S_MZ],
+                                          False)
+    s[S_DC], s[S_MZ] = delta_c, mz
+    if mode != MODE_NONE and not saturated:
+        s[S_I] = s[S_I] + h * e_y
+        s[S_I + 1] = s[S_I + 1] + h * e_z
+    g = P_G
+    gu_y = nom[g] * force + nom[g + 1] * mz
+    gu_z = nom[g + 2] * force + nom[g + 3] * mz
+    s[S_NU], s[S_NU + 1] = phi_y + gu_y - rd0, phi_z + gu_z - rd1
+    # The actuators (exact: the command within its magnitude limit) and the ground truth δ.
+    mz_a = min(law[L_MZ_MAX], max(-law[L_MZ_MAX], mz))
+    if force_form:
+        dc_a, f_a = 0.0, force
+        acc1 = plant_accelerations(true_p, x0, x1, x2, x3, dd, f_a, mz_a, vx_t, mu, gs, x4,
+                                   down)
+    else:
+        dc_a, f_a = min(law[L_AFS_MAX], max(-law[L_AFS_MAX], delta_c)), 0.0
+        acc1 = plant_accelerations(true_p, x0, x1, x2, x3, dd + dc_a, 0.0, mz_a, vx_t, mu, gs,
+                                   x4, down)
+    delta_y = acc1[0] - phi_y - gu_y
+    delta_z = acc1[1] - phi_z - gu_z
+    exact_ref = run[U_EXACT_REF] != 0.0
+    rt0, rt1 = (r0, r1) if exact_ref else (s[S_RT], s[S_RT + 1])
+    impl_vy = x0 - nom[P_LP] * x1 - nom[P_LFI] * x2 + vx_t * x3
+    values = (t, steer_wheel, dd, delta_c, x0, x1, x2, x3, r0, r1, force, mz, chi1_y, chi2_y,
+              chi1_z, chi2_z, delta_y, delta_z, s[S_X + 5], s[S_X + 6], x4,
+              vx_t, vx_t, x0, x1, x2, x3, dd, a_y, dc_a, mz_a, slope_rad, mu, a_y, rt0, rt1,
+              x0, 0.0)
+    for j in range(N_COLUMNS):
+        row[j] = values[j]
+    # The coming period: the ideal tractor of the true inputs, then the plant.
+    if not exact_ref:
+        s[S_RT], s[S_RT + 1] = reference_step(q, rt0, rt1, h, n_sub, dd, (dd_next - dd) / h,
+                                              vx_sub)
+    fz = scratch[:n_sub]
+    mzs = scratch[n_sub:2 * n_sub]
+    dcs = scratch[2 * n_sub:3 * n_sub]
+    for i in range(n_sub):
+        fz[i], mzs[i], dcs[i] = f_a, mz_a, dc_a
+    x = plant_step(true_p, s[S_X:S_X + 7], h, n_sub, dd, (dd_next - dd) / h, vx_sub, mu_sub,
+                   gs_sub, down_sub, fz, mzs, dcs)
+    for j in range(7):
+        s[S_X + j] = x[j]
+    s[S_PREV], s[S_PREV + 1], s[S_PREV + 2] = dc_a, f_a, mz_a
+    s[S_DD_END] = dd_next
+    return saturated
+
+
+@kernel
+def advance(s, true_p, nom, q, law, run, k0, k1, t, steer, road, vx_t, ground, vx_sub,
+            mu_sub, gs_sub, down_sub, rows, keep, acc):
+    """Ticks ``k0 … k1 − 1`` of one vehicle; the inputs are indexed from ``k0`` (``steer``,
+    ``road``: one more sample than ticks). Fills ``rows`` (when ``keep``) and ``acc``; returns
+    the number of valid ticks (the first invalid one is left in ``rows[…]`` / the last row)."""
+    n_sub = int(run[U_NSUB])
+    scratch = np.empty(3 * n_sub)
+    row = np.empty(N_COLUMNS)
+    first_order = run[U_FIRST_ORDER] != 0.0
+    late = run[U_T_SETTLE]
+    for j in range(k1 - k0):
+        k = k0 + j
+        dd = road[j]
+        dd_next = road[j + 1] if first_order else dd
+        vx_prev = vx_t[j - 1] if j > 0 else s[S_VX_PREV]
+        target = rows[j] if keep else row
+        sat = tick(s, true_p, nom, q, law, run, k, t[j], steer[j], dd, dd_next, vx_t[j],
+                   ground[j], vx_prev, vx_sub[j], mu_sub[j], gs_sub[j], down_sub[j], target,
+                   scratch)
+        if invalid_row(target):
+            if not keep:
+                rows[0, :] = target
+            return j
+        accumulate(acc, t[j], late, target[4] - target[34], target[5] - target[35],
+                   target[3], target[10], target[11], target[7], target[16], target[17],
+                   target[13] - target[16], target[15] - target[17])
+        if sat:
+            acc[A_SAT] += 1.0
+    s[S_VX_PREV] = vx_t[k1 - k0 - 1]
+    return k1 - k0
+
+
+@parallel_kernel
+def advance_batch(states, plants, nom, q, law, run, k0, k1, t, steer, road, vx_t, ground,
+                  vx_sub, mu_sub, gs_sub, down_sub, rows, keep, accs, alive, died, bad):
+    """:func:`advance` for ``N`` vehicles in parallel (``states``, ``plants``, ``accs``:
+    one row each; ``rows``: ``(N, ticks, 38)`` when ``keep``, else ``(N, 1, 38)``). A vehicle
+    that turns invalid stops: ``died`` gets its tick, ``bad`` its invalid row, and its kept
+    rows stay NaN from that tick on."""
+    n = states.shape[0]
+    for i in prange(n):
+        if alive[i]:
+            done = advance(states[i], plants[i], nom, q, law, run, k0, k1, t, steer, road,
+                           vx_t, ground, vx_sub, mu_sub, gs_sub, down_sub, rows[i], keep,
+                           accs[i])
+            if done < k1 - k0:
+                alive[i] = False
+                died[i] = k0 + done
+                at = done if keep else 0
+                bad[i, :] = rows[i, at, :]
+                rows[i, at, :] = np.nan
+
+
+def python_twin():  # type: ignore[no-untyped-def]
+    """This module's functions uncompiled (the same source loaded as ``…kernels_python``)."""
+    import importlib.util
+    import sys
+
+    name = __name__ + '_python'
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, __file__)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
