@@ -166,6 +166,11 @@ def run_constants(cfg: Config, exact_reference: bool) -> np.ndarray:
     out[K.U_EXACT_REF] = exact_reference
     out[K.U_VX0] = cfg.scenario.v_x_mps
     out[K.U_T_SETTLE] = T_SETTLE_S
+    from . import simulate as sim
+
+    out[K.U_MAX_V_Y] = sim.MAX_ABS_V_Y_MPS
+    out[K.U_MAX_YAW_RATE] = sim.MAX_ABS_YAW_RATE_RPS
+    out[K.U_MAX_HITCH] = sim.MAX_ABS_HITCH_RAD
     return out
 
 
@@ -173,8 +178,10 @@ class _Inputs:
     """The driver's and the field's values of a block of ticks (open loop: functions of
     time only), evaluated as the stage classes do (the plant's clock accumulates ``h``)."""
 
-    def __init__(self, cfg: Config, n_sub: int) -> None:
+    def __init__(self, cfg: Config, n_sub: int, mod: Any = K) -> None:
         self.h = cfg.controller.period_s
+        self.rate_limit = mod.rate_limit
+        self.ratio = cfg.maneuver.steering_ratio
         self.n_sub = n_sub
         self.driver = SteerGenerator(cfg.maneuver)
         self.cond = Conditions(cfg)
@@ -188,12 +195,17 @@ class _Inputs:
         assert k0 == self._k, 'blocks are evaluated in order'
         n, h, ns = k1 - k0, self.h, self.n_sub
         t = np.arange(k0, k1) * h
-        steer = np.empty(n + 1)
-        road = np.empty(n + 1)
+        steer, road = np.empty(n + 1), np.empty(n + 1)
         steer[0], road[0] = self._next
-        sample = self.driver.sample
-        for j in range(1, n + 1):
-            steer[j], road[j] = sample((k0 + j) * h)
+        # The driver (:class:`.maneuvers.SteerGenerator`): targets, then its rate limiter.
+        times = np.arange(k0 + 1, k1 + 1) * h
+        target = self.driver._target
+        limiter = self.driver._limiter
+        targets = np.array([target(tj) for tj in times.tolist()])
+        limiter.value = self.rate_limit(times, targets, limiter.rate_per_s, limiter.value,
+                                        limiter._t, steer[1:])
+        limiter._t = float(times[-1])
+        road[1:] = steer[1:] / self.ratio
         self._next = (steer[-1], road[-1])
         ground = np.empty((n, 4))
         if self.trivial:
@@ -247,7 +259,7 @@ class _Run:
         self.bad = np.full((self.n, K.N_COLUMNS), np.nan)
         self.alive = np.ones(self.n, dtype=np.bool_)
         self.died = np.full(self.n, -1, dtype=np.int64)
-        self.inputs = _Inputs(cfg, int(self.run[K.U_NSUB]))
+        self.inputs = _Inputs(cfg, int(self.run[K.U_NSUB]), mod)
 
     def advance(self, k0: int, k1: int, keep: bool) -> tuple[np.ndarray, int]:
         """Ticks ``k0 … k1 − 1``: the rows ``(N, k1 − k0, 38)`` (or the invalid tick's
@@ -267,6 +279,25 @@ class _Run:
                                self.run, k0, k1, *inp, rows, keep, self.accs, self.alive,
                                self.died, self.bad)
         return rows, k1 - k0
+
+
+def accumulator(acc: np.ndarray) -> Any:
+    """The kernels' metric sums (``(17,)`` or ``(N, 17)``) as a
+    :class:`.metrics.MetricAccumulator` (the same definition of every metric)."""
+    from .metrics import _LATE_SQUARES, _PEAKS, _SQUARES, MetricAccumulator
+
+    acc = np.asarray(acc)
+    out = MetricAccumulator(acc.shape[:-1])
+    for j, name in enumerate(_SQUARES):
+        out.sums[name] = acc[..., K.A_SUMS + j].copy()
+    for j, name in enumerate(_LATE_SQUARES):
+        out.late_sums[name] = acc[..., K.A_LATE + j].copy()
+    for j, name in enumerate(_PEAKS):
+        out.peaks[name] = acc[..., K.A_PEAKS + j].copy()
+    # the counts are per sample; a batch's samples all count the same ticks while alive
+    out.rows = int(np.max(acc[..., K.A_ROWS])) if acc.size else 0
+    out.late_rows = int(np.max(acc[..., K.A_LATE_ROWS])) if acc.size else 0
+    return out
 
 
 def blocks(total: int, size: int = BLOCK_TICKS) -> Iterator[tuple[int, int]]:

@@ -71,7 +71,8 @@ LAW_SIZE = 19
 
 # --- run layout (scalars of a run) ---------------------------------------------------------
 U_H, U_NSUB, U_MAX_STEP, U_FIRST_ORDER, U_SPEED_A, U_EXACT_REF, U_VX0, U_T_SETTLE = range(8)
-RUN_SIZE = 8
+U_MAX_V_Y, U_MAX_YAW_RATE, U_MAX_HITCH = 8, 9, 10  # the model's validity (.simulate)
+RUN_SIZE = 11
 
 # --- state between blocks -------------------------------------------------------------------
 S_X = 0                 # plant state, 7
@@ -97,11 +98,6 @@ ACC_SIZE = 17
 
 N_COLUMNS = 38
 """Columns of a row (:data:`.simulate.COLUMNS`)."""
-
-MAX_ABS_V_Y_MPS = 50.0
-MAX_ABS_YAW_RATE_RPS = 20.0
-MAX_ABS_HITCH_RAD = math.pi / 2.0
-
 
 # === the stages ==============================================================================
 
@@ -279,15 +275,17 @@ def cancelling_request(law, nom, e_y, e_z, i_y, i_z, rdot_y, rdot_z, chi2_y, chi
 
 
 @kernel
-def invalid_row(row):
-    """Whether a row is outside the model's validity (:func:`.simulate.invalid`)."""
+def invalid_row(row, run):
+    """Whether a row is outside the model's validity (:func:`.simulate.invalid`; the bounds
+    are the run's)."""
     total = 0.0
     for j in range(row.shape[0]):
         total += row[j]
     if not math.isfinite(total):
         return True
-    return (abs(row[4]) > MAX_ABS_V_Y_MPS or abs(row[5]) > MAX_ABS_YAW_RATE_RPS
-            or abs(row[6]) > MAX_ABS_YAW_RATE_RPS or abs(row[7]) > MAX_ABS_HITCH_RAD)
+    w = run[U_MAX_YAW_RATE]
+    return (abs(row[4]) > run[U_MAX_V_Y] or abs(row[5]) > w or abs(row[6]) > w
+            or abs(row[7]) > run[U_MAX_HITCH])
 
 
 @kernel
@@ -309,6 +307,18 @@ def accumulate(acc, t, late_from, e_y, e_z, delta_c, force, moment, hitch, d_y, 
         acc[A_LATE + 2] += c_y * c_y
         acc[A_LATE + 3] += c_z * c_z
         acc[A_LATE_ROWS] += 1.0
+
+
+@kernel
+def rate_limit(times, targets, rate, value, t_prev, out):
+    """The driver's rate limiter (:class:`.maneuvers.RateLimiter`) over a block: each sample
+    moves at most ``rate · (t_k − t_{k−1})`` towards its target; returns the last value."""
+    for j in range(times.shape[0]):
+        step = rate * max(times[j] - t_prev, 0.0)
+        value += min(step, max(-step, targets[j] - value))
+        t_prev = times[j]
+        out[j] = value
+    return value
 
 
 # === the tick ==================================================================================
@@ -452,7 +462,7 @@ def advance(s, true_p, nom, q, law, run, k0, k1, t, steer, road, vx_t, ground, v
         sat = tick(s, true_p, nom, q, law, run, k, t[j], steer[j], dd, dd_next, vx_t[j],
                    ground[j], vx_prev, vx_sub[j], mu_sub[j], gs_sub[j], down_sub[j], target,
                    scratch)
-        if invalid_row(target):
+        if invalid_row(target, run):
             if not keep:
                 rows[0, :] = target
             return j

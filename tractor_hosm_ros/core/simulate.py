@@ -21,7 +21,7 @@ import numpy as np
 from .backend import SCALAR, Backend
 from .control import ESTIMATOR_MODES
 from .errors import DivergenceError
-from .metrics import metrics_of_columns
+from .metrics import ESTIMATOR_METRICS, metrics_of_columns
 from .params import Config, to_mapping
 from .tick import ClosedLoop, TickRecord
 
@@ -166,12 +166,25 @@ def n_ticks(cfg: Config) -> int:
     return int(round(cfg.scenario.duration_s / cfg.controller.period_s))
 
 
-def simulate(cfg: Config, progress: Callable[[float], None] | None = None) -> SimResult:
+def simulate(cfg: Config, progress: Callable[[float], None] | None = None, *,
+             engine: str = 'auto', keep_columns: bool = True,
+             on_rows: Callable[[np.ndarray], None] | None = None) -> SimResult:
     """Run the closed loop of ``cfg`` over its scenario.
 
     Divergence does not raise: the run stops, ``success`` is ``False`` and ``message`` says
     when and why; the columns hold every tick up to that point.
+
+    ``engine``: one of :data:`.engine.ENGINES` (``auto``: the compiled kernels where they
+    cover the run, else the stage classes). ``on_rows``: called with each block of rows
+    (``(ticks, 38)``, :data:`COLUMNS` order) as the run produces them, e.g. a CSV written in
+    blocks (:class:`CsvWriter`). ``keep_columns=False``: keep no column (memory does not
+    grow with the duration; the metrics come from running sums).
     """
+    from .engine import choose
+
+    chosen = choose(cfg, engine)
+    if chosen != 'stages':
+        return _simulate_kernels(cfg, chosen, progress, keep_columns, on_rows)
     loop = ClosedLoop(cfg)
     total = n_ticks(cfg)
     rows: list[tuple[float, ...]] = []
@@ -179,6 +192,7 @@ def simulate(cfg: Config, progress: Callable[[float], None] | None = None) -> Si
     success, message = True, 'completed'
     every = max(1, total // 20)
     start = time.perf_counter()
+    sent = 0
     try:
         for k in range(total):
             rec = loop.tick()
@@ -188,48 +202,127 @@ def simulate(cfg: Config, progress: Callable[[float], None] | None = None) -> Si
             saturated += rec.command.saturated
             if progress is not None and k % every == 0:
                 progress(k / total)
+            if on_rows is not None and len(rows) - sent >= _BLOCK_ROWS:
+                on_rows(np.array(rows[sent:], dtype=float))
+                sent = len(rows)
     except DivergenceError as err:
         success, message = False, str(err)
     wall = time.perf_counter() - start
     data = np.array(rows, dtype=float).reshape(-1, len(COLUMNS))
+    if on_rows is not None and sent < data.shape[0]:
+        on_rows(data[sent:])
     columns = {name: data[:, j] for j, name in enumerate(COLUMNS)}
     result = SimResult(columns, success, message, cfg, wall, saturated)
     result.metrics = metrics(result)
+    if not keep_columns:
+        result.columns = {name: data[:0, j] for j, name in enumerate(COLUMNS)}
     return result
 
 
-def metrics(result: SimResult) -> dict[str, Any]:
-    """Summary of a run: the JSON written by ``tractor-hosm simulate --json``."""
+_BLOCK_ROWS = 8192
+
+
+def _simulate_kernels(cfg: Config, engine: str, progress: Callable[[float], None] | None,
+                      keep: bool, on_rows: Callable[[np.ndarray], None] | None) -> SimResult:
+    """:func:`simulate` on the kernels of ``engine`` (:func:`.engine.run`)."""
+    from . import kernels as K
+    from .engine import accumulator, run
+
+    kr = run(cfg, engine, keep=keep, on_rows=on_rows, progress=progress)
+    success, message = True, 'completed'
+    if kr.invalid_row is not None:
+        row = tuple(float(v) for v in kr.invalid_row)
+        x = (row[4], row[5], row[6], row[7], row[20], row[18], row[19])
+        try:
+            check_state(row[0], x, row)
+        except DivergenceError as err:
+            success, message = False, str(err)
+    columns = {name: kr.rows[:, j] for j, name in enumerate(COLUMNS)}
+    result = SimResult(columns, success, message, cfg, kr.wall_time_s,
+                       int(kr.acc[K.A_SAT]))
+    acc = None if keep else accumulator(kr.acc)
+    result.metrics = metrics(result, acc, kr.ticks)
+    return result
+
+
+def metrics(result: SimResult, sums: Any = None, ticks: int | None = None) -> dict[str, Any]:
+    """Summary of a run: the JSON written by ``tractor-hosm simulate --json``.
+
+    ``sums``: a :class:`.metrics.MetricAccumulator` of a run that kept no columns, with its
+    number of ``ticks``."""
     cfg = result.config
-    out = metrics_of_columns(result.columns, cfg.controller.mode in ESTIMATOR_MODES)
+    estimator = cfg.controller.mode in ESTIMATOR_MODES
+    if sums is None:
+        out = metrics_of_columns(result.columns, estimator)
+        ticks = int(result.columns['t_s'].size)
+    else:
+        out = sums.metrics()
+        if not estimator:
+            for k in ESTIMATOR_METRICS:
+                out[k] = None
+    assert ticks is not None
     out.update({
         'controller': cfg.controller.mode, 'plant': cfg.plant.model,
         'plant_form': cfg.plant.form, 'period_s': cfg.controller.period_s,
         'scenario': cfg.scenario.name,
-        'duration_s': cfg.scenario.duration_s, 'ticks': int(result.columns['t_s'].size),
+        'duration_s': cfg.scenario.duration_s, 'ticks': ticks,
         'success': result.success, 'message': result.message,
         'any_limit_saturated': result.saturated_ticks > 0,
         'saturated_ticks': result.saturated_ticks,
         'wall_time_s': result.wall_time_s,
-        'real_time_factor': (float(result.columns['t_s'].size * cfg.controller.period_s
-                                   / result.wall_time_s) if result.wall_time_s > 0 else None),
+        'real_time_factor': (float(ticks * cfg.controller.period_s / result.wall_time_s)
+                             if result.wall_time_s > 0 else None),
     })
     return out
+
+
+class CsvWriter:
+    """A CSV written in blocks of rows: the header, then each block as it comes
+    (:meth:`write`); full float precision (``repr``: the values read back exactly).
+
+    ``names``: the columns of the file; ``of``: the columns of the blocks given to
+    :meth:`write` (default :data:`COLUMNS`, the rows of :func:`simulate`).
+    """
+
+    def __init__(self, path: str | pathlib.Path, names: Iterable[str] = COLUMNS,
+                 of: Iterable[str] = COLUMNS) -> None:
+        self.path = pathlib.Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.names = list(names)
+        of = list(of)
+        self._index = None if self.names == of else [of.index(n) for n in self.names]
+        self.rows = 0
+        self._fh = self.path.open('w', newline='', encoding='utf-8')
+        csv.writer(self._fh).writerow(self.names)
+
+    def write(self, block: np.ndarray) -> None:
+        """Append the rows of ``block`` (``(rows, len(of))``)."""
+        data = np.asarray(block, dtype=float)
+        if self._index is not None:
+            data = data[:, self._index]
+        join = ','.join
+        self._fh.write(''.join(join(map(repr, r)) + '\r\n' for r in data.tolist()))
+        self.rows += data.shape[0]
+
+    def close(self) -> None:
+        self._fh.close()
+
+    def __enter__(self) -> 'CsvWriter':
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
 
 
 def write_csv(path: str | pathlib.Path, columns: dict[str, np.ndarray],
               names: Iterable[str] = COLUMNS) -> pathlib.Path:
     """Write ``columns`` as CSV with a header row; full float precision (``repr``)."""
-    p = pathlib.Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
     names = list(names)
     data = np.column_stack([columns[n] for n in names]) if names else np.empty((0, 0))
-    with p.open('w', newline='', encoding='utf-8') as fh:
-        w = csv.writer(fh)
-        w.writerow(names)
-        for row in data:
-            w.writerow([repr(float(v)) for v in row])
-    return p
+    with CsvWriter(path, names, names) as w:
+        for k0 in range(0, data.shape[0], _BLOCK_ROWS):
+            w.write(data[k0:k0 + _BLOCK_ROWS])
+    return w.path
 
 
 def read_csv(path: str | pathlib.Path) -> dict[str, np.ndarray]:
