@@ -189,7 +189,8 @@ class BatchResult:
 
 def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
                    record: bool | Sequence[str] = False, record_every: int = 1,
-                   progress: Callable[[float], None] | None = None) -> BatchResult:
+                   progress: Callable[[float], None] | None = None,
+                   engine: str = 'auto') -> BatchResult:
     """Run the closed loop of ``cfg`` for every true plant of ``factors`` at once.
 
     Parameters
@@ -212,6 +213,10 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
         Keep every ``record_every``-th tick only (ticks ``0, m, 2m, …``).
     progress
         Called with the completed fraction about twenty times.
+    engine
+        One of :data:`.engine.ENGINES`: ``auto`` runs the compiled kernels (the single run's
+        :func:`.kernels.advance` over the samples in parallel) where they cover the run,
+        else the stage classes on ``(N,)`` arrays.
 
     Returns
     -------
@@ -224,16 +229,12 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
     ConfigError
         If ``factors`` has the wrong shape or an out-of-range value.
     """
+    from .engine import choose
+
     f = check_factors(factors)
     n = f.shape[0]
     seed_arr = check_seeds(cfg.sensors.seed if seeds is None else seeds, n)
-    loop = ClosedLoop(cfg, f, seed_arr)
     total = n_ticks(cfg)
-    acc = MetricAccumulator((n,))
-    saturated = np.zeros(n, dtype=np.int64)
-    alive = np.ones(n, dtype=bool)
-    died_t = np.full(n, np.nan)
-    messages = ['completed'] * n
     if record is True:
         kept: tuple[str, ...] = COLUMNS
     else:
@@ -243,6 +244,15 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
             raise ConfigError(f'no column {unknown[0]!r} to record; known: {", ".join(COLUMNS)}')
     if record_every < 1:
         raise ConfigError(f'record_every must be an integer >= 1, got {record_every!r}')
+    chosen = choose(cfg, engine)
+    if chosen != 'stages':
+        return _batch_kernels(cfg, f, seed_arr, kept, record_every, progress, chosen, total)
+    loop = ClosedLoop(cfg, f, seed_arr)
+    acc = MetricAccumulator((n,))
+    saturated = np.zeros(n, dtype=np.int64)
+    alive = np.ones(n, dtype=bool)
+    died_t = np.full(n, np.nan)
+    messages = ['completed'] * n
     index = [COLUMNS.index(name) for name in kept]
     n_kept = -(-total // record_every)
     columns = {name: np.full((n_kept, n), np.nan) for name in kept} if kept else None
@@ -272,7 +282,14 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
             if progress is not None and k % every == 0:
                 progress(k / total)
     wall = time.perf_counter() - start
-    diverged = ~alive
+    return _result(cfg, f, seed_arr, ~alive, died_t, messages, acc, saturated, total, wall,
+                   columns)
+
+
+def _result(cfg: Config, f: Vec, seeds: np.ndarray, diverged: Mask, died_t: Vec,
+            messages: list[str], acc: MetricAccumulator, saturated: np.ndarray, total: int,
+            wall: float, columns: dict[str, np.ndarray] | None) -> BatchResult:
+    n = f.shape[0]
     metrics = acc.metrics()
     if cfg.controller.mode not in ESTIMATOR_MODES:
         for name in ESTIMATOR_METRICS:
@@ -281,7 +298,37 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
     for v in metrics.values():
         v[diverged] = np.nan
     return BatchResult(cfg, f, diverged, died_t, messages, metrics, saturated, total, wall,
-                       columns, seed_arr)
+                       columns, seeds)
+
+
+def _batch_kernels(cfg: Config, f: Vec, seeds: np.ndarray, kept: tuple[str, ...],
+                   record_every: int, progress: Callable[[float], None] | None, engine: str,
+                   total: int) -> BatchResult:
+    """:func:`simulate_batch` on the kernels (:func:`.engine.run_batch`)."""
+    from . import kernels as K
+    from .engine import accumulator, run_batch
+
+    kb = run_batch(cfg, f, engine, record=bool(kept), progress=progress)
+    diverged = ~kb.alive
+    died_t = np.where(diverged, kb.died * cfg.controller.period_s, np.nan)
+    messages = ['completed'] * f.shape[0]
+    for j in np.flatnonzero(diverged):
+        row = tuple(float(v) for v in kb.invalid_rows[j])
+        x = (row[4], row[5], row[6], row[7], row[20], row[18], row[19])
+        try:
+            check_state(row[0], x, row)
+            messages[j] = str(DivergenceError(row[0], 'beyond the validity bounds'))
+        except DivergenceError as err:
+            messages[j] = str(err)
+    columns = None
+    if kept:
+        assert kb.columns is not None
+        columns = {name: np.ascontiguousarray(kb.columns[:, ::record_every,
+                                                         COLUMNS.index(name)].T)
+                   for name in kept}
+    saturated = kb.accs[:, K.A_SAT].astype(np.int64)
+    return _result(cfg, f, seeds, diverged, died_t, messages, accumulator(kb.accs), saturated,
+                   total, kb.wall_time_s, columns)
 
 
 def _divergence_message(rec: TickRecord, values: tuple[Any, ...], j: int) -> str:
