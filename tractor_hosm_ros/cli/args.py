@@ -82,6 +82,21 @@ def override(text: str) -> tuple[str, Any]:
     return name.strip(), load_yaml(raw)
 
 
+ENGINE_CHOICES = ('auto', 'compiled', 'python', 'stages')
+"""The engines of the closed loop (:mod:`..core.engine`; the list is stdlib-only here so that
+``--help`` does not import the compiler)."""
+
+
+def add_engine_option(p: argparse.ArgumentParser) -> None:
+    """``--engine``, as every command that runs the closed loop offline takes it."""
+    p.add_argument('--engine', choices=ENGINE_CHOICES, default='auto',
+                   help='how the closed loop runs: compiled (numba kernels, cached on disk; '
+                        'the first run compiles for some seconds), python (the same kernel '
+                        'functions uncompiled, for debugging), stages (the stage classes the '
+                        'ROS nodes run: every law, sensor and actuator model), auto (compiled '
+                        'where it covers the run, else stages; the default)')
+
+
 def add_config_options(p: argparse.ArgumentParser, default: str = DEFAULT_CONFIG) -> None:
     """``--config``, ``--scenario`` and ``--set``, as every simulating command takes them."""
     p.add_argument('--config', default=default, metavar='FILE',

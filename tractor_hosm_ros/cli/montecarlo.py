@@ -17,7 +17,8 @@ from typing import Any
 
 from ..analysis.studies import MONTECARLO_ROWS as ROWS
 from ..core.errors import ExitCode
-from .args import BUS_LAWS, CONTROLLERS, add_config_options, int_at_least, positive_float
+from .args import (BUS_LAWS, CONTROLLERS, add_config_options, add_engine_option, int_at_least,
+                   positive_float)
 
 DEFAULT_SAMPLED_PERIOD_S = 0.01
 
@@ -99,6 +100,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='box-plot figure (default out/montecarlo.png)')
     p.add_argument('--no-png', dest='png', action='store_const', const=None,
                    help='do not draw the figure (no matplotlib needed)')
+    add_engine_option(p)
     p.add_argument('--quiet', action='store_true', help='no progress output')
 
 
@@ -185,7 +187,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
             args.period or base.controller.period_s)
         cfg = with_overrides(base, {'controller.mode': mode, 'controller.period_s': period})
         label = f'{mode} ({period * 1e3:g} ms, {args.samples} plants)'
-        res = simulate_batch(cfg, factors, seeds=seeds,
+        res = simulate_batch(cfg, factors, seeds=seeds, engine=args.engine,
                              progress=None if args.quiet else _progress(label))
         if not args.quiet:
             print('\r' + ' ' * 60 + '\r', end='', file=sys.stderr)

@@ -8,7 +8,7 @@ import sys
 from typing import Any
 
 from ..core.errors import ExitCode
-from .args import CONTROLLERS, add_config_options, positive_float
+from .args import CONTROLLERS, add_config_options, add_engine_option, positive_float
 
 HELP = 'offline closed-loop simulation (no ROS needed)'
 DESCRIPTION = """\
@@ -39,7 +39,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='simulated duration in s (default: the config, 35 s)')
     p.add_argument('--csv', metavar='PATH',
                    help='CSV output (default: out/sim_<controller>_<plant>_<period>ms.csv)')
+    p.add_argument('--no-csv', action='store_true',
+                   help='write no CSV and keep no per-tick column (memory does not grow with '
+                        'the duration; the metrics come from running sums)')
     p.add_argument('--json', metavar='PATH', help='also write the JSON summary here')
+    add_engine_option(p)
     p.add_argument('--quiet', action='store_true', help='no progress output')
 
 
@@ -62,19 +66,25 @@ def run_overrides(args: argparse.Namespace) -> dict[str, Any]:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from ..core.metrics import format_metrics
     from ..core.scenarios import resolve
-    from ..core.simulate import simulate, write_csv, write_json
+    from ..core.simulate import CsvWriter, simulate, write_json
 
     cfg = resolve(args.config, args.scenario, run_overrides(args)).cfg
     name = '' if cfg.scenario.name in ('', 'paper') else f'{cfg.scenario.name}_'
     csv_path = pathlib.Path(args.csv or
                             f'out/sim_{name}{cfg.controller.mode}_{cfg.plant.model}_'
                             f'{cfg.controller.period_s * 1e3:g}ms.csv')
-    result = simulate(cfg, progress=None if args.quiet else _progress)
+    progress = None if args.quiet else _progress
+    if args.no_csv:
+        result = simulate(cfg, progress, engine=args.engine, keep_columns=False)
+    else:
+        with CsvWriter(csv_path) as writer:  # rows written block by block as they come
+            result = simulate(cfg, progress, engine=args.engine, keep_columns=False,
+                              on_rows=writer.write)
     if not args.quiet:
         print('\r' + ' ' * 40 + '\r', end='', file=sys.stderr)
-    write_csv(csv_path, result.columns)
     print(format_metrics(result.metrics))
-    print(f'CSV ({result.columns["t_s"].size} rows): {csv_path}')
+    if not args.no_csv:
+        print(f'CSV ({writer.rows} rows): {csv_path}')
     if args.json:
         write_json(args.json, result.metrics, cfg)
         print(f'JSON summary: {args.json}')
