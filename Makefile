@@ -17,6 +17,7 @@ $(STAMP): setup.py setup.cfg pyproject.toml package.xml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip 'setuptools<80' wheel
 	$(BIN)/python -m pip install --quiet -e '.[ros,bag,plot,live,test]'
+	$(BIN)/python -c 'from tractor_hosm_ros.core.engine import warm_up; warm_up()'
 	@touch $@
 
 env: $(STAMP)

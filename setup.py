@@ -26,7 +26,7 @@ setup(
     # ROS itself comes from apt (colcon build) or from the 'ros' extra (pip workflow); it is
     # never a hard requirement, so a colcon build next to apt's rclpy does not pull wheels.
     install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'attrs>=22.2',
-                      'dask[distributed]', 'tqdm'],
+                      'dask[distributed]', 'tqdm', 'numba'],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
         # zstandard and lz4 decompress chunks in bag_check (mcap's own requirements too)
