@@ -49,17 +49,8 @@ BLOCK_TICKS = 8192
 
 def unsupported(cfg: Config) -> str | None:
     """Why the kernels cannot run ``cfg`` (None: they can)."""
-    from .sensors import Sensors
-
     if cfg.controller.mode not in KERNEL_MODES:
         return f'controller.mode {cfg.controller.mode} runs on the stage classes only'
-    if not Sensors(cfg.sensors, cfg.controller.period_s).ideal:
-        return 'sensor models (noise, rate, latency, ...) run on the stage classes only'
-    a = cfg.actuators
-    for name, act in (('afs', a.afs), ('rtv', a.rtv)):
-        if act.lag_s > 0.0 or act.dead_time_s > 0.0 or \
-                (act.dead_band_deg if name == 'afs' else act.dead_band_nm) > 0.0:
-            return f'actuator models (actuators.{name}) run on the stage classes only'
     return None
 
 
@@ -174,6 +165,85 @@ def run_constants(cfg: Config, exact_reference: bool) -> np.ndarray:
     return out
 
 
+class _Devices:
+    """The sensors and actuators of ``n`` vehicles in the kernels' layout, and the random
+    numbers of their next block of ticks: drawn from each channel's own stream
+    (:class:`.sensors.SensorChannel`: ``default_rng([seed, channel])``, blocks of
+    :data:`.sensors.BLOCK_UPDATES` updates of three numbers) in the order the stage classes
+    draw them, so every engine measures the same values."""
+
+    def __init__(self, cfg: Config, seeds: np.ndarray) -> None:
+        from .backend import BATCH
+        from .sensors import BLOCK_UPDATES, Sensors
+        from .tick import PlantStage
+
+        h = cfg.controller.period_s
+        n = seeds.shape[0]
+        self.n = n
+        self.block_updates = BLOCK_UPDATES
+        chans = Sensors(cfg.sensors, h, seeds, BATCH).channels
+        self.channels = [chans[name] for name in chans]
+        assert len(self.channels) == K.N_CHANNELS
+        self.par = np.zeros((K.N_CHANNELS, K.SENSOR_SIZE))
+        hist = 1
+        for c, ch in enumerate(self.channels):
+            p = ch.p
+            self.par[c] = (ch.ideal, ch.random, ch._lag_ticks, ch._update_dt, p.noise_std,
+                           p.bias, p.bias_rw, p.quantum, p.dropout, ch._history.maxlen)
+            hist = max(hist, int(ch._history.maxlen or 1))
+        self.state = np.zeros((n, K.N_CHANNELS, K.SENSOR_STATE))
+        self.hist = np.zeros((n, K.N_CHANNELS, hist))
+        self.ideal_sensors = all(ch.ideal for ch in self.channels)
+        self.random = [c for c, ch in enumerate(self.channels) if ch.random]
+        self._left = {(i, c): np.empty((0, 3)) for i in range(n) for c in self.random}
+        plant = PlantStage(cfg)  # the actuators as the plant builds them (and its checks)
+        self.act_par = np.zeros((2, K.ACTUATOR_SIZE))
+        for j, a in enumerate((plant.afs, plant.rtv)):
+            self.act_par[j] = (a.dead_time_substeps, a.decay, a.dead_band, a.limit, a.ideal)
+        self.ideal_actuators = plant.ideal_actuators
+        dead = max(1, plant.afs.dead_time_substeps, plant.rtv.dead_time_substeps)
+        self.act_state = np.zeros((n, 2, K.ACTUATOR_STATE))
+        self.act_line = np.zeros((n, 2, dead))
+
+    def block_ticks(self, wanted: int) -> int:
+        """Ticks per block keeping the random numbers of a block near 32 MB."""
+        if not self.random:
+            return wanted
+        return max(64, min(wanted, (1 << 22) // (self.n * len(self.random) * 3)))
+
+    def draws(self, ticks: int) -> np.ndarray:
+        """``(n, channels, ticks, 3)``: each random channel's next numbers (at most one update
+        per tick)."""
+        out = np.zeros((self.n, K.N_CHANNELS, ticks if self.random else 1, 3))
+        for c in self.random:
+            rngs = self.channels[c]._rngs
+            for i in range(self.n):
+                left = self._left[i, c]
+                while left.shape[0] < ticks:
+                    rng = rngs[i]
+                    b = self.block_updates
+                    left = np.concatenate((left, np.column_stack(
+                        (rng.standard_normal((b, 2)), rng.random(b)))))
+                out[i, c] = left[:ticks]
+                self._left[i, c] = left
+        return out
+
+    def used(self) -> None:
+        """Drop the numbers the last block used."""
+        for c in self.random:
+            for i in range(self.n):
+                j = int(self.state[i, c, K.Y_DRAW])
+                self._left[i, c] = self._left[i, c][j:]
+                self.state[i, c, K.Y_DRAW] = 0.0
+
+    def arrays(self, draws: np.ndarray, i: int | None) -> tuple[np.ndarray, ...]:
+        if i is None:
+            return (self.par, self.state, self.hist, draws, self.act_par, self.act_state,
+                    self.act_line)
+        return (self.par, self.state[i], self.hist[i], draws[i], self.act_par,
+                self.act_state[i], self.act_line[i])
+
+
 class _Inputs:
     """The driver's and the field's values of a block of ticks (open loop: functions of
     time only), evaluated as the stage classes do (the plant's clock accumulates ``h``)."""
@@ -238,7 +308,7 @@ class _Inputs:
 class _Run:
     """One vehicle (``factors`` None) or ``N`` (an ``(N, 7)`` array), advanced in blocks."""
 
-    def __init__(self, cfg: Config, mod: Any, factors: Any) -> None:
+    def __init__(self, cfg: Config, mod: Any, factors: Any, seeds: Any = None) -> None:
         from .tick import exact_reference_inputs
 
         self.cfg = cfg
@@ -254,6 +324,12 @@ class _Run:
         self.q = ReferenceModel(cfg.vehicle, cfg.reference, v_x).constants()
         self.law = law_constants(cfg)
         self.run = run_constants(cfg, exact_reference_inputs(cfg))
+        if seeds is None:
+            seeds = cfg.sensors.seed
+        self.devices = _Devices(cfg, np.broadcast_to(np.asarray(seeds, dtype=np.int64),
+                                                     (self.n,)).copy())
+        self.run[K.U_SENSORS_IDEAL] = self.devices.ideal_sensors
+        self.run[K.U_ACTUATORS_IDEAL] = self.devices.ideal_actuators
         self.states = np.zeros((self.n, K.STATE_SIZE))
         self.accs = np.zeros((self.n, K.ACC_SIZE))
         self.bad = np.full((self.n, K.N_COLUMNS), np.nan)
@@ -267,17 +343,21 @@ class _Run:
         inp = self.inputs.block(k0, k1)
         size = k1 - k0 if keep else 1
         rows = np.full((self.n, size, K.N_COLUMNS), np.nan)
+        dev = self.devices
+        draws = dev.draws(k1 - k0)
         if not self.batch:
             done = self.mod.advance(self.states[0], self.plants[0], self.nom, self.q,
-                                    self.law, self.run, k0, k1, *inp, rows[0], keep,
-                                    self.accs[0])
+                                    self.law, self.run, k0, k1, *inp, dev.arrays(draws, 0),
+                                    rows[0], keep, self.accs[0])
+            dev.used()
             if done < k1 - k0:
                 self.alive[0] = False
                 self.died[0] = k0 + done
             return rows, int(done)
         self.mod.advance_batch(self.states, self.plants, self.nom, self.q, self.law,
-                               self.run, k0, k1, *inp, rows, keep, self.accs, self.alive,
-                               self.died, self.bad)
+                               self.run, k0, k1, *inp, dev.arrays(draws, None), rows, keep,
+                               self.accs, self.alive, self.died, self.bad)
+        dev.used()
         return rows, k1 - k0
 
 
@@ -370,14 +450,16 @@ class KernelBatch:
 
 def run_batch(cfg: Config, factors: np.ndarray, engine: str = 'compiled',
               record: bool = False, progress: Callable[[float], None] | None = None,
-              block_ticks: int = BLOCK_TICKS) -> KernelBatch:
-    """``N`` true plants (``factors``: ``(N, 7)``, :data:`~.plant.FACTOR_NAMES`) on the
-    kernels of ``engine``, in parallel over the samples; the same :func:`.kernels.advance`
-    as the single run."""
+              block_ticks: int = BLOCK_TICKS, seeds: Any = None) -> KernelBatch:
+    """``N`` true plants (``factors``: ``(N, 7)``, :data:`~.plant.FACTOR_NAMES`; ``seeds``:
+    their measurement-noise seeds, default ``cfg.sensors.seed``) on the kernels of
+    ``engine``, in parallel over the samples; the same :func:`.kernels.advance` as the single
+    run."""
     from .simulate import n_ticks
 
     mod = kernels(engine)
-    batch = _Run(cfg, mod, factors)
+    batch = _Run(cfg, mod, factors, seeds)
+    block_ticks = batch.devices.block_ticks(block_ticks)
     total = n_ticks(cfg)
     cols = []
     start = time.perf_counter()

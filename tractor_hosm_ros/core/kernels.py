@@ -72,7 +72,8 @@ LAW_SIZE = 19
 # --- run layout (scalars of a run) ---------------------------------------------------------
 U_H, U_NSUB, U_MAX_STEP, U_FIRST_ORDER, U_SPEED_A, U_EXACT_REF, U_VX0, U_T_SETTLE = range(8)
 U_MAX_V_Y, U_MAX_YAW_RATE, U_MAX_HITCH = 8, 9, 10  # the model's validity (.simulate)
-RUN_SIZE = 11
+U_SENSORS_IDEAL, U_ACTUATORS_IDEAL = 11, 12
+RUN_SIZE = 13
 
 # --- state between blocks -------------------------------------------------------------------
 S_X = 0                 # plant state, 7
@@ -89,6 +90,24 @@ S_DD_END = 27           # the driver's angle at the end of the last tick
 S_VX_PREV, S_VX_PREV_SET = 28, 29
 S_LAST_DD, S_LAST_DD_SET = 30, 31
 STATE_SIZE = 32
+
+# --- sensors: one row per channel (.sensors.CHANNEL_NAMES order) ---------------------------
+C_VX, C_VY, C_YAW, C_AY, C_IMPL_VY, C_IMPL_YAW, C_HITCH, C_ROAD = range(8)
+N_CHANNELS = 8
+# parameters
+Z_IDEAL, Z_RANDOM, Z_LAG_TICKS, Z_UPDATE_DT, Z_NOISE, Z_BIAS, Z_BIAS_RW, Z_QUANTUM, \
+    Z_DROPOUT, Z_HIST = range(10)
+SENSOR_SIZE = 10
+# state
+Y_NEXT, Y_WALK, Y_LAST, Y_LAST_SET, Y_VALUE, Y_VALUE_SET, Y_UPDATED, Y_COUNT, Y_POS, \
+    Y_DRAW = range(10)
+SENSOR_STATE = 10
+
+# --- actuators: afs, rtv ---------------------------------------------------------------------
+X_DEAD, X_DECAY, X_BAND, X_LIMIT, X_IDEAL = range(5)
+ACTUATOR_SIZE = 5
+W_Y, W_POS = 0, 1
+ACTUATOR_STATE = 2
 
 # --- metric accumulator ---------------------------------------------------------------------
 # sums of squares e_y, e_z, δ_c, M_z; late sums δ_y, δ_z, χ₂−δ_y, χ₂−δ_z; peaks e_y, e_z, δ_c,
@@ -310,6 +329,88 @@ def accumulate(acc, t, late_from, e_y, e_z, delta_c, force, moment, hitch, d_y, 
 
 
 @kernel
+def measure(par, st, hist, draws, t, truth):
+    """One sensor channel at control tick ``t`` given the true value now
+    (:meth:`.sensors.SensorChannel.measure`): ``par`` its parameters, ``st`` its state,
+    ``hist`` its truth history (latency), ``draws`` its next random numbers (noise, random
+    walk, dropout per update; ``st[Y_DRAW]`` of them used so far)."""
+    if par[Z_IDEAL] != 0.0:
+        st[Y_VALUE], st[Y_VALUE_SET], st[Y_UPDATED] = truth, 1.0, 1.0
+        return truth
+    # the truth L ago, linear between control ticks
+    size = hist.shape[0]
+    pos = int(st[Y_POS])
+    hist[pos] = truth
+    st[Y_POS] = (pos + 1) % size
+    n = min(int(st[Y_COUNT]) + 1, size)
+    st[Y_COUNT] = n
+    lag = par[Z_LAG_TICKS]
+    delayed = truth
+    if lag != 0.0:
+        i = int(math.floor(lag))
+        frac = lag - i
+        newest = pos  # index of entry n - 1; entry m is at (pos - (n - 1 - m)) mod size
+        newer = hist[(newest - (n - 1 - max(n - 1 - i, 0))) % size]
+        older = hist[(newest - (n - 1 - max(n - 2 - i, 0))) % size]
+        delayed = newer + (older - newer) * frac if frac != 0.0 else newer
+    due = st[Y_VALUE_SET] == 0.0 or t >= st[Y_NEXT] - 1e-9
+    st[Y_UPDATED] = 0.0
+    if not due:
+        return st[Y_VALUE]
+    while st[Y_NEXT] <= t + 1e-9:
+        st[Y_NEXT] += par[Z_UPDATE_DT]
+    noise = 0.0
+    walk = 0.0
+    keep = False
+    if par[Z_RANDOM] != 0.0:
+        j = int(st[Y_DRAW])
+        st[Y_DRAW] = j + 1
+        noise = par[Z_NOISE] * draws[j, 0]
+        elapsed = 0.0 if st[Y_LAST_SET] == 0.0 else max(t - st[Y_LAST], 0.0)
+        st[Y_WALK] = st[Y_WALK] + par[Z_BIAS_RW] * math.sqrt(elapsed) * draws[j, 1]
+        walk = st[Y_WALK]
+        keep = draws[j, 2] < par[Z_DROPOUT] if par[Z_DROPOUT] > 0.0 else False
+    st[Y_LAST], st[Y_LAST_SET] = t, 1.0
+    y = delayed + par[Z_BIAS] + walk + noise
+    q = par[Z_QUANTUM]
+    if q > 0.0:
+        y = math.floor(y / q + 0.5) * q
+    if st[Y_VALUE_SET] == 0.0:
+        st[Y_VALUE], st[Y_VALUE_SET], st[Y_UPDATED] = y, 1.0, 1.0
+    elif not keep:
+        st[Y_VALUE], st[Y_UPDATED] = y, 1.0
+    return st[Y_VALUE]
+
+
+@kernel
+def actuate(par, st, line, command, out):
+    """One actuator over the substeps of a period with ``command`` held
+    (:meth:`.actuators.Actuator.substeps`): dead time (``line``), first-order lag, dead band
+    and magnitude limit; fills ``out`` with the value applied in each substep."""
+    lim = par[X_LIMIT]
+    if par[X_IDEAL] != 0.0:
+        v = min(lim, max(-lim, command))
+        for i in range(out.shape[0]):
+            out[i] = v
+        return
+    dead = int(par[X_DEAD])
+    a, b = par[X_DECAY], par[X_BAND]
+    for i in range(out.shape[0]):
+        if dead > 0:
+            p = int(st[W_POS])
+            u = line[p]
+            line[p] = command
+            st[W_POS] = (p + 1) % dead
+        else:
+            u = command
+        st[W_Y] = u + (st[W_Y] - u) * a
+        y = st[W_Y]
+        if b > 0.0:
+            y = math.copysign(max(abs(y) - b, 0.0), y)
+        out[i] = min(lim, max(-lim, y))
+
+
+@kernel
 def rate_limit(times, targets, rate, value, t_prev, out):
     """The driver's rate limiter (:class:`.maneuvers.RateLimiter`) over a block: each sample
     moves at most ``rate · (t_k − t_{k−1})`` towards its target; returns the last value."""
@@ -324,20 +425,24 @@ def rate_limit(times, targets, rate, value, t_prev, out):
 # === the tick ==================================================================================
 
 @kernel
-def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, ground, vx_prev_t,
-         vx_sub, mu_sub, gs_sub, down_sub, row, scratch):
-    """One control tick of one vehicle with exact sensors and actuators
-    (:meth:`.tick.ClosedLoop.tick`): reads and updates the state ``s``, fills ``row``.
+def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, ground, vx_sub,
+         mu_sub, gs_sub, down_sub, sens, row, scratch):
+    """One control tick of one vehicle (:meth:`.tick.ClosedLoop.tick`): reads and updates
+    the state ``s`` and the sensors' and actuators' memories in ``sens``, fills ``row``;
+    returns whether a limit was active.
 
-    ``ground``: ``g sin φ``, downhill heading, friction factor, slope ``φ`` at this tick;
-    ``*_sub``: speed and ground per plant substep of the coming period; ``vx_prev_t``: the
-    true speed of the previous tick (the reference's input). ``scratch``: 3 × n_sub floats.
+    ``dd``, ``dd_next``: the driver's true angle at this tick and the next; ``ground``:
+    ``g sin φ``, downhill heading, friction factor, slope ``φ`` at this tick; ``*_sub``: speed
+    and ground per plant substep of the coming period. ``sens``: the tuple ``(sensor
+    parameters, sensor states, histories, random draws, actuator parameters, actuator states,
+    dead-time lines)``. ``scratch``: 3 × n_sub floats.
     """
+    sp, ss, sh, sd, ap, ast, al = sens
     h, n_sub = run[U_H], int(run[U_NSUB])
     gs, down, mu, slope_rad = ground[0], ground[1], ground[2], ground[3]
     x0, x1, x2, x3, x4 = s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3], s[S_X + 4]
     force_form = law[L_FORCE_FORM] != 0.0
-    # The sensors: the truth at this tick, the inputs applied just before.
+    # The true value of every measured channel, the inputs applied just before.
     dc_prev, f_prev, mz_prev = s[S_PREV], s[S_PREV + 1], s[S_PREV + 2]
     d_end = s[S_DD_END]
     if force_form:
@@ -349,8 +454,19 @@ def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, grou
     a_y = acc0[0] + vx_t * x1
     if gs != 0.0:
         a_y = a_y - gs * math.sin(down - x4)
-    # The reference of tick k at the speed of tick k - 1, through its speed filter.
-    v_ref = vx_t if k == 0 else vx_prev_t
+    impl_vy = x0 - nom[P_LP] * x1 - nom[P_LFI] * x2 + vx_t * x3
+    # What the tractor measures (the driver's angle on its own sensor).
+    m_dd = measure(sp[C_ROAD], ss[C_ROAD], sh[C_ROAD], sd[C_ROAD], t, dd)
+    m_vx = measure(sp[C_VX], ss[C_VX], sh[C_VX], sd[C_VX], t, vx_t)
+    m_vy = measure(sp[C_VY], ss[C_VY], sh[C_VY], sd[C_VY], t, x0)
+    m_wt = measure(sp[C_YAW], ss[C_YAW], sh[C_YAW], sd[C_YAW], t, x1)
+    m_ay = measure(sp[C_AY], ss[C_AY], sh[C_AY], sd[C_AY], t, a_y)
+    m_ivy = measure(sp[C_IMPL_VY], ss[C_IMPL_VY], sh[C_IMPL_VY], sd[C_IMPL_VY], t, impl_vy)
+    m_wi = measure(sp[C_IMPL_YAW], ss[C_IMPL_YAW], sh[C_IMPL_YAW], sd[C_IMPL_YAW], t, x2)
+    m_th = measure(sp[C_HITCH], ss[C_HITCH], sh[C_HITCH], sd[C_HITCH], t, x3)
+    # The reference of tick k at the speed measured at tick k - 1, through its filter.
+    v_ref = m_vx if s[S_VX_PREV_SET] == 0.0 else s[S_VX_PREV]
+    s[S_VX_PREV], s[S_VX_PREV_SET] = m_vx, 1.0
     a = run[U_SPEED_A]
     if s[S_VF_SET] == 0.0 or a == 1.0:
         s[S_VF] = v_ref
@@ -360,16 +476,16 @@ def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, grou
     v_f = s[S_VF]
     if s[S_LAST_DD_SET] != 0.0:
         last = s[S_LAST_DD]
-        slope = (dd - last) / h if run[U_FIRST_ORDER] != 0.0 else 0.0
+        slope = (m_dd - last) / h if run[U_FIRST_ORDER] != 0.0 else 0.0
         for i in range(n_sub):
             scratch[i] = v_f
         s[S_R], s[S_R + 1] = reference_step(q, s[S_R], s[S_R + 1], h, n_sub, last, slope,
                                             scratch)
-    s[S_LAST_DD], s[S_LAST_DD_SET] = dd, 1.0
+    s[S_LAST_DD], s[S_LAST_DD_SET] = m_dd, 1.0
     r0, r1 = s[S_R], s[S_R + 1]
-    rd0, rd1 = reference_derivative(q, r0, r1, dd, v_f)
+    rd0, rd1 = reference_derivative(q, r0, r1, m_dd, v_f)
     # The estimator, with ν of the last tick.
-    e_y, e_z = x0 - r0, x1 - r1
+    e_y, e_z = m_vy - r0, m_wt - r1
     mode = int(law[L_MODE])
     if mode == MODE_HOSM:
         if s[S_EST_SET] == 0.0:
@@ -383,16 +499,16 @@ def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, grou
                                                         s[S_NU + 1], h, law[L_L1Z],
                                                         law[L_L2Z], imp)
     chi1_y, chi2_y, chi1_z, chi2_z = s[S_CHI], s[S_CHI + 1], s[S_CHI + 2], s[S_CHI + 3]
-    # The law at the measured state (exact: the true one) and speed.
-    phi_y, phi_z = plant_accelerations(nom, x0, x1, x2, x3, dd, 0.0, 0.0, vx_t, 1.0, 0.0,
-                                       0.0, 0.0)[:2]
+    # The law at the measured state and speed.
+    phi_y, phi_z = plant_accelerations(nom, m_vy, m_wt, m_wi, m_th, m_dd, 0.0, 0.0, m_vx,
+                                       1.0, 0.0, 0.0, 0.0)[:2]
     if mode == MODE_NONE:
         force_des, mz_des = 0.0, 0.0
     else:
         c2y, c2z = (chi2_y, chi2_z) if mode == MODE_HOSM else (0.0, 0.0)
         force_des, mz_des = cancelling_request(law, nom, e_y, e_z, s[S_I], s[S_I + 1], rd0,
                                                rd1, c2y, c2z, phi_y, phi_z)
-    alpha_d = dd - (x0 + nom[P_LF] * x1) / vx_t
+    alpha_d = m_dd - (m_vy + nom[P_LF] * m_wt) / m_vx
     delta_c, force, mz, saturated = limit(law, alpha_d, force_des, mz_des, s[S_DC], s[S_MZ],
                                           False)
     s[S_DC], s[S_MZ] = delta_c, mz
@@ -403,51 +519,58 @@ def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, grou
     gu_y = nom[g] * force + nom[g + 1] * mz
     gu_z = nom[g + 2] * force + nom[g + 3] * mz
     s[S_NU], s[S_NU + 1] = phi_y + gu_y - rd0, phi_z + gu_z - rd1
-    # The actuators (exact: the command within its magnitude limit) and the ground truth δ.
-    mz_a = min(law[L_MZ_MAX], max(-law[L_MZ_MAX], mz))
+    # The actuators over the coming period, and the ground truth δ at the true state.
+    fz = scratch[:n_sub]
+    mzs = scratch[n_sub:2 * n_sub]
+    dcs = scratch[2 * n_sub:3 * n_sub]
     if force_form:
-        dc_a, f_a = 0.0, force
+        for i in range(n_sub):
+            fz[i], dcs[i] = force, 0.0
+    else:
+        actuate(ap[0], ast[0], al[0], delta_c, dcs)
+        for i in range(n_sub):
+            fz[i] = 0.0
+    actuate(ap[1], ast[1], al[1], mz, mzs)
+    dc_a, f_a, mz_a = dcs[0], fz[0], mzs[0]
+    if run[U_SENSORS_IDEAL] == 0.0:
+        phi_y, phi_z = plant_accelerations(nom, x0, x1, x2, x3, dd, 0.0, 0.0, vx_t, 1.0, 0.0,
+                                           0.0, 0.0)[:2]
+    if force_form:
         acc1 = plant_accelerations(true_p, x0, x1, x2, x3, dd, f_a, mz_a, vx_t, mu, gs, x4,
                                    down)
     else:
-        dc_a, f_a = min(law[L_AFS_MAX], max(-law[L_AFS_MAX], delta_c)), 0.0
         acc1 = plant_accelerations(true_p, x0, x1, x2, x3, dd + dc_a, 0.0, mz_a, vx_t, mu, gs,
                                    x4, down)
     delta_y = acc1[0] - phi_y - gu_y
     delta_z = acc1[1] - phi_z - gu_z
     exact_ref = run[U_EXACT_REF] != 0.0
     rt0, rt1 = (r0, r1) if exact_ref else (s[S_RT], s[S_RT + 1])
-    impl_vy = x0 - nom[P_LP] * x1 - nom[P_LFI] * x2 + vx_t * x3
     values = (t, steer_wheel, dd, delta_c, x0, x1, x2, x3, r0, r1, force, mz, chi1_y, chi2_y,
               chi1_z, chi2_z, delta_y, delta_z, s[S_X + 5], s[S_X + 6], x4,
-              vx_t, vx_t, x0, x1, x2, x3, dd, a_y, dc_a, mz_a, slope_rad, mu, a_y, rt0, rt1,
-              x0, 0.0)
+              vx_t, m_vx, m_vy, m_wt, m_wi, m_th, m_dd, m_ay, dc_a, mz_a, slope_rad, mu, a_y,
+              rt0, rt1, m_vy, m_vy - x0)
     for j in range(N_COLUMNS):
         row[j] = values[j]
     # The coming period: the ideal tractor of the true inputs, then the plant.
     if not exact_ref:
         s[S_RT], s[S_RT + 1] = reference_step(q, rt0, rt1, h, n_sub, dd, (dd_next - dd) / h,
                                               vx_sub)
-    fz = scratch[:n_sub]
-    mzs = scratch[n_sub:2 * n_sub]
-    dcs = scratch[2 * n_sub:3 * n_sub]
-    for i in range(n_sub):
-        fz[i], mzs[i], dcs[i] = f_a, mz_a, dc_a
     x = plant_step(true_p, s[S_X:S_X + 7], h, n_sub, dd, (dd_next - dd) / h, vx_sub, mu_sub,
                    gs_sub, down_sub, fz, mzs, dcs)
     for j in range(7):
         s[S_X + j] = x[j]
-    s[S_PREV], s[S_PREV + 1], s[S_PREV + 2] = dc_a, f_a, mz_a
+    s[S_PREV], s[S_PREV + 1], s[S_PREV + 2] = dcs[n_sub - 1], fz[n_sub - 1], mzs[n_sub - 1]
     s[S_DD_END] = dd_next
     return saturated
 
 
 @kernel
 def advance(s, true_p, nom, q, law, run, k0, k1, t, steer, road, vx_t, ground, vx_sub,
-            mu_sub, gs_sub, down_sub, rows, keep, acc):
+            mu_sub, gs_sub, down_sub, sens, rows, keep, acc):
     """Ticks ``k0 … k1 − 1`` of one vehicle; the inputs are indexed from ``k0`` (``steer``,
     ``road``: one more sample than ticks). Fills ``rows`` (when ``keep``) and ``acc``; returns
-    the number of valid ticks (the first invalid one is left in ``rows[…]`` / the last row)."""
+    the number of valid ticks (the row of the first invalid one is left in ``rows[done]``, or
+    ``rows[0]`` when not ``keep``)."""
     n_sub = int(run[U_NSUB])
     scratch = np.empty(3 * n_sub)
     row = np.empty(N_COLUMNS)
@@ -457,10 +580,9 @@ def advance(s, true_p, nom, q, law, run, k0, k1, t, steer, road, vx_t, ground, v
         k = k0 + j
         dd = road[j]
         dd_next = road[j + 1] if first_order else dd
-        vx_prev = vx_t[j - 1] if j > 0 else s[S_VX_PREV]
         target = rows[j] if keep else row
         sat = tick(s, true_p, nom, q, law, run, k, t[j], steer[j], dd, dd_next, vx_t[j],
-                   ground[j], vx_prev, vx_sub[j], mu_sub[j], gs_sub[j], down_sub[j], target,
+                   ground[j], vx_sub[j], mu_sub[j], gs_sub[j], down_sub[j], sens, target,
                    scratch)
         if invalid_row(target, run):
             if not keep:
@@ -471,22 +593,24 @@ def advance(s, true_p, nom, q, law, run, k0, k1, t, steer, road, vx_t, ground, v
                    target[13] - target[16], target[15] - target[17])
         if sat:
             acc[A_SAT] += 1.0
-    s[S_VX_PREV] = vx_t[k1 - k0 - 1]
     return k1 - k0
 
 
 @parallel_kernel
 def advance_batch(states, plants, nom, q, law, run, k0, k1, t, steer, road, vx_t, ground,
-                  vx_sub, mu_sub, gs_sub, down_sub, rows, keep, accs, alive, died, bad):
-    """:func:`advance` for ``N`` vehicles in parallel (``states``, ``plants``, ``accs``:
-    one row each; ``rows``: ``(N, ticks, 38)`` when ``keep``, else ``(N, 1, 38)``). A vehicle
-    that turns invalid stops: ``died`` gets its tick, ``bad`` its invalid row, and its kept
-    rows stay NaN from that tick on."""
+                  vx_sub, mu_sub, gs_sub, down_sub, sens, rows, keep, accs, alive, died, bad):
+    """:func:`advance` for ``N`` vehicles in parallel (``states``, ``plants``, ``accs`` and
+    every array of ``sens`` but the parameters: one entry per vehicle; ``rows``:
+    ``(N, ticks, 38)`` when ``keep``, else ``(N, 1, 38)``). A vehicle that turns invalid
+    stops: ``died`` gets its tick, ``bad`` its invalid row, and its kept rows stay NaN from
+    that tick on."""
+    sp, ss, sh, sd, ap, ast, al = sens
     n = states.shape[0]
     for i in prange(n):
         if alive[i]:
             done = advance(states[i], plants[i], nom, q, law, run, k0, k1, t, steer, road,
-                           vx_t, ground, vx_sub, mu_sub, gs_sub, down_sub, rows[i], keep,
+                           vx_t, ground, vx_sub, mu_sub, gs_sub, down_sub,
+                           (sp, ss[i], sh[i], sd[i], ap, ast[i], al[i]), rows[i], keep,
                            accs[i])
             if done < k1 - k0:
                 alive[i] = False

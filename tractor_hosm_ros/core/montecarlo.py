@@ -308,7 +308,7 @@ def _batch_kernels(cfg: Config, f: Vec, seeds: np.ndarray, kept: tuple[str, ...]
     from . import kernels as K
     from .engine import accumulator, run_batch
 
-    kb = run_batch(cfg, f, engine, record=bool(kept), progress=progress)
+    kb = run_batch(cfg, f, engine, record=bool(kept), progress=progress, seeds=seeds)
     diverged = ~kb.alive
     died_t = np.where(diverged, kb.died * cfg.controller.period_s, np.nan)
     messages = ['completed'] * f.shape[0]
