@@ -9,7 +9,8 @@ import pytest
 from tractor_hosm_ros.core.engine import choose, unsupported
 from tractor_hosm_ros.core.errors import ConfigError
 from tractor_hosm_ros.core.params import load_config, with_overrides
-from tractor_hosm_ros.core.resources import config_path
+from tractor_hosm_ros.core.resources import config_path, scenario_names
+from tractor_hosm_ros.core.scenarios import resolve
 from tractor_hosm_ros.core.simulate import COLUMNS, CsvWriter, read_csv, simulate
 
 STATES = ('v_y_mps', 'yaw_rate_rps', 'implement_yaw_rate_rps', 'hitch_angle_rad',
@@ -114,3 +115,19 @@ def test_engine_choice(paper):
         choose(pred, 'compiled')
     with pytest.raises(ConfigError, match='unknown engine'):
         choose(paper, 'fast')
+
+
+@pytest.mark.parametrize('scenario', scenario_names())
+def test_kernels_equal_the_stage_classes_on_every_shipped_scenario(scenario):
+    """Sensor and actuator models, speed profiles and ground included: the same random
+    streams, every column to 1e-9 of its scale, the RMS figures to 4 significant digits."""
+    cfg = with_overrides(resolve('double_step.yaml', scenario, {}).cfg,
+                         {'scenario.duration_s': 8.0})
+    a, b = simulate(cfg, engine='compiled'), simulate(cfg, engine='stages')
+    assert (a.success, a.message) == (b.success, b.message)
+    assert a.columns['t_s'].size == b.columns['t_s'].size
+    for name in COLUMNS:
+        scale = max(1.0, float(np.max(np.abs(b[name])))) if b[name].size else 1.0
+        assert np.allclose(a[name], b[name], rtol=0.0, atol=1e-9 * scale), name
+    for key in ('rms_e_y_mps', 'rms_e_z_rps'):
+        assert f'{a.metrics[key]:.4g}' == f'{b.metrics[key]:.4g}', key
