@@ -102,7 +102,8 @@ def c_input(path: str) -> dict:
              'law': one.law, 'run': one.run, 'road': road}
     with open(path, 'w') as fh:
         for key in ('plant', 'nominal', 'reference', 'law', 'run'):
-            fh.write(' '.join(repr(float(v)) for v in parts[key]) + '\n')
+            fh.write(f'{len(parts[key])} ' + ' '.join(repr(float(v)) for v in parts[key])
+                     + '\n')
         fh.write(f'{total}\n')
         fh.write('\n'.join(repr(float(v)) for v in road) + '\n')
     return parts
@@ -129,6 +130,8 @@ def bench_paper(args, tmp: str) -> dict:
         if exe:
             out = subprocess.run([exe, inp, '5'], check=True, capture_output=True, text=True)
             ey, ez, secs = (float(v) for v in out.stdout.split())
+            if not ey > 0.0:
+                raise SystemExit(f'the C loop did not run: {out.stdout} {out.stderr}')
             res['c_s'].append(secs)
             res['c_rms'] = (ey, ez)
         r = child(sys.executable, 'single', {**arg, 'engine': 'compiled'})

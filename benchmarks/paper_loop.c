@@ -9,8 +9,8 @@
  * constant speed, flat ground, angle form, first-order hold of the driver's angle.
  *
  * Input (argv[1]): a text file of numbers written by benchmarks/bench_engines.py from the
- * package's records: 34 plant, 34 nominal plant, 10 reference, 19 law, 11 run constants,
- * the tick count T, then T + 1 driver road-wheel angles. Output: RMS e_y, RMS e_z and the
+ * package's records: the plant, nominal plant, reference, law and run constants (each its
+ * count first), the tick count T, then T + 1 driver road-wheel angles. Output: RMS e_y, RMS e_z and the
  * fastest loop time of argv[2] repetitions.
  *
  * Build: cc -O2 -o paper_loop paper_loop.c -lm
@@ -24,7 +24,7 @@ enum { P_LF = 9, P_LR, P_LP, P_LFI, P_LI, P_TIRES, P_NEG_M = 23, P_MT, P_MI, P_G
 enum { L_KPY = 1, L_KIY, L_KPZ, L_KIZ, L_AFS_MAX, L_AFS_STEP, L_MZ_MAX, L_MZ_STEP, L_TB, L_TC,
        L_TD, L_TAMAX, L_FORCE, L_L1Y, L_L2Y, L_L1Z, L_L2Z };
 
-static double P[34], NOM[34], Q[10], LAW[19], RUN[11];
+static double P[34], NOM[34], Q[10], LAW[19], RUN[64];
 
 static double tire(double b, double c, double d, double a) { return d * sin(c * atan(b * a)); }
 
@@ -159,12 +159,21 @@ static int read_n(FILE *f, double *a, long n) {
   return 1;
 }
 
+/* An array written as its count, then its values; at most `cap` of them. */
+static int read_counted(FILE *f, double *a, long cap) {
+  long n;
+  return fscanf(f, "%ld", &n) == 1 && n <= cap && read_n(f, a, n);
+}
+
 int main(int argc, char **argv) {
   if (argc < 3) { fprintf(stderr, "usage: paper_loop INPUT REPEATS\n"); return 2; }
   FILE *f = fopen(argv[1], "r");
   long T;
-  if (!f || !read_n(f, P, 34) || !read_n(f, NOM, 34) || !read_n(f, Q, 10) || !read_n(f, LAW, 19)
-      || !read_n(f, RUN, 11) || fscanf(f, "%ld", &T) != 1) { fprintf(stderr, "bad input\n"); return 2; }
+  if (!f || !read_counted(f, P, 34) || !read_counted(f, NOM, 34) || !read_counted(f, Q, 10)
+      || !read_counted(f, LAW, 19) || !read_counted(f, RUN, 64) || fscanf(f, "%ld", &T) != 1) {
+    fprintf(stderr, "bad input\n");
+    return 2;
+  }
   double *road = malloc(sizeof(double) * (T + 1));
   if (!read_n(f, road, T + 1)) { fprintf(stderr, "bad input\n"); return 2; }
   double best = 1e30, sums[2];

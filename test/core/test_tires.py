@@ -131,3 +131,21 @@ def test_inverse_of_example_value() -> None:
     assert not saturated
     assert alpha == pytest.approx(math.tan(math.pi / 8.4) / 16.0, rel=1e-14)
     assert alpha == pytest.approx(0.0245294, rel=1e-5)
+
+
+def test_the_compiled_curve_is_the_stage_classes_curve():
+    """The kernels' Pacejka curve (compiled and uncompiled) equals :func:`pacejka` on floats
+    and on the batch backend's arrays."""
+    import numpy as np
+
+    from tractor_hosm_ros.core import kernels
+    from tractor_hosm_ros.core.backend import BATCH
+    from tractor_hosm_ros.core.tires import pacejka
+
+    alphas = np.linspace(-0.5, 0.5, 101)
+    batch = pacejka(7.0, 1.4, 30000.0, alphas, BATCH)
+    for fn in (kernels.tire_force, kernels.python_twin().tire_force):
+        got = np.array([fn(7.0, 1.4, 30000.0, float(a)) for a in alphas])
+        assert np.allclose(got, batch, rtol=1e-15, atol=1e-9)
+        assert all(fn(7.0, 1.4, 30000.0, float(a)) == pacejka(7.0, 1.4, 30000.0, float(a))
+                   for a in alphas)

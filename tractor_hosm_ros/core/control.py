@@ -30,7 +30,6 @@ are selections (``where``), so a sample of a batch follows the same path as the 
 
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -40,8 +39,9 @@ from .params import ControllerParams
 from .plant import PlantModel
 from .predictive import PredictiveLaw
 from .reference import ReferenceModel
+from .tires import pacejka
+from .units import DEG
 
-DEG = math.pi / 180.0
 
 ESTIMATOR_MODES = ('hosm', 'predictive')
 """The modes whose law needs ``estimator_node``: the super-twisting estimate (``hosm``) or the
@@ -272,8 +272,7 @@ class Controller:
         xp = self.xp
         b, c, d, _ = self._tire
         alpha_d = self._alpha_d(m, delta_d_rad)
-        return (d * xp.sin(c * xp.atan(b * (alpha_d + delta_c_rad)))
-                - d * xp.sin(c * xp.atan(b * alpha_d)))
+        return pacejka(b, c, d, alpha_d + delta_c_rad, xp) - pacejka(b, c, d, alpha_d, xp)
 
     def _limit(self, m: Measurement, delta_d_rad: float, afs_request: Any, mz_des: Any,
                angle_request: bool) -> tuple[Any, Any, Any, Any]:
@@ -286,7 +285,7 @@ class Controller:
         xp = self.xp
         b, c, d, alpha_max = self._tire
         alpha_d = self._alpha_d(m, delta_d_rad)
-        f_d = d * xp.sin(c * xp.atan(b * alpha_d))
+        f_d = pacejka(b, c, d, alpha_d, xp)
         if angle_request:
             delta_c = afs_request
             saturated: Any = xp.full_like(delta_c, 0.0) != 0.0
@@ -299,7 +298,7 @@ class Controller:
         hi = xp.minimum(self._afs_max, self.delta_c_rad + self._afs_step)
         out = xp.logical_not((lo <= delta_c) & (delta_c <= hi))
         delta_c = xp.where(out, xp.clip(delta_c, lo, hi), delta_c)
-        force = d * xp.sin(c * xp.atan(b * (alpha_d + delta_c))) - f_d
+        force = pacejka(b, c, d, alpha_d + delta_c, xp) - f_d
         lo = xp.maximum(-self._mz_max, self.yaw_moment_nm - self._mz_step)
         hi = xp.minimum(self._mz_max, self.yaw_moment_nm + self._mz_step)
         out_mz = xp.logical_not((lo <= mz_des) & (mz_des <= hi))

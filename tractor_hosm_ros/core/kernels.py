@@ -25,8 +25,7 @@ import math
 
 import numpy as np
 
-DEG = math.pi / 180.0
-"""Radians per degree: the one definition of the package."""
+from .units import DEG  # noqa: F401  (the layouts below are in SI; records convert)
 
 _COMPILED = not __name__.endswith('_python')
 

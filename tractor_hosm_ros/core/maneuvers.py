@@ -16,9 +16,7 @@ from typing import Callable, NamedTuple
 
 from .errors import ConfigError
 from .params import ManeuverParams
-
-DEG = math.pi / 180.0
-
+from .units import DEG
 
 def _double_step(p: ManeuverParams) -> Callable[[float], float]:
     a = p.amplitude_deg * DEG

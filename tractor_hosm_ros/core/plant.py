@@ -21,6 +21,7 @@ import numpy as np
 
 from .backend import BATCH, SCALAR, Backend
 from .params import VehicleParams
+from .tires import pacejka
 
 State = tuple[float, float, float, float, float, float, float]
 ZERO_STATE: State = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -203,7 +204,7 @@ class PlantModel:
         heading ``downhill_rad``: gravity pushes each body sideways by
         ``m g sin φ sin(ψ_s − ψ_body)``.
         """
-        sin, atan = self._sin, self._atan
+        sin = self._sin
         vx = self.v_x_mps if v_x_mps is None else v_x_mps
         lf, lr, lp, lfi, l_i = self._geometry  # l_i = l_f,i + l_r,i: hitch to implement axle
         bf, cf, df, br, cr, dr, bi, ci, di = self._tires
@@ -212,9 +213,10 @@ class PlantModel:
         a_f = delta_f_rad - (v_y + lf * w_t) / vx
         a_r = -(v_y - lr * w_t) / vx
         a_i = -theta - (v_y - lp * w_t - l_i * w_i) / vx
-        f_f = df * sin(cf * atan(bf * a_f))
-        f_r = dr * sin(cr * atan(br * a_r))
-        f_i = di * sin(ci * atan(bi * a_i))
+        xp = self.xp
+        f_f = pacejka(bf, cf, df, a_f, xp)
+        f_r = pacejka(br, cr, dr, a_r, xp)
+        f_i = pacejka(bi, ci, di, a_i, xp)
         mi_vx_w = (self._m_i * vx) * w_t
         # f̄ + B u, doc/model.md §4.
         r1 = (self._neg_m * vx) * w_t + f_f + f_r + f_i + afs_force_n

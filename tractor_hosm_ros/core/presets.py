@@ -12,8 +12,8 @@ import math
 from typing import Any
 
 from .errors import ConfigError
+from .units import DEG
 
-DEG = math.pi / 180.0
 G_DATASHEET = 9.80665  # m/s², to turn µg into m/s²
 G_PAPER = 9.81  # m/s², the value the implement-tire assumption of doc/model.md §2 used
 

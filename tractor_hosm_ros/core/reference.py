@@ -14,6 +14,7 @@ from typing import Any
 
 from .backend import SCALAR, Backend
 from .params import ReferenceParams, VehicleParams
+from .tires import pacejka
 
 RefState = tuple[Any, Any]
 
@@ -56,13 +57,13 @@ class ReferenceModel:
     def derivative(self, r: RefState, delta_d_rad: Any, v_x_mps: Any = None) -> RefState:
         """``ṙ = (v̇_y,ref, ω̇_ref)`` at state ``r``, road-wheel angle ``δ_d`` and speed."""
         lf, lr, m_t, j_t, bf, cf, df, br, cr, dr = self._constants
-        sin, atan = self._sin, self._atan
+        xp = self.xp
         vx = self.v_x_mps if v_x_mps is None else v_x_mps
         v_y, w = r
         a_f = delta_d_rad - (v_y + lf * w) / vx
         a_r = -(v_y - lr * w) / vx
-        f_f = df * sin(cf * atan(bf * a_f))
-        f_r = dr * sin(cr * atan(br * a_r))
+        f_f = pacejka(bf, cf, df, a_f, xp)
+        f_r = pacejka(br, cr, dr, a_r, xp)
         return (-vx * w + (f_f + f_r) / m_t, (lf * f_f - lr * f_r) / j_t)
 
     def step(self, r: RefState, h_s: float, delta_d_rad: Any, max_step_s: float = 0.001,

@@ -37,7 +37,7 @@ import numpy as np
 from .actuators import Actuator
 from .backend import BATCH, SCALAR, Backend
 from .conditions import Conditions, Ground
-from .control import DEG, Command, Controller, Measurement
+from .control import Command, Controller, Measurement
 from .errors import ConfigError
 from .estimator import Estimate, HosmEstimator
 from .maneuvers import SteerGenerator, SteerSample
@@ -51,6 +51,7 @@ from .plant import (
 )
 from .reference import ReferenceModel, RefState, SpeedFilter
 from .sensors import DRIVER_CHANNELS, TRACTOR_CHANNELS, ChannelValues, Sensors
+from .units import DEG
 
 if TYPE_CHECKING:
     from .observer import ObserverEstimate

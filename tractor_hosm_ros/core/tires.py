@@ -9,12 +9,22 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from typing import Any
+
+from .backend import SCALAR, Backend
 from .params import TireParams
 
 
+def pacejka(b: float, c: float, d: Any, alpha_rad: Any, xp: Backend = SCALAR) -> Any:
+    """The simplified Pacejka curve ``F = D sin(C arctan(B α))`` (N): the one definition the
+    stage classes evaluate, on floats or, with the batch backend, ``(N,)`` arrays (the
+    compiled kernels' :func:`.kernels.tire_force` is its compiled form, tested equal)."""
+    return d * xp.sin(c * xp.atan(b * alpha_rad))
+
+
 def lateral_force(alpha_rad: float, tire: TireParams) -> float:
-    """Lateral force ``F = D sin(C arctan(B α))`` in N."""
-    return tire.d_n * math.sin(tire.c * math.atan(tire.b * alpha_rad))
+    """Lateral force ``F = D sin(C arctan(B α))`` of ``tire`` in N."""
+    return float(pacejka(tire.b, tire.c, tire.d_n, alpha_rad))
 
 
 def cornering_stiffness(tire: TireParams) -> float:
