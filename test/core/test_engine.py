@@ -55,7 +55,7 @@ def test_compiled_and_uncompiled_kernels_agree_to_round_off(runs):
         assert np.max(np.abs(a[name] - b[name])) < 1e-12 * scale, name
 
 
-@pytest.mark.parametrize('mode', ['none', 'pi', 'hosm'])
+@pytest.mark.parametrize('mode', ['none', 'pi', 'hosm', 'sampled'])
 @pytest.mark.parametrize('overrides', [
     {'plant.form': 'force'},
     {'plant.steer_hold': 'zero_order', 'controller.period_s': 0.01},

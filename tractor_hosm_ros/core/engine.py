@@ -18,8 +18,8 @@ Engines (``engine`` of :func:`run`, :func:`run_batch` and the commands' ``--engi
 ``auto``
     ``compiled`` where it covers the run, else ``stages`` (the default).
 
-The kernels cover the ``none``, ``pi`` and ``hosm`` laws with exact sensors and actuators, on
-any speed profile and ground, in both plant forms.
+The kernels cover the ``none``, ``pi``, ``hosm`` and ``sampled`` laws with every sensor and
+actuator model, on any speed profile and ground, in both plant forms.
 """
 
 from __future__ import annotations
@@ -42,7 +42,8 @@ from .plant import PlantModel
 from .reference import ReferenceModel
 
 ENGINES = ('auto', 'compiled', 'python', 'stages')
-KERNEL_MODES = {'none': K.MODE_NONE, 'pi': K.MODE_PI, 'hosm': K.MODE_HOSM}
+KERNEL_MODES = {'none': K.MODE_NONE, 'pi': K.MODE_PI, 'hosm': K.MODE_HOSM,
+                'sampled': K.MODE_SAMPLED}
 BLOCK_TICKS = 8192
 """Ticks per block: the inputs and the rows of one block are in memory at a time."""
 
@@ -142,6 +143,7 @@ def law_constants(cfg: Config) -> np.ndarray:
     out[[K.L_L1Y, K.L_L2Y, K.L_L1Z, K.L_L2Z]] = e.lambda1_y, e.lambda2_y, e.lambda1_z, \
         e.lambda2_z
     out[K.L_IMPLICIT] = e.discretisation == 'implicit'
+    out[K.L_NEWTON] = c.newton_steps
     return out
 
 

@@ -60,13 +60,14 @@ R_LF, R_LR, R_MT, R_JT, R_TIRES = 0, 1, 2, 3, 4  # tyres: bf, cf, df, br, cr, dr
 REF_SIZE = 10
 
 # --- law and estimator layout -------------------------------------------------------------
-MODE_NONE, MODE_PI, MODE_HOSM = 0, 1, 2
+MODE_NONE, MODE_PI, MODE_HOSM, MODE_SAMPLED = 0, 1, 2, 3
 L_MODE, L_KPY, L_KIY, L_KPZ, L_KIZ = 0, 1, 2, 3, 4
 L_AFS_MAX, L_AFS_STEP, L_MZ_MAX, L_MZ_STEP = 5, 6, 7, 8
 L_TB, L_TC, L_TD, L_TAMAX = 9, 10, 11, 12   # the nominal front tyre
 L_FORCE_FORM = 13
 L_L1Y, L_L2Y, L_L1Z, L_L2Z, L_IMPLICIT = 14, 15, 16, 17, 18
-LAW_SIZE = 19
+L_NEWTON = 19  # the sampled law's Newton steps
+LAW_SIZE = 20
 
 # --- run layout (scalars of a run) ---------------------------------------------------------
 U_H, U_NSUB, U_MAX_STEP, U_FIRST_ORDER, U_SPEED_A, U_EXACT_REF, U_VX0, U_T_SETTLE = range(8)
@@ -88,7 +89,11 @@ S_PREV = 24             # applied δ_c, Δ_f, M_z of the last substep
 S_DD_END = 27           # the driver's angle at the end of the last tick
 S_VX_PREV, S_VX_PREV_SET = 28, 29
 S_LAST_DD, S_LAST_DD_SET = 30, 31
-STATE_SIZE = 32
+S_AFS_CMD = 32          # δ_c (angle form) or Δ_f (force form) of the last tick
+S_SAMPLED = 33          # the sampled law's last tick: v_y, ω_t, ω_i, θ, v_x, δ_d, afs, M_z
+S_SAMPLED_SET = 41
+S_MISMATCH = 42         # its one-step prediction error, 2
+STATE_SIZE = 44
 
 # --- sensors: one row per channel (.sensors.CHANNEL_NAMES order) ---------------------------
 C_VX, C_VY, C_YAW, C_AY, C_IMPL_VY, C_IMPL_YAW, C_HITCH, C_ROAD = range(8)
@@ -293,6 +298,69 @@ def cancelling_request(law, nom, e_y, e_z, i_y, i_z, rdot_y, rdot_z, chi2_y, chi
 
 
 @kernel
+def nominal_prediction(nom, run, v_y, w_t, w_i, theta, v_x, dd, dd_next, afs_cmd, mz,
+                       force_form, buf):
+    """The nominal ``(v_y, ω_t)`` one period ahead with ``(afs_cmd, M_z)`` held and the
+    driver's angle ramping to ``dd_next``, at the speed ``v_x``
+    (:meth:`.control.Controller._predict`). ``buf``: 7 × n_sub floats."""
+    h, n = run[U_H], int(run[U_NSUB])
+    vx, mu, gs, down = buf[:n], buf[n:2 * n], buf[2 * n:3 * n], buf[3 * n:4 * n]
+    fz, mzs, dcs = buf[4 * n:5 * n], buf[5 * n:6 * n], buf[6 * n:7 * n]
+    for i in range(n):
+        vx[i], mu[i], gs[i], down[i], mzs[i] = v_x, 1.0, 0.0, 0.0, mz
+        fz[i], dcs[i] = (afs_cmd, 0.0) if force_form else (0.0, afs_cmd)
+    x = np.zeros(7)
+    x[0], x[1], x[2], x[3] = v_y, w_t, w_i, theta
+    x1 = plant_step(nom, x, h, n, dd, (dd_next - dd) / h, vx, mu, gs, down, fz, mzs, dcs)
+    return x1[0], x1[1]
+
+
+@kernel
+def sampled_request(s, nom, q, law, run, m_vy, m_wt, m_wi, m_th, m_vx, dd, r0, r1, e_y, e_z,
+                    buf):
+    """The sampled-data law's ``(afs, M_z)`` request (:meth:`.control.Controller.
+    _sampled_request`): two Newton steps so that the nominal model, one period ahead, lands
+    on the desired next error, corrected by the last one-step prediction error."""
+    h, n = run[U_H], int(run[U_NSUB])
+    force_form = law[L_FORCE_FORM] != 0.0
+    extrapolate = run[U_FIRST_ORDER] != 0.0
+    o = S_SAMPLED
+    last_dd = s[o + 5] if s[S_SAMPLED_SET] != 0.0 and extrapolate else dd
+    dd_next = 2.0 * dd - last_dd
+    if s[S_SAMPLED_SET] != 0.0:
+        dd_end = dd if extrapolate else s[o + 5]
+        p0, p1 = nominal_prediction(nom, run, s[o], s[o + 1], s[o + 2], s[o + 3], s[o + 4],
+                                    s[o + 5], dd_end, s[o + 6], s[o + 7], force_form, buf)
+        s[S_MISMATCH], s[S_MISMATCH + 1] = m_vy - p0, m_wt - p1
+    d_y, d_z = s[S_MISMATCH], s[S_MISMATCH + 1]
+    vx = buf[:n]
+    for i in range(n):
+        vx[i] = m_vx
+    rn0, rn1 = reference_step(q, r0, r1, h, n, dd, (dd_next - dd) / h, vx)
+    want_y = rn0 + e_y + h * (-law[L_KPY] * e_y - law[L_KIY] * s[S_I]) - d_y
+    want_z = rn1 + e_z + h * (-law[L_KPZ] * e_z - law[L_KIZ] * s[S_I + 1]) - d_z
+    u0, u1 = s[S_AFS_CMD], s[S_MZ]
+    eps0 = 10.0 if force_form else 1e-5
+    eps1 = 10.0
+    for _ in range(int(law[L_NEWTON])):
+        f00, f01 = nominal_prediction(nom, run, m_vy, m_wt, m_wi, m_th, m_vx, dd, dd_next,
+                                      u0, u1, force_form, buf)
+        fa0, fa1 = nominal_prediction(nom, run, m_vy, m_wt, m_wi, m_th, m_vx, dd, dd_next,
+                                      u0 + eps0, u1, force_form, buf)
+        fb0, fb1 = nominal_prediction(nom, run, m_vy, m_wt, m_wi, m_th, m_vx, dd, dd_next,
+                                      u0, u1 + eps1, force_form, buf)
+        j00, j10 = (fa0 - f00) / eps0, (fa1 - f01) / eps0
+        j01, j11 = (fb0 - f00) / eps1, (fb1 - f01) / eps1
+        det = j00 * j11 - j01 * j10
+        if det == 0.0 or not math.isfinite(det):
+            break
+        q0, q1 = want_y - f00, want_z - f01
+        u0 = u0 + (j11 * q0 - j01 * q1) / det
+        u1 = u1 + (-j10 * q0 + j00 * q1) / det
+    return u0, u1, dd_next
+
+
+@kernel
 def invalid_row(row, run):
     """Whether a row is outside the model's validity (:func:`.simulate.invalid`; the bounds
     are the run's)."""
@@ -425,7 +493,7 @@ def rate_limit(times, targets, rate, value, t_prev, out):
 
 @kernel
 def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, ground, vx_sub,
-         mu_sub, gs_sub, down_sub, sens, row, scratch):
+         mu_sub, gs_sub, down_sub, sens, row, scratch, buf):
     """One control tick of one vehicle (:meth:`.tick.ClosedLoop.tick`): reads and updates
     the state ``s`` and the sensors' and actuators' memories in ``sens``, fills ``row``;
     returns whether a limit was active.
@@ -434,7 +502,7 @@ def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, grou
     ``g sin φ``, downhill heading, friction factor, slope ``φ`` at this tick; ``*_sub``: speed
     and ground per plant substep of the coming period. ``sens``: the tuple ``(sensor
     parameters, sensor states, histories, random draws, actuator parameters, actuator states,
-    dead-time lines)``. ``scratch``: 3 × n_sub floats.
+    dead-time lines)``. ``scratch``: 3 × n_sub floats, ``buf``: 7 × n_sub.
     """
     sp, ss, sh, sd, ap, ast, al = sens
     h, n_sub = run[U_H], int(run[U_NSUB])
@@ -503,17 +571,26 @@ def tick(s, true_p, nom, q, law, run, k, t, steer_wheel, dd, dd_next, vx_t, grou
                                        1.0, 0.0, 0.0, 0.0)[:2]
     if mode == MODE_NONE:
         force_des, mz_des = 0.0, 0.0
+    elif mode == MODE_SAMPLED:
+        force_des, mz_des, _ = sampled_request(s, nom, q, law, run, m_vy, m_wt, m_wi, m_th,
+                                               m_vx, m_dd, r0, r1, e_y, e_z, buf)
     else:
         c2y, c2z = (chi2_y, chi2_z) if mode == MODE_HOSM else (0.0, 0.0)
         force_des, mz_des = cancelling_request(law, nom, e_y, e_z, s[S_I], s[S_I + 1], rd0,
                                                rd1, c2y, c2z, phi_y, phi_z)
     alpha_d = m_dd - (m_vy + nom[P_LF] * m_wt) / m_vx
     delta_c, force, mz, saturated = limit(law, alpha_d, force_des, mz_des, s[S_DC], s[S_MZ],
-                                          False)
+                                          mode == MODE_SAMPLED and not force_form)
     s[S_DC], s[S_MZ] = delta_c, mz
+    s[S_AFS_CMD] = force if force_form else delta_c
     if mode != MODE_NONE and not saturated:
         s[S_I] = s[S_I] + h * e_y
         s[S_I + 1] = s[S_I + 1] + h * e_z
+    if mode == MODE_SAMPLED:
+        o = S_SAMPLED
+        s[o], s[o + 1], s[o + 2], s[o + 3], s[o + 4] = m_vy, m_wt, m_wi, m_th, m_vx
+        s[o + 5], s[o + 6], s[o + 7] = m_dd, s[S_AFS_CMD], mz
+        s[S_SAMPLED_SET] = 1.0
     g = P_G
     gu_y = nom[g] * force + nom[g + 1] * mz
     gu_z = nom[g + 2] * force + nom[g + 3] * mz
@@ -572,6 +649,7 @@ def advance(s, true_p, nom, q, law, run, k0, k1, t, steer, road, vx_t, ground, v
     ``rows[0]`` when not ``keep``)."""
     n_sub = int(run[U_NSUB])
     scratch = np.empty(3 * n_sub)
+    buf = np.empty(7 * n_sub)
     row = np.empty(N_COLUMNS)
     first_order = run[U_FIRST_ORDER] != 0.0
     late = run[U_T_SETTLE]
@@ -582,7 +660,7 @@ def advance(s, true_p, nom, q, law, run, k0, k1, t, steer, road, vx_t, ground, v
         target = rows[j] if keep else row
         sat = tick(s, true_p, nom, q, law, run, k, t[j], steer[j], dd, dd_next, vx_t[j],
                    ground[j], vx_sub[j], mu_sub[j], gs_sub[j], down_sub[j], sens, target,
-                   scratch)
+                   scratch, buf)
         if invalid_row(target, run):
             if not keep:
                 rows[0, :] = target
