@@ -24,7 +24,7 @@ enum { P_LF = 9, P_LR, P_LP, P_LFI, P_LI, P_TIRES, P_NEG_M = 23, P_MT, P_MI, P_G
 enum { L_KPY = 1, L_KIY, L_KPZ, L_KIZ, L_AFS_MAX, L_AFS_STEP, L_MZ_MAX, L_MZ_STEP, L_TB, L_TC,
        L_TD, L_TAMAX, L_FORCE, L_L1Y, L_L2Y, L_L1Z, L_L2Z };
 
-static double P[34], NOM[34], Q[10], LAW[19], RUN[64];
+static double P[34], NOM[34], Q[10], LAW[64], RUN[64];
 
 static double tire(double b, double c, double d, double a) { return d * sin(c * atan(b * a)); }
 
@@ -170,7 +170,7 @@ int main(int argc, char **argv) {
   FILE *f = fopen(argv[1], "r");
   long T;
   if (!f || !read_counted(f, P, 34) || !read_counted(f, NOM, 34) || !read_counted(f, Q, 10)
-      || !read_counted(f, LAW, 19) || !read_counted(f, RUN, 64) || fscanf(f, "%ld", &T) != 1) {
+      || !read_counted(f, LAW, 64) || !read_counted(f, RUN, 64) || fscanf(f, "%ld", &T) != 1) {
     fprintf(stderr, "bad input\n");
     return 2;
   }
