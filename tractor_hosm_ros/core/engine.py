@@ -24,7 +24,6 @@ actuator model, on any speed profile and ground, in both plant forms.
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ from .metrics import T_SETTLE_S
 from .params import Config
 from .plant import PlantModel
 from .reference import ReferenceModel
+from .units import DEG
 
 ENGINES = ('auto', 'compiled', 'python', 'stages')
 KERNEL_MODES = {'none': K.MODE_NONE, 'pi': K.MODE_PI, 'hosm': K.MODE_HOSM,
@@ -98,7 +98,7 @@ def warm_up(announce: bool = True) -> float:
     from .resources import config_path
 
     start = time.perf_counter()
-    if announce and not _cache_present():
+    if announce and not K.cache_present():
         print('compiling the closed loop ...', end=' ', file=sys.stderr, flush=True)
         announce_done = True
     else:
@@ -115,15 +115,6 @@ def warm_up(announce: bool = True) -> float:
     return took
 
 
-def _cache_present() -> bool:
-    folder = os.path.join(os.path.dirname(K.__file__), '__pycache__')
-    try:
-        return any(n.startswith('kernels.advance_batch') and n.endswith('.nbc')
-                   for n in os.listdir(folder))
-    except OSError:
-        return False
-
-
 # --- the records unpacked -------------------------------------------------------------------
 
 def law_constants(cfg: Config) -> np.ndarray:
@@ -134,8 +125,8 @@ def law_constants(cfg: Config) -> np.ndarray:
     out = np.zeros(K.LAW_SIZE)
     out[K.L_MODE] = KERNEL_MODES[c.mode]
     out[[K.L_KPY, K.L_KIY, K.L_KPZ, K.L_KIZ]] = c.k_p_y, c.k_i_y, c.k_p_z, c.k_i_z
-    out[K.L_AFS_MAX] = lim.afs_angle_max_deg * K.DEG
-    out[K.L_AFS_STEP] = lim.afs_rate_max_deg_s * K.DEG * c.period_s
+    out[K.L_AFS_MAX] = lim.afs_angle_max_deg * DEG
+    out[K.L_AFS_STEP] = lim.afs_rate_max_deg_s * DEG * c.period_s
     out[K.L_MZ_MAX] = lim.yaw_moment_max_nm
     out[K.L_MZ_STEP] = lim.yaw_moment_rate_max_nm_s * c.period_s
     out[[K.L_TB, K.L_TC, K.L_TD, K.L_TAMAX]] = tire.b, tire.c, tire.d_n, tire.alpha_max_rad
@@ -280,31 +271,27 @@ class _Inputs:
         road[1:] = steer[1:] / self.ratio
         self._next = (steer[-1], road[-1])
         ground = np.empty((n, 4))
+        field = np.empty((n, K.FIELD_ROWS, ns))
         if self.trivial:
-            vx_t = np.full(n, self.vx)
+            v_x = np.full(n, self.vx)
             ground[:] = (0.0, 0.0, 1.0, 0.0)
-            vx_sub = np.full((n, ns), self.vx)
-            mu_sub = np.ones((n, ns))
-            gs_sub = np.zeros((n, ns))
-            down_sub = np.zeros((n, ns))
+            field[:, K.F_VX], field[:, K.F_MU] = self.vx, 1.0
+            field[:, K.F_GS], field[:, K.F_DOWN] = 0.0, 0.0
             self._clock += n * h  # unused on trivial ground
         else:
-            vx_t = np.empty(n)
-            vx_sub, mu_sub = np.empty((n, ns)), np.empty((n, ns))
-            gs_sub, down_sub = np.empty((n, ns)), np.empty((n, ns))
+            v_x = np.empty(n)
             speed, terrain = self.cond.speed, self.cond.terrain
             dt = h / ns
             for j in range(n):
                 clock = self._clock
                 g = terrain.at(clock)
-                vx_t[j] = speed(clock)
+                v_x[j] = speed(clock)
                 ground[j] = g.g_slope_mps2, g.downhill_heading_rad, g.friction_factor, \
                     g.slope_rad
-                vx_sub[j], mu_sub[j], gs_sub[j], down_sub[j] = self.cond.substeps(clock, dt,
-                                                                                 ns)
+                field[j] = self.cond.substeps(clock, dt, ns)
                 self._clock = clock + h
         self._k = k1
-        return t, steer, road, vx_t, ground, vx_sub, mu_sub, gs_sub, down_sub
+        return t, steer, road, v_x, ground, field
 
 
 class _Run:
@@ -349,7 +336,7 @@ class _Run:
         draws = dev.draws(k1 - k0)
         if not self.batch:
             done = self.mod.advance(self.states[0], self.plants[0], self.nom, self.q,
-                                    self.law, self.run, k0, k1, *inp, dev.arrays(draws, 0),
+                                    self.law, self.run, *inp, dev.arrays(draws, 0),
                                     rows[0], keep, self.accs[0])
             dev.used()
             if done < k1 - k0:
@@ -357,8 +344,8 @@ class _Run:
                 self.died[0] = k0 + done
             return rows, int(done)
         self.mod.advance_batch(self.states, self.plants, self.nom, self.q, self.law,
-                               self.run, k0, k1, *inp, dev.arrays(draws, None), rows, keep,
-                               self.accs, self.alive, self.died, self.bad)
+                               self.run, *inp, dev.arrays(draws, None), rows, keep,
+                               self.accs, self.alive, self.died, k0, self.bad)
         dev.used()
         return rows, k1 - k0
 
