@@ -28,6 +28,7 @@ def runs(paper):
     return {e: simulate(paper, engine=e) for e in ('compiled', 'python', 'stages')}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('engine', ['compiled', 'python'])
 def test_kernels_equal_the_stage_classes_on_the_paper_run(runs, engine):
     """Every state of every tick to 1e-9, every column to 1e-9 relative to its scale."""
@@ -42,12 +43,14 @@ def test_kernels_equal_the_stage_classes_on_the_paper_run(runs, engine):
     assert a.saturated_ticks == b.saturated_ticks
 
 
-def test_paper_figures(runs):
-    m = runs['compiled'].metrics
+@pytest.mark.slow
+def test_paper_figures(paper):
+    m = simulate(paper, engine='compiled').metrics
     assert f'{m["rms_e_y_mps"]:.3e}' == '5.353e-06'
     assert f'{m["rms_e_z_rps"]:.3e}' == '6.984e-06'
 
 
+@pytest.mark.slow
 def test_compiled_and_uncompiled_kernels_agree_to_round_off(runs):
     a, b = runs['compiled'], runs['python']
     for name in COLUMNS:
@@ -55,6 +58,7 @@ def test_compiled_and_uncompiled_kernels_agree_to_round_off(runs):
         assert np.max(np.abs(a[name] - b[name])) < 1e-12 * scale, name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('mode', ['none', 'pi', 'hosm', 'sampled'])
 @pytest.mark.parametrize('overrides', [
     {'plant.form': 'force'},
@@ -74,8 +78,9 @@ def test_kernels_equal_the_stage_classes_off_the_paper_world(paper, mode, overri
         assert np.allclose(a[name], b[name], rtol=0.0, atol=1e-9 * scale), name
 
 
-def test_running_sums_equal_the_metrics_of_the_columns(paper, runs):
-    kept = runs['compiled'].metrics
+@pytest.mark.slow
+def test_running_sums_equal_the_metrics_of_the_columns(paper):
+    kept = simulate(paper, engine='compiled').metrics
     bare = simulate(paper, engine='compiled', keep_columns=False)
     assert bare.columns['t_s'].size == 0
     for key, value in kept.items():
@@ -83,20 +88,22 @@ def test_running_sums_equal_the_metrics_of_the_columns(paper, runs):
             assert bare.metrics[key] == pytest.approx(value, rel=1e-12, abs=1e-300), key
 
 
-def test_csv_in_blocks_round_trips_exactly(tmp_path, paper, runs):
+@pytest.mark.slow
+def test_csv_in_blocks_round_trips_exactly(tmp_path, paper):
     path = tmp_path / 'run.csv'
     with CsvWriter(path) as w:
         simulate(with_overrides(paper, {'scenario.duration_s': 20.0}), engine='compiled',
                  keep_columns=False, on_rows=w.write)
     back = read_csv(path)
     assert list(back) == list(COLUMNS)
-    full = runs['compiled']
+    full = simulate(paper, engine='compiled')
     n = back['t_s'].size
     assert n == 20000
     for name in COLUMNS:
         assert np.array_equal(back[name], full[name][:n]), name
 
 
+@pytest.mark.slow
 def test_divergence_is_reported_by_the_kernels(paper):
     cfg = with_overrides(paper, {'controller.mode': 'pi',
                                  'controller.limits.yaw_moment_max_nm': 1.0e6,
@@ -117,6 +124,7 @@ def test_engine_choice(paper):
         choose(paper, 'fast')
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('scenario', scenario_names())
 def test_kernels_equal_the_stage_classes_on_every_shipped_scenario(scenario):
     """Sensor and actuator models, speed profiles and ground included: the same random

@@ -91,8 +91,8 @@ from .observer import exponential_euler
 from .params import Config
 from .plant import PlantModel
 from .reference import ReferenceModel
-
-DEG = math.pi / 180.0
+from .tires import pacejka
+from .units import DEG
 
 REACH = 0.98
 """Fraction of a magnitude limit the law's request may use (the limiter keeps the rest)."""
@@ -488,7 +488,7 @@ class PredictiveLaw:
     def _front_force(self, alpha: np.ndarray) -> np.ndarray:
         """The nominal front tire's lateral force at slip ``alpha`` (N)."""
         b, c, d, _ = self._tire
-        out: np.ndarray = d * np.sin(c * np.arctan(b * alpha))
+        out: np.ndarray = pacejka(b, c, d, alpha, BATCH)
         return out
 
     def _allocate(self, want: np.ndarray, force_box: tuple[np.ndarray, np.ndarray],

@@ -152,8 +152,7 @@ from typing import NamedTuple
 
 from .errors import TractorHosmError
 from .params import Config, SafetyParams
-
-DEG = math.pi / 180.0
+from .units import DEG
 
 TRACTOR_TWIST = 'tractor_twist'
 IMPLEMENT_TWIST = 'implement_twist'
