@@ -42,7 +42,7 @@ PAPER = {'controller.mode': 'hosm', 'controller.period_s': 0.001}
 PREDICTIVE = ('by_wire.yaml', 'side_slope_wet')
 
 # Run in a fresh interpreter (this one or the older package's): prints one JSON line.
-SNIPPET = r'''
+SNIPPET = r"""
 import json, sys, time
 from tractor_hosm_ros.core.params import load_config, with_overrides
 from tractor_hosm_ros.core.resources import config_path
@@ -75,14 +75,18 @@ elif what == 'batch':
     r = simulate_batch(cfg, f)
     print(json.dumps({'wall_s': time.perf_counter() - t,
                       'median_rms_e_y': float(sorted(r.metrics['rms_e_y_mps'])[arg['n'] // 2])}))
-'''
+"""
 
 
 def child(python: str, what: str, arg: dict) -> dict:
     # From a neutral folder: ``-c`` puts the working directory first on sys.path, and each
     # interpreter must import its own installed package.
-    out = subprocess.run([python, '-c', SNIPPET, what, json.dumps(arg)],
-                         capture_output=True, text=True, cwd=tempfile.gettempdir())
+    out = subprocess.run(
+        [python, '-c', SNIPPET, what, json.dumps(arg)],
+        capture_output=True,
+        text=True,
+        cwd=tempfile.gettempdir(),
+    )
     if out.returncode:
         raise SystemExit(f'{python} {what} failed:\n{out.stderr[-2000:]}')
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -98,12 +102,17 @@ def c_input(path: str) -> dict:
     one = engine._Run(cfg, engine.K, None)
     total = n_ticks(cfg)
     road = one.inputs.block(0, total)[2]
-    parts = {'plant': one.plants[0], 'nominal': one.nom, 'reference': one.q,
-             'law': one.law, 'run': one.run, 'road': road}
+    parts = {
+        'plant': one.plants[0],
+        'nominal': one.nom,
+        'reference': one.q,
+        'law': one.law,
+        'run': one.run,
+        'road': road,
+    }
     with open(path, 'w') as fh:
         for key in ('plant', 'nominal', 'reference', 'law', 'run'):
-            fh.write(f'{len(parts[key])} ' + ' '.join(repr(float(v)) for v in parts[key])
-                     + '\n')
+            fh.write(f'{len(parts[key])} ' + ' '.join(repr(float(v)) for v in parts[key]) + '\n')
         fh.write(f'{total}\n')
         fh.write('\n'.join(repr(float(v)) for v in road) + '\n')
     return parts
@@ -112,8 +121,11 @@ def c_input(path: str) -> dict:
 def build_c(folder: str) -> str | None:
     exe = os.path.join(folder, 'paper_loop')
     try:
-        subprocess.run(['cc', '-O2', '-o', exe, os.path.join(HERE, 'paper_loop.c'), '-lm'],
-                       check=True, capture_output=True)
+        subprocess.run(
+            ['cc', '-O2', '-o', exe, os.path.join(HERE, 'paper_loop.c'), '-lm'],
+            check=True,
+            capture_output=True,
+        )
     except (OSError, subprocess.CalledProcessError) as err:
         print(f'no C compiler ({err}); the C loop is skipped', file=sys.stderr)
         return None
@@ -181,8 +193,17 @@ def bench_growth(args, tmp: str) -> dict:
     res = {}
     for duration in (35, 350, 3500):
         for csv in (True, False):
-            cmd = [exe, 'simulate', '--controller', 'hosm', '--period', '0.001',
-                   '--duration', str(duration), '--quiet']
+            cmd = [
+                exe,
+                'simulate',
+                '--controller',
+                'hosm',
+                '--period',
+                '0.001',
+                '--duration',
+                str(duration),
+                '--quiet',
+            ]
             cmd += ['--csv', os.path.join(tmp, 'g.csv')] if csv else ['--no-csv']
             before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
             t = time.perf_counter()
@@ -190,8 +211,10 @@ def bench_growth(args, tmp: str) -> dict:
             wall = time.perf_counter() - t
             peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
             res[f'{duration}s_{"csv" if csv else "nocsv"}'] = {
-                'wall_s': wall, 'peak_rss_mb': peak / 1024.0,
-                'peak_grew': peak > before}
+                'wall_s': wall,
+                'peak_rss_mb': peak / 1024.0,
+                'peak_grew': peak > before,
+            }
     return res
 
 
@@ -215,13 +238,16 @@ def bench_batch(args) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--base-python', help='the Python of an older checkout (its package '
-                                          'installed) to measure side by side')
+    ap.add_argument(
+        '--base-python',
+        help='the Python of an older checkout (its package installed) to measure side by side',
+    )
     ap.add_argument('--only', default='paper,predictive,montecarlo,growth,batch')
     ap.add_argument('--repeat', type=int, default=3)
     ap.add_argument('--samples', type=int, default=1000)
-    ap.add_argument('--dump', metavar='NPZ', help='write the paper constants for '
-                                                   'jax_paper_loop.py and stop')
+    ap.add_argument(
+        '--dump', metavar='NPZ', help='write the paper constants for jax_paper_loop.py and stop'
+    )
     ap.add_argument('--json', help='also write the results here')
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -231,10 +257,13 @@ def main() -> None:
         out = {'cores': os.cpu_count(), 'loadavg_start': os.getloadavg()}
         for name in args.only.split(','):
             t = time.perf_counter()
-            fn = {'paper': lambda: bench_paper(args, tmp), 'predictive': lambda:
-                  bench_predictive(args), 'montecarlo': lambda: bench_montecarlo(args),
-                  'growth': lambda: bench_growth(args, tmp),
-                  'batch': lambda: bench_batch(args)}[name]
+            fn = {
+                'paper': lambda: bench_paper(args, tmp),
+                'predictive': lambda: bench_predictive(args),
+                'montecarlo': lambda: bench_montecarlo(args),
+                'growth': lambda: bench_growth(args, tmp),
+                'batch': lambda: bench_batch(args),
+            }[name]
             out[name] = fn()
             print(name, json.dumps(out[name]), f'({time.perf_counter() - t:.0f} s)', flush=True)
         out['loadavg_end'] = os.getloadavg()

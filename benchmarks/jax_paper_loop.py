@@ -21,8 +21,9 @@ jax.config.update('jax_enable_x64', True)
 
 
 def build(c):  # noqa: C901 - one closed loop, written out
-    P, NOM, Q, LAW, RUN = (jnp.asarray(c[k]) for k in ('plant', 'nominal', 'reference', 'law',
-                                                       'run'))
+    P, NOM, Q, LAW, RUN = (
+        jnp.asarray(c[k]) for k in ('plant', 'nominal', 'reference', 'law', 'run')
+    )
     h, vx = float(c['run'][0]), float(c['run'][6])
 
     def tire(b, cc, d, a):
@@ -38,8 +39,11 @@ def build(c):  # noqa: C901 - one closed loop, written out
         r1 = (p[23] * vx) * wt + ff + fr + fi + fz
         r2 = lp * mw + lf * ff - lr * fr - lp * fi + lf * fz + mz
         r3 = lfi * mw - li * fi
-        return (p[0] * r1 + p[1] * r2 + p[2] * r3, p[3] * r1 + p[4] * r2 + p[5] * r3,
-                p[6] * r1 + p[7] * r2 + p[8] * r3)
+        return (
+            p[0] * r1 + p[1] * r2 + p[2] * r3,
+            p[3] * r1 + p[4] * r2 + p[5] * r3,
+            p[6] * r1 + p[7] * r2 + p[8] * r3,
+        )
 
     def ref_deriv(y, w, dd):
         ff = tire(Q[4], Q[5], Q[6], dd - (y + Q[0] * w) / vx)
@@ -52,8 +56,10 @@ def build(c):  # noqa: C901 - one closed loop, written out
         b = ref_deriv(y0 + 0.5 * h * a[0], y1 + 0.5 * h * a[1], db)
         cc = ref_deriv(y0 + 0.5 * h * b[0], y1 + 0.5 * h * b[1], db)
         d = ref_deriv(y0 + h * cc[0], y1 + h * cc[1], de)
-        return (y0 + h / 6 * (a[0] + 2 * b[0] + 2 * cc[0] + d[0]),
-                y1 + h / 6 * (a[1] + 2 * b[1] + 2 * cc[1] + d[1]))
+        return (
+            y0 + h / 6 * (a[0] + 2 * b[0] + 2 * cc[0] + d[0]),
+            y1 + h / 6 * (a[1] + 2 * b[1] + 2 * cc[1] + d[1]),
+        )
 
     def plant_step(x, d0, slope, mz):
         v, wt, wi, th, psi, px, py = x
@@ -71,17 +77,17 @@ def build(c):  # noqa: C901 - one closed loop, written out
         e = accel(P, v4, wt4, wi4, th4, de, 0.0, mz)
         e3 = wt4 - wi4
         p2, p3, p4 = psi + half * wt, psi + half * wt2, psi + h * wt3
-        xs = [vx * jnp.cos(q) - u * jnp.sin(q) for q, u in ((psi, v), (p2, v2), (p3, v3),
-                                                             (p4, v4))]
-        ys = [vx * jnp.sin(q) + u * jnp.cos(q) for q, u in ((psi, v), (p2, v2), (p3, v3),
-                                                             (p4, v4))]
-        return (v + h6 * (a[0] + 2 * b[0] + 2 * cc[0] + e[0]),
-                wt + h6 * (a[1] + 2 * b[1] + 2 * cc[1] + e[1]),
-                wi + h6 * (a[2] + 2 * b[2] + 2 * cc[2] + e[2]),
-                th + h6 * (a3 + 2 * b3 + 2 * c3 + e3),
-                psi + h6 * (wt + 2 * wt2 + 2 * wt3 + wt4),
-                px + h6 * (xs[0] + 2 * xs[1] + 2 * xs[2] + xs[3]),
-                py + h6 * (ys[0] + 2 * ys[1] + 2 * ys[2] + ys[3]))
+        xs = [vx * jnp.cos(q) - u * jnp.sin(q) for q, u in ((psi, v), (p2, v2), (p3, v3), (p4, v4))]
+        ys = [vx * jnp.sin(q) + u * jnp.cos(q) for q, u in ((psi, v), (p2, v2), (p3, v3), (p4, v4))]
+        return (
+            v + h6 * (a[0] + 2 * b[0] + 2 * cc[0] + e[0]),
+            wt + h6 * (a[1] + 2 * b[1] + 2 * cc[1] + e[1]),
+            wi + h6 * (a[2] + 2 * b[2] + 2 * cc[2] + e[2]),
+            th + h6 * (a3 + 2 * b3 + 2 * c3 + e3),
+            psi + h6 * (wt + 2 * wt2 + 2 * wt3 + wt4),
+            px + h6 * (xs[0] + 2 * xs[1] + 2 * xs[2] + xs[3]),
+            py + h6 * (ys[0] + 2 * ys[1] + 2 * ys[2] + ys[3]),
+        )
 
     def twist(c1, c2, y, nu, l1, l2):
         b = y - c1 - h * c2 - h * nu
@@ -99,14 +105,19 @@ def build(c):  # noqa: C901 - one closed loop, written out
     def tick(carry, inp):
         x, r, chi, nu, integ, lim, k = carry
         dd_prev, dd, dn = inp
-        r = jax.lax.cond(k > 0, lambda r: ref_step(r[0], r[1], dd_prev, (dd - dd_prev) / h),
-                         lambda r: r, r)
+        r = jax.lax.cond(
+            k > 0, lambda r: ref_step(r[0], r[1], dd_prev, (dd - dd_prev) / h), lambda r: r, r
+        )
         rd = ref_deriv(r[0], r[1], dd)
         ey, ez = x[0] - r[0], x[1] - r[1]
         cy = twist(chi[0], chi[1], ey, nu[0], LAW[14], LAW[15])
         cz = twist(chi[2], chi[3], ez, nu[1], LAW[16], LAW[17])
-        chi = jax.lax.cond(k > 0, lambda _: (cy[0], cy[1], cz[0], cz[1]),
-                           lambda _: (ey, 0.0 * ey, ez, 0.0 * ez), None)
+        chi = jax.lax.cond(
+            k > 0,
+            lambda _: (cy[0], cy[1], cz[0], cz[1]),
+            lambda _: (ey, 0.0 * ey, ez, 0.0 * ez),
+            None,
+        )
         phi = accel(NOM, x[0], x[1], x[2], x[3], dd, 0.0, 0.0)
         ay = -LAW[1] * ey - LAW[2] * integ[0] + rd[0] - chi[1] - phi[0]
         az = -LAW[3] * ez - LAW[4] * integ[1] + rd[1] - chi[3] - phi[1]
@@ -117,14 +128,22 @@ def build(c):  # noqa: C901 - one closed loop, written out
         f_d = tire(tb, tc, td, alpha_d)
         ratio = (f_d + fdes) / td
         sat = jnp.abs(ratio) >= 1.0
-        dc = jnp.where(sat, jnp.copysign(LAW[12], ratio),
-                       jnp.tan(jnp.arcsin(jnp.where(sat, 0.0, ratio)) / tc) / tb) - alpha_d
+        dc = (
+            jnp.where(
+                sat,
+                jnp.copysign(LAW[12], ratio),
+                jnp.tan(jnp.arcsin(jnp.where(sat, 0.0, ratio)) / tc) / tb,
+            )
+            - alpha_d
+        )
         dc, o1 = clip_rate(dc, lim[0], LAW[5], LAW[6])
         force = tire(tb, tc, td, alpha_d + dc) - f_d
         mz, o2 = clip_rate(mdes, lim[1], LAW[7], LAW[8])
         sat = sat | o1 | o2
-        integ = jnp.where(sat, integ[0], integ[0] + h * ey), \
-            jnp.where(sat, integ[1], integ[1] + h * ez)
+        integ = (
+            jnp.where(sat, integ[0], integ[0] + h * ey),
+            jnp.where(sat, integ[1], integ[1] + h * ez),
+        )
         gy, gz = NOM[26] * force + NOM[27] * mz, NOM[28] * force + NOM[29] * mz
         nu = (phi[0] + gy - rd[0], phi[1] + gz - rd[1])
         x = plant_step(x, dd + dc, (dn - dd) / h, mz)
@@ -138,6 +157,7 @@ def build(c):  # noqa: C901 - one closed loop, written out
         inp = (jnp.concatenate([road[:1], road[:-2]]), road[:-1], road[1:])
         _, (ey, ez) = jax.lax.scan(tick, carry, inp)
         return jnp.sqrt(jnp.mean(ey * ey)), jnp.sqrt(jnp.mean(ez * ez))
+
     return run
 
 
@@ -155,8 +175,10 @@ def main() -> None:
         ey, ez = compiled(road)
         ey.block_until_ready()
         best = min(best, time.perf_counter() - t)
-    print(f'jax {jax.__version__}: compile {t_compile:.2f} s, loop {best * 1e3:.1f} ms, '
-          f'rms e_y {float(ey):.4e} m/s, rms e_z {float(ez):.4e} rad/s')
+    print(
+        f'jax {jax.__version__}: compile {t_compile:.2f} s, loop {best * 1e3:.1f} ms, '
+        f'rms e_y {float(ey):.4e} m/s, rms e_z {float(ez):.4e} rad/s'
+    )
 
 
 if __name__ == '__main__':

@@ -19,9 +19,9 @@ import pytest
 
 from tractor_hosm_ros.core.actuators import Actuator
 from tractor_hosm_ros.core.backend import BATCH
-from tractor_hosm_ros.core.units import DEG
 from tractor_hosm_ros.core.params import Config, with_overrides
 from tractor_hosm_ros.core.tick import PlantStage
+from tractor_hosm_ros.core.units import DEG
 
 DT_S = 0.001
 

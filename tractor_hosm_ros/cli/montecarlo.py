@@ -17,8 +17,14 @@ from typing import Any
 
 from ..analysis.studies import MONTECARLO_ROWS as ROWS
 from ..core.errors import ExitCode
-from .args import (BUS_LAWS, CONTROLLERS, add_config_options, add_engine_option, int_at_least,
-                   positive_float)
+from .args import (
+    BUS_LAWS,
+    CONTROLLERS,
+    add_config_options,
+    add_engine_option,
+    int_at_least,
+    positive_float,
+)
 
 DEFAULT_SAMPLED_PERIOD_S = 0.01
 

@@ -42,7 +42,6 @@ from .reference import ReferenceModel
 from .tires import pacejka
 from .units import DEG
 
-
 ESTIMATOR_MODES = ('hosm', 'predictive')
 """The modes whose law needs ``estimator_node``: the super-twisting estimate (``hosm``) or the
 observer's (``predictive``)."""

@@ -18,6 +18,7 @@ from .errors import ConfigError
 from .params import ManeuverParams
 from .units import DEG
 
+
 def _double_step(p: ManeuverParams) -> Callable[[float], float]:
     a = p.amplitude_deg * DEG
 

@@ -7,9 +7,7 @@ Plain ``math`` floats: these run several times per integration step.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
-
-from typing import Any
+from typing import Any, NamedTuple
 
 from .backend import SCALAR, Backend
 from .params import TireParams

@@ -6,10 +6,39 @@ from __future__ import annotations
 import math
 
 from ._jit import decorators
-from .layout import (F_DOWN, F_GS, F_MU, F_VX, L_AFS_MAX, L_AFS_STEP, L_FORCE_FORM, L_KIY,
-                     L_KIZ, L_KPY, L_KPZ, L_MZ_MAX, L_MZ_STEP, L_NEWTON, L_TAMAX, L_TB, L_TC,
-                     L_TD, O_ANGLE, O_FORCE, O_MOMENT, P_GINV, S_AFS_CMD, S_I, S_MISMATCH,
-                     S_MZ, S_SAMPLED, S_SAMPLED_SET, U_FIRST_ORDER, U_H, U_NSUB)
+from .layout import (
+    F_DOWN,
+    F_GS,
+    F_MU,
+    F_VX,
+    L_AFS_MAX,
+    L_AFS_STEP,
+    L_FORCE_FORM,
+    L_KIY,
+    L_KIZ,
+    L_KPY,
+    L_KPZ,
+    L_MZ_MAX,
+    L_MZ_STEP,
+    L_NEWTON,
+    L_TAMAX,
+    L_TB,
+    L_TC,
+    L_TD,
+    O_ANGLE,
+    O_FORCE,
+    O_MOMENT,
+    P_GINV,
+    S_AFS_CMD,
+    S_I,
+    S_MISMATCH,
+    S_MZ,
+    S_SAMPLED,
+    S_SAMPLED_SET,
+    U_FIRST_ORDER,
+    U_H,
+    U_NSUB,
+)
 from .physics import plant_step, reference_step, tire_force
 
 kernel, _, _ = decorators(__name__)

@@ -6,9 +6,30 @@ from __future__ import annotations
 import math
 
 from ._jit import decorators
-from .layout import (F_DOWN, F_GS, F_MU, F_VX, O_ANGLE, O_FORCE, O_MOMENT, P_LF, P_LFI, P_LI,
-                     P_LP, P_LR, P_MI, P_MT, P_N, P_NEG_M, P_TIRES, R_JT, R_LF, R_LR, R_MT,
-                     R_TIRES)
+from .layout import (
+    F_DOWN,
+    F_GS,
+    F_MU,
+    F_VX,
+    O_ANGLE,
+    O_FORCE,
+    O_MOMENT,
+    P_LF,
+    P_LFI,
+    P_LI,
+    P_LP,
+    P_LR,
+    P_MI,
+    P_MT,
+    P_N,
+    P_NEG_M,
+    P_TIRES,
+    R_JT,
+    R_LF,
+    R_LR,
+    R_MT,
+    R_TIRES,
+)
 
 kernel, _, _ = decorators(__name__)
 

@@ -6,10 +6,34 @@ from __future__ import annotations
 import math
 
 from ._jit import decorators
-from .layout import (W_POS, W_Y, X_BAND, X_DEAD, X_DECAY, X_IDEAL, X_LIMIT, Y_COUNT, Y_DRAW,
-                     Y_LAST, Y_LAST_SET, Y_NEXT, Y_POS, Y_UPDATED, Y_VALUE, Y_VALUE_SET,
-                     Y_WALK, Z_BIAS, Z_BIAS_RW, Z_DROPOUT, Z_IDEAL, Z_LAG_TICKS, Z_NOISE,
-                     Z_QUANTUM, Z_RANDOM, Z_UPDATE_DT)
+from .layout import (
+    W_POS,
+    W_Y,
+    X_BAND,
+    X_DEAD,
+    X_DECAY,
+    X_IDEAL,
+    X_LIMIT,
+    Y_COUNT,
+    Y_DRAW,
+    Y_LAST,
+    Y_LAST_SET,
+    Y_NEXT,
+    Y_POS,
+    Y_UPDATED,
+    Y_VALUE,
+    Y_VALUE_SET,
+    Y_WALK,
+    Z_BIAS,
+    Z_BIAS_RW,
+    Z_DROPOUT,
+    Z_IDEAL,
+    Z_LAG_TICKS,
+    Z_NOISE,
+    Z_QUANTUM,
+    Z_RANDOM,
+    Z_UPDATE_DT,
+)
 
 kernel, _, _ = decorators(__name__)
 
