@@ -154,7 +154,8 @@ class Inputs:
         self.cond = Conditions(cfg)
         self.trivial = self.cond.trivial
         self.vx = cfg.scenario.v_x_mps
-        self._next = self.driver.sample(0.0)
+        first = self.driver.sample(0.0)
+        self._next = (first.steer_wheel_rad, first.road_wheel_rad)
         self._clock = 0.0
         self._k = 0
 
@@ -173,7 +174,7 @@ class Inputs:
                                         limiter._t, steer[1:])
         limiter._t = float(times[-1])
         road[1:] = steer[1:] / self.ratio
-        self._next = (steer[-1], road[-1])
+        self._next = (float(steer[-1]), float(road[-1]))
         ground = np.empty((n, 4))
         field = np.empty((n, K.FIELD_ROWS, ns))
         if self.trivial:

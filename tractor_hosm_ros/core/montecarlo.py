@@ -44,6 +44,14 @@ __all__ = ['FACTOR_NAMES', 'METRIC_UNITS', 'BatchResult', 'check_factors', 'chec
            'draw_factors', 'sample_config', 'simulate_batch']
 
 
+NUMPY_FROM_SAMPLES = 500
+"""From this many samples on, ``engine='auto'`` runs the batch on the stage classes over
+``(N,)`` arrays rather than the compiled kernels: numpy's vectorised sin/atan over the samples
+cost less per plant-tick than the kernels' scalar ones once its fixed cost per tick (about
+0.3 ms) is spread over enough samples (measured in doc/benchmarks.md: the kernels win 30x at
+N = 10 and 3x at N = 100, numpy 1.3–2.7x at N = 1000–3000)."""
+
+
 # --- sample draw ------------------------------------------------------------------------
 
 
@@ -215,8 +223,9 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
         Called with the completed fraction about twenty times.
     engine
         One of :data:`.engine.ENGINES`: ``auto`` runs the compiled kernels (the single run's
-        :func:`.kernels.advance` over the samples in parallel) where they cover the run,
-        else the stage classes on ``(N,)`` arrays.
+        :func:`.kernels.advance` over the samples in parallel) where they cover the run and
+        there are fewer than :data:`NUMPY_FROM_SAMPLES` samples, else the stage classes on
+        ``(N,)`` arrays.
 
     Returns
     -------
@@ -245,6 +254,8 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
     if record_every < 1:
         raise ConfigError(f'record_every must be an integer >= 1, got {record_every!r}')
     chosen = choose(cfg, engine)
+    if engine == 'auto' and n >= NUMPY_FROM_SAMPLES:
+        chosen = 'stages'  # numpy's vector math over many samples beats the scalar kernels
     if chosen != 'stages':
         return _batch_kernels(cfg, f, seed_arr, kept, record_every, progress, chosen, total)
     loop = ClosedLoop(cfg, f, seed_arr)
