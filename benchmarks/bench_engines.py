@@ -71,8 +71,9 @@ elif what == 'batch':
         from tractor_hosm_ros.core.engine import warm_up
         warm_up(announce=False)
     f = draw_factors(arg['n'], 0.10, 0)
+    kw = {'engine': arg['engine']} if arg.get('engine') else {}
     t = time.perf_counter()
-    r = simulate_batch(cfg, f)
+    r = simulate_batch(cfg, f, **kw)
     print(json.dumps({'wall_s': time.perf_counter() - t,
                       'median_rms_e_y': float(sorted(r.metrics['rms_e_y_mps'])[arg['n'] // 2])}))
 """
@@ -172,11 +173,13 @@ def bench_predictive(args) -> dict:
 
 def bench_montecarlo(args) -> dict:
     arg = {'config': 'double_step.yaml', 'set': PAPER, 'n': args.samples}
-    res: dict = {'ours_s': [], 'base_s': []}
+    res: dict = {'ours_s': [], 'kernels_s': [], 'base_s': []}
     for _ in range(args.repeat):
         r = child(sys.executable, 'batch', {**arg, 'engine': 'auto'})
         res['ours_s'].append(r['wall_s'])
         res['ours_median_rms_e_y'] = r['median_rms_e_y']
+        r = child(sys.executable, 'batch', {**arg, 'engine': 'compiled'})
+        res['kernels_s'].append(r['wall_s'])
         if args.base_python:
             b = child(args.base_python, 'batch', arg)
             res['base_s'].append(b['wall_s'])
