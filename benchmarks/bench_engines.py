@@ -100,7 +100,7 @@ def paper_cfg():
 def c_input(path: str) -> dict:
     """The C loop's input from the package's records (the same constants as the kernels)."""
     cfg = paper_cfg()
-    one = engine._Run(cfg, engine.K, None)
+    one = engine._Run(cfg, engine.K, None, None, engine.NO_BOUNDS)
     total = n_ticks(cfg)
     road = one.inputs.block(0, total)[2]
     parts = {
@@ -233,7 +233,7 @@ def bench_batch(args) -> dict:
         best = float('inf')
         for _ in range(2):
             t = time.perf_counter()
-            engine.run_batch(cfg, f)
+            engine.run_batch(cfg, f, ticks, engine.NO_BOUNDS)
             best = min(best, time.perf_counter() - t)
         res[str(n)] = {'wall_s': best, 'us_per_plant_tick': best / (n * ticks) * 1e6}
     return res

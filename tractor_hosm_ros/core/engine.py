@@ -39,6 +39,8 @@ from .plant import PlantModel
 from .reference import ReferenceModel
 
 ENGINES = ('auto', 'compiled', 'python', 'stages')
+NO_BOUNDS = (np.inf, np.inf, np.inf)
+"""Validity bounds that never stop a run (the warm-up's)."""
 BLOCK_TICKS = 8192
 """Ticks per block: the inputs and the rows of one block are in memory at a time."""
 
@@ -99,9 +101,9 @@ def warm_up(announce: bool = True) -> float:
     else:
         announce_done = False
     cfg = with_overrides(load_config(config_path()), {'controller.mode': 'hosm'})
-    one = _Run(cfg, K, None)
+    one = _Run(cfg, K, None, None, NO_BOUNDS)
     one.advance(0, 2, keep=True)
-    batch = _Run(cfg, K, np.ones((2, 7)))
+    batch = _Run(cfg, K, np.ones((2, 7)), None, NO_BOUNDS)
     batch.advance(0, 2, keep=True)
     _WARM = True
     took = time.perf_counter() - start
@@ -115,7 +117,8 @@ def warm_up(announce: bool = True) -> float:
 class _Run:
     """One vehicle (``factors`` None) or ``N`` (an ``(N, 7)`` array), advanced in blocks."""
 
-    def __init__(self, cfg: Config, mod: Any, factors: Any, seeds: Any = None) -> None:
+    def __init__(self, cfg: Config, mod: Any, factors: Any, seeds: Any,
+                 bounds: tuple[float, float, float]) -> None:
         from .tick import exact_reference_inputs
 
         self.cfg = cfg
@@ -130,7 +133,7 @@ class _Run:
         self.batch = factors is not None
         self.q = ReferenceModel(cfg.vehicle, cfg.reference, v_x).constants()
         self.law = law_constants(cfg)
-        self.run = run_constants(cfg, exact_reference_inputs(cfg))
+        self.run = run_constants(cfg, exact_reference_inputs(cfg), bounds)
         if seeds is None:
             seeds = cfg.sensors.seed
         self.devices = Devices(cfg, np.broadcast_to(np.asarray(seeds, dtype=np.int64),
@@ -171,20 +174,15 @@ class _Run:
 def accumulator(acc: np.ndarray) -> Any:
     """The kernels' metric sums (``(17,)`` or ``(N, 17)``) as a
     :class:`.metrics.MetricAccumulator` (the same definition of every metric)."""
-    from .metrics import _LATE_SQUARES, _PEAKS, _SQUARES, MetricAccumulator
+    from .metrics import MetricAccumulator
 
     acc = np.asarray(acc)
-    out = MetricAccumulator(acc.shape[:-1])
-    for j, name in enumerate(_SQUARES):
-        out.sums[name] = acc[..., K.A_SUMS + j].copy()
-    for j, name in enumerate(_LATE_SQUARES):
-        out.late_sums[name] = acc[..., K.A_LATE + j].copy()
-    for j, name in enumerate(_PEAKS):
-        out.peaks[name] = acc[..., K.A_PEAKS + j].copy()
     # the counts are per sample; a batch's samples all count the same ticks while alive
-    out.rows = int(np.max(acc[..., K.A_ROWS])) if acc.size else 0
-    out.late_rows = int(np.max(acc[..., K.A_LATE_ROWS])) if acc.size else 0
-    return out
+    rows = int(np.max(acc[..., K.A_ROWS])) if acc.size else 0
+    late = int(np.max(acc[..., K.A_LATE_ROWS])) if acc.size else 0
+    return MetricAccumulator.of_sums(acc[..., K.A_SUMS:K.A_SUMS + 4],
+                                     acc[..., K.A_LATE:K.A_LATE + 4],
+                                     acc[..., K.A_PEAKS:K.A_PEAKS + 6], rows, late)
 
 
 def blocks(total: int, size: int = BLOCK_TICKS) -> Iterator[tuple[int, int]]:
@@ -205,21 +203,21 @@ class KernelRun:
     wall_time_s: float
 
 
-def run(cfg: Config, engine: str = 'compiled', keep: bool = True,
+def run(cfg: Config, total: int, bounds: tuple[float, float, float],
+        engine: str = 'compiled', keep: bool = True,
         on_rows: Callable[[np.ndarray], None] | None = None,
         progress: Callable[[float], None] | None = None,
         block_ticks: int = BLOCK_TICKS) -> KernelRun:
-    """The closed loop of ``cfg`` on the kernels of ``engine`` (``compiled`` or ``python``).
+    """``total`` ticks of the closed loop of ``cfg`` on the kernels of ``engine``
+    (``compiled`` or ``python``), stopping at the first outside the validity ``bounds``
+    (:func:`.simulate.validity_bounds`).
 
     ``keep``: keep every row (else only the metric sums and, on divergence, the invalid
     row); ``on_rows``: called with each block's valid rows as they are produced (a CSV
     written in blocks).
     """
-    from .simulate import n_ticks
-
     mod = kernels(engine)
-    one = _Run(cfg, mod, None)
-    total = n_ticks(cfg)
+    one = _Run(cfg, mod, None, None, bounds)
     kept: list[np.ndarray] = []
     bad = None
     start = time.perf_counter()
@@ -255,19 +253,18 @@ class KernelBatch:
     wall_time_s: float
 
 
-def run_batch(cfg: Config, factors: np.ndarray, engine: str = 'compiled',
+def run_batch(cfg: Config, factors: np.ndarray, total: int,
+              bounds: tuple[float, float, float], engine: str = 'compiled',
               record: bool = False, progress: Callable[[float], None] | None = None,
               block_ticks: int = BLOCK_TICKS, seeds: Any = None) -> KernelBatch:
-    """``N`` true plants (``factors``: ``(N, 7)``, :data:`~.plant.FACTOR_NAMES`; ``seeds``:
-    their measurement-noise seeds, default ``cfg.sensors.seed``) on the kernels of
+    """``total`` ticks of ``N`` true plants (``factors``: ``(N, 7)``,
+    :data:`~.plant.FACTOR_NAMES`; ``seeds``: their measurement-noise seeds, default
+    ``cfg.sensors.seed``; ``bounds``: the model's validity) on the kernels of
     ``engine``, in parallel over the samples; the same :func:`.kernels.advance` as the single
     run."""
-    from .simulate import n_ticks
-
     mod = kernels(engine)
-    batch = _Run(cfg, mod, factors, seeds)
+    batch = _Run(cfg, mod, factors, seeds, bounds)
     block_ticks = batch.devices.block_ticks(block_ticks)
-    total = n_ticks(cfg)
     cols = []
     start = time.perf_counter()
     for k0, k1 in blocks(total, block_ticks):

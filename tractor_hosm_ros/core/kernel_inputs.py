@@ -42,7 +42,10 @@ def law_constants(cfg: Config) -> np.ndarray:
     return out
 
 
-def run_constants(cfg: Config, exact_reference: bool) -> np.ndarray:
+def run_constants(cfg: Config, exact_reference: bool,
+                  bounds: tuple[float, float, float]) -> np.ndarray:
+    """The run's scalars; ``bounds``: the model's validity, ``|v_y|``, yaw rates and hitch
+    angle (:func:`.simulate.validity_bounds`)."""
     h = cfg.controller.period_s
     tau = cfg.reference.speed_filter_s
     out = np.zeros(K.RUN_SIZE)
@@ -54,11 +57,7 @@ def run_constants(cfg: Config, exact_reference: bool) -> np.ndarray:
     out[K.U_EXACT_REF] = exact_reference
     out[K.U_VX0] = cfg.scenario.v_x_mps
     out[K.U_T_SETTLE] = T_SETTLE_S
-    from . import simulate as sim
-
-    out[K.U_MAX_V_Y] = sim.MAX_ABS_V_Y_MPS
-    out[K.U_MAX_YAW_RATE] = sim.MAX_ABS_YAW_RATE_RPS
-    out[K.U_MAX_HITCH] = sim.MAX_ABS_HITCH_RAD
+    out[[K.U_MAX_V_Y, K.U_MAX_YAW_RATE, K.U_MAX_HITCH]] = bounds
     return out
 
 

@@ -79,6 +79,21 @@ class MetricAccumulator:
         self.rows = 0
         self.late_rows = 0
 
+    @classmethod
+    def of_sums(cls, squares: np.ndarray, late_squares: np.ndarray, peaks: np.ndarray,
+                rows: int, late_rows: int) -> 'MetricAccumulator':
+        """An accumulator holding sums kept elsewhere (the compiled kernels'): the last axis
+        of each array in the order of the module's _SQUARES, _LATE_SQUARES and _PEAKS."""
+        out = cls(squares.shape[:-1])
+        for j, k in enumerate(_SQUARES):
+            out.sums[k] = squares[..., j].copy()
+        for j, k in enumerate(_LATE_SQUARES):
+            out.late_sums[k] = late_squares[..., j].copy()
+        for j, k in enumerate(_PEAKS):
+            out.peaks[k] = peaks[..., j].copy()
+        out.rows, out.late_rows = rows, late_rows
+        return out
+
     def add_tick(self, t_s: float, terms: Terms) -> None:
         """Add one tick at time ``t_s``."""
         for k in _SQUARES:

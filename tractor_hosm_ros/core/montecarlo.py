@@ -34,7 +34,7 @@ from .errors import ConfigError, DivergenceError
 from .metrics import ESTIMATOR_METRICS, METRIC_UNITS as RUN_METRIC_UNITS, MetricAccumulator, Terms
 from .params import Config, with_overrides
 from .plant import FACTOR_NAMES, check_factors
-from .simulate import COLUMNS, check_state, invalid, n_ticks, row_of
+from .simulate import COLUMNS, check_state, invalid, n_ticks, row_of, validity_bounds
 from .tick import ClosedLoop, TickRecord
 
 Vec = npt.NDArray[np.float64]
@@ -319,7 +319,8 @@ def _batch_kernels(cfg: Config, f: Vec, seeds: np.ndarray, kept: tuple[str, ...]
     from . import kernels as K
     from .engine import accumulator, run_batch
 
-    kb = run_batch(cfg, f, engine, record=bool(kept), progress=progress, seeds=seeds)
+    kb = run_batch(cfg, f, total, validity_bounds(), engine, record=bool(kept),
+                   progress=progress, seeds=seeds)
     diverged = ~kb.alive
     died_t = np.where(diverged, kb.died * cfg.controller.period_s, np.nan)
     messages = ['completed'] * f.shape[0]

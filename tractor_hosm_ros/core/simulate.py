@@ -127,6 +127,12 @@ def invalid(x: tuple[Any, ...], values: tuple[Any, ...], xp: Backend = SCALAR) -
             | (fabs(x[2]) > MAX_ABS_YAW_RATE_RPS) | (fabs(x[3]) > MAX_ABS_HITCH_RAD))
 
 
+def validity_bounds() -> tuple[float, float, float]:
+    """``(|v_y|, yaw rates, hitch angle)`` bounds of :func:`invalid`, as the kernels take
+    them."""
+    return MAX_ABS_V_Y_MPS, MAX_ABS_YAW_RATE_RPS, MAX_ABS_HITCH_RAD
+
+
 def check_state(t_s: float, x: tuple[float, ...], row: tuple[float, ...] | None = None) -> None:
     """Raise :class:`DivergenceError` if the state (or a tick's row) is :func:`invalid`, with
     the reason."""
@@ -228,7 +234,8 @@ def _simulate_kernels(cfg: Config, engine: str, progress: Callable[[float], None
     from . import kernels as K
     from .engine import accumulator, run
 
-    kr = run(cfg, engine, keep=keep, on_rows=on_rows, progress=progress)
+    kr = run(cfg, n_ticks(cfg), validity_bounds(), engine, keep=keep, on_rows=on_rows,
+             progress=progress)
     success, message = True, 'completed'
     if kr.invalid_row is not None:
         row = tuple(float(v) for v in kr.invalid_row)
