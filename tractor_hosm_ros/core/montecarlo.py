@@ -34,7 +34,7 @@ from .errors import ConfigError, DivergenceError
 from .metrics import ESTIMATOR_METRICS, METRIC_UNITS as RUN_METRIC_UNITS, MetricAccumulator, Terms
 from .params import Config, with_overrides
 from .plant import FACTOR_NAMES, check_factors
-from .simulate import COLUMNS, check_state, invalid, n_ticks, row_of
+from .simulate import COLUMNS, check_state, invalid, n_ticks, row_of, validity_bounds
 from .tick import ClosedLoop, TickRecord
 
 Vec = npt.NDArray[np.float64]
@@ -42,6 +42,14 @@ Mask = npt.NDArray[np.bool_]
 
 __all__ = ['FACTOR_NAMES', 'METRIC_UNITS', 'BatchResult', 'check_factors', 'check_seeds',
            'draw_factors', 'sample_config', 'simulate_batch']
+
+
+NUMPY_FROM_SAMPLES = 500
+"""From this many samples on, ``engine='auto'`` runs the batch on the stage classes over
+``(N,)`` arrays rather than the compiled kernels: numpy's vectorised sin/atan over the samples
+cost less per plant-tick than the kernels' scalar ones once its fixed cost per tick (about
+0.3 ms) is spread over enough samples (measured in doc/benchmarks.md: the kernels win 30x at
+N = 10 and 3x at N = 100, numpy 1.3–2.7x at N = 1000–3000)."""
 
 
 # --- sample draw ------------------------------------------------------------------------
@@ -189,7 +197,8 @@ class BatchResult:
 
 def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
                    record: bool | Sequence[str] = False, record_every: int = 1,
-                   progress: Callable[[float], None] | None = None) -> BatchResult:
+                   progress: Callable[[float], None] | None = None,
+                   engine: str = 'auto') -> BatchResult:
     """Run the closed loop of ``cfg`` for every true plant of ``factors`` at once.
 
     Parameters
@@ -212,6 +221,11 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
         Keep every ``record_every``-th tick only (ticks ``0, m, 2m, …``).
     progress
         Called with the completed fraction about twenty times.
+    engine
+        One of :data:`.engine.ENGINES`: ``auto`` runs the compiled kernels (the single run's
+        :func:`.kernels.advance` over the samples in parallel) where they cover the run and
+        there are fewer than :data:`NUMPY_FROM_SAMPLES` samples, else the stage classes on
+        ``(N,)`` arrays.
 
     Returns
     -------
@@ -224,16 +238,12 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
     ConfigError
         If ``factors`` has the wrong shape or an out-of-range value.
     """
+    from .engine import choose
+
     f = check_factors(factors)
     n = f.shape[0]
     seed_arr = check_seeds(cfg.sensors.seed if seeds is None else seeds, n)
-    loop = ClosedLoop(cfg, f, seed_arr)
     total = n_ticks(cfg)
-    acc = MetricAccumulator((n,))
-    saturated = np.zeros(n, dtype=np.int64)
-    alive = np.ones(n, dtype=bool)
-    died_t = np.full(n, np.nan)
-    messages = ['completed'] * n
     if record is True:
         kept: tuple[str, ...] = COLUMNS
     else:
@@ -243,6 +253,17 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
             raise ConfigError(f'no column {unknown[0]!r} to record; known: {", ".join(COLUMNS)}')
     if record_every < 1:
         raise ConfigError(f'record_every must be an integer >= 1, got {record_every!r}')
+    chosen = choose(cfg, engine)
+    if engine == 'auto' and n >= NUMPY_FROM_SAMPLES:
+        chosen = 'stages'  # numpy's vector math over many samples beats the scalar kernels
+    if chosen != 'stages':
+        return _batch_kernels(cfg, f, seed_arr, kept, record_every, progress, chosen, total)
+    loop = ClosedLoop(cfg, f, seed_arr)
+    acc = MetricAccumulator((n,))
+    saturated = np.zeros(n, dtype=np.int64)
+    alive = np.ones(n, dtype=bool)
+    died_t = np.full(n, np.nan)
+    messages = ['completed'] * n
     index = [COLUMNS.index(name) for name in kept]
     n_kept = -(-total // record_every)
     columns = {name: np.full((n_kept, n), np.nan) for name in kept} if kept else None
@@ -272,7 +293,14 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
             if progress is not None and k % every == 0:
                 progress(k / total)
     wall = time.perf_counter() - start
-    diverged = ~alive
+    return _result(cfg, f, seed_arr, ~alive, died_t, messages, acc, saturated, total, wall,
+                   columns)
+
+
+def _result(cfg: Config, f: Vec, seeds: np.ndarray, diverged: Mask, died_t: Vec,
+            messages: list[str], acc: MetricAccumulator, saturated: np.ndarray, total: int,
+            wall: float, columns: dict[str, np.ndarray] | None) -> BatchResult:
+    n = f.shape[0]
     metrics = acc.metrics()
     if cfg.controller.mode not in ESTIMATOR_MODES:
         for name in ESTIMATOR_METRICS:
@@ -281,7 +309,38 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
     for v in metrics.values():
         v[diverged] = np.nan
     return BatchResult(cfg, f, diverged, died_t, messages, metrics, saturated, total, wall,
-                       columns, seed_arr)
+                       columns, seeds)
+
+
+def _batch_kernels(cfg: Config, f: Vec, seeds: np.ndarray, kept: tuple[str, ...],
+                   record_every: int, progress: Callable[[float], None] | None, engine: str,
+                   total: int) -> BatchResult:
+    """:func:`simulate_batch` on the kernels (:func:`.engine.run_batch`)."""
+    from . import kernels as K
+    from .engine import accumulator, run_batch
+
+    kb = run_batch(cfg, f, total, validity_bounds(), engine, record=bool(kept),
+                   progress=progress, seeds=seeds)
+    diverged = ~kb.alive
+    died_t = np.where(diverged, kb.died * cfg.controller.period_s, np.nan)
+    messages = ['completed'] * f.shape[0]
+    for j in np.flatnonzero(diverged):
+        row = tuple(float(v) for v in kb.invalid_rows[j])
+        x = (row[4], row[5], row[6], row[7], row[20], row[18], row[19])
+        try:
+            check_state(row[0], x, row)
+            messages[j] = str(DivergenceError(row[0], 'beyond the validity bounds'))
+        except DivergenceError as err:
+            messages[j] = str(err)
+    columns = None
+    if kept:
+        assert kb.columns is not None
+        columns = {name: np.ascontiguousarray(kb.columns[:, ::record_every,
+                                                         COLUMNS.index(name)].T)
+                   for name in kept}
+    saturated = kb.accs[:, K.A_SAT].astype(np.int64)
+    return _result(cfg, f, seeds, diverged, died_t, messages, accumulator(kb.accs), saturated,
+                   total, kb.wall_time_s, columns)
 
 
 def _divergence_message(rec: TickRecord, values: tuple[Any, ...], j: int) -> str:

@@ -21,6 +21,7 @@ import numpy as np
 
 from .backend import BATCH, SCALAR, Backend
 from .params import VehicleParams
+from .tires import pacejka
 
 State = tuple[float, float, float, float, float, float, float]
 ZERO_STATE: State = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -176,6 +177,15 @@ class PlantModel:
         self._m_t, self._m_i = m_t, m_i
         self._sin, self._cos, self._atan = self.xp.sin, self.xp.cos, self.xp.atan
 
+    def constants(self) -> np.ndarray:
+        """The model as the kernels take it (:mod:`.kernels`' plant layout): ``(34,)``, or
+        ``(N, 34)`` for a batch of parameter sets."""
+        parts = (*self._n_flat, *self._geometry, *self._tires, self._neg_m, self._m_t,
+                 self._m_i, *self._g, *self._g_inv)
+        cols = [np.broadcast_to(np.asarray(v, dtype=float), (self.size,)) for v in parts]
+        out = np.ascontiguousarray(np.stack(cols, axis=-1))
+        return out[0] if self.size == 1 and not self.xp.batched else out
+
     @property
     def front_tire_d_n(self) -> Any:
         """Peak force ``D`` of the front tire (N): a float, or ``(N,)`` for a batch."""
@@ -194,7 +204,7 @@ class PlantModel:
         heading ``downhill_rad``: gravity pushes each body sideways by
         ``m g sin φ sin(ψ_s − ψ_body)``.
         """
-        sin, atan = self._sin, self._atan
+        sin = self._sin
         vx = self.v_x_mps if v_x_mps is None else v_x_mps
         lf, lr, lp, lfi, l_i = self._geometry  # l_i = l_f,i + l_r,i: hitch to implement axle
         bf, cf, df, br, cr, dr, bi, ci, di = self._tires
@@ -203,9 +213,10 @@ class PlantModel:
         a_f = delta_f_rad - (v_y + lf * w_t) / vx
         a_r = -(v_y - lr * w_t) / vx
         a_i = -theta - (v_y - lp * w_t - l_i * w_i) / vx
-        f_f = df * sin(cf * atan(bf * a_f))
-        f_r = dr * sin(cr * atan(br * a_r))
-        f_i = di * sin(ci * atan(bi * a_i))
+        xp = self.xp
+        f_f = pacejka(bf, cf, df, a_f, xp)
+        f_r = pacejka(br, cr, dr, a_r, xp)
+        f_i = pacejka(bi, ci, di, a_i, xp)
         mi_vx_w = (self._m_i * vx) * w_t
         # f̄ + B u, doc/model.md §4.
         r1 = (self._neg_m * vx) * w_t + f_f + f_r + f_i + afs_force_n
