@@ -238,6 +238,7 @@ class PredictiveLaw:
         passes."""
         self.offset_filter = 1.0 - math.exp(-self.h_s / p.slip_offset_filter_s)
         self._lf = cfg.vehicle.l_f_t_m
+        self.first_order = cfg.plant.steer_hold == 'first_order'
         self.actuators = ActuatorModel(cfg, n)
         self.reset()
 
@@ -358,7 +359,8 @@ class PredictiveLaw:
         # uncorrected model's and the prediction (all near the same operating point).
         if self._last is not None:
             dd_l, vx_l = self._last
-            dd_l = 0.5 * (dd_l + dd)  # the driver's angle ramped to this sample: its mean
+            if self.first_order:
+                dd_l = 0.5 * (dd_l + dd)  # the driver's angle ramped to this sample: its mean
             dc_a, mz_a = self.actuators.applied
             self._a = self._jacobian(self.x_m, dd_l + dc_a, mz_a, vx_l)
             phi = exponential_euler(self._a, self.h_s)[1]
