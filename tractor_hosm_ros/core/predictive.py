@@ -90,7 +90,7 @@ from .backend import BATCH
 from .observer import exponential_euler
 from .params import Config
 from .plant import PlantModel
-from .reference import ReferenceModel
+from .reference import ReferenceModel, mean_driver_angle
 
 DEG = math.pi / 180.0
 
@@ -359,8 +359,7 @@ class PredictiveLaw:
         # uncorrected model's and the prediction (all near the same operating point).
         if self._last is not None:
             dd_l, vx_l = self._last
-            if self.first_order:
-                dd_l = 0.5 * (dd_l + dd)  # the driver's angle ramped to this sample: its mean
+            dd_l = mean_driver_angle(dd_l, dd, self.first_order)  # as the reference has it
             dc_a, mz_a = self.actuators.applied
             self._a = self._jacobian(self.x_m, dd_l + dc_a, mz_a, vx_l)
             phi = exponential_euler(self._a, self.h_s)[1]

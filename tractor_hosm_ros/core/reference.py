@@ -148,3 +148,14 @@ class SpeedFilter:
 
     def reset(self) -> None:
         self.value = None
+
+
+def mean_driver_angle(last_rad: Any, now_rad: Any, ramps: bool) -> Any:
+    """The driver's road-wheel angle over the period from sample ``last_rad`` to sample
+    ``now_rad``, averaged as the tractor received it (rad): ramping between the samples
+    (``plant.steer_hold: first_order``, ``ramps`` true) its mean, held
+    (``zero_order``) the last sample. The reference advances the same way
+    (:meth:`ReferenceModel.step`); the observer and the predictive law's internal models
+    take this value so that their model of the driver's input is the reference's
+    (doc/model.md §11)."""
+    return 0.5 * (last_rad + now_rad) if ramps else last_rad

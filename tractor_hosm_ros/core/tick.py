@@ -49,7 +49,7 @@ from .plant import (
     check_factors,
     implement_lateral_velocity,
 )
-from .reference import ReferenceModel, RefState, SpeedFilter
+from .reference import ReferenceModel, RefState, SpeedFilter, mean_driver_angle
 from .sensors import DRIVER_CHANNELS, TRACTOR_CHANNELS, Sensors, Truth
 
 if TYPE_CHECKING:
@@ -163,6 +163,7 @@ class ObserverStage:
         self.observer = LateralObserver(cfg, self.n)
         self.actuators = ActuatorModel(cfg, self.n)
         self.speed = SpeedFilter(cfg.reference.speed_filter_s, cfg.controller.period_s)
+        self.first_order = cfg.plant.steer_hold == 'first_order'
         self.every_tick = {name: getattr(cfg.sensors, name).rate_hz == 0.0
                            for name in OBSERVER_CHANNELS}
         self.v_x_mps: Any = None
@@ -182,11 +183,12 @@ class ObserverStage:
         self.v_x_mps = self.speed(measured.tractor_v_x)
         obs = self.observer
         if self._started:
-            # The driver's angle ramped from the last sample to this one (the steering wheel
-            # moves continuously): over the period, its mean.
+            # The driver's angle over the period, as the plant's hold gives it (ramping from
+            # the last sample to this one, or held).
             dc, mz = self._applied
-            delta = 0.5 * (np.asarray(self._delta_d, float)
-                           + np.asarray(measured.road_wheel_angle, float))
+            delta = mean_driver_angle(np.asarray(self._delta_d, float),
+                                      np.asarray(measured.road_wheel_angle, float),
+                                      self.first_order)
             obs.set_input(delta + dc, mz)
             obs.predict(self.v_x_mps)
         self._started = True
