@@ -481,3 +481,49 @@ def test_the_integral_trim_does_not_wind_up_while_nothing_is_applied(paper):
                     (0.9 * cfg.predictive.engage_error_y_mps, 0.0))
     assert law.level[0] < 1.0
     np.testing.assert_array_equal(law.integral, 0.0)
+
+
+@pytest.mark.parametrize('hold', ['zero_order', 'first_order'])
+def test_the_internal_model_takes_the_driver_angle_as_the_plant_receives_it(hold):
+    """The law's uncorrected model ``x_0`` is the nominal tractor–implement driven by the
+    measured driver angle over each period as the tractor received it: held
+    (``plant.steer_hold: zero_order``, the by-wire configuration) or ramping
+    (``first_order``), as the reference takes it too. On the nominal plant with exact
+    sensors and actuators it then follows the tractor through the paper's double step to
+    3e-5 (measured, both holds; the integrators differ: RK4 substeps against one exponential
+    Euler step per period), and the law, below its floors, commands nothing. Taken as
+    ramping where it is held, ``x_0`` runs half a period ahead: 2.7e-3 m/s and 1.6e-3 rad/s
+    off at the steps (measured), beyond the engagement floors, and the law corrects an error
+    that is not there."""
+    from tractor_hosm_ros.core.scenarios import resolve
+
+    cfg = resolve('by_wire.yaml', 'paper', {'plant.model': 'nominal', 'plant.steer_hold': hold,
+                                            'scenario.duration_s': 15.0}).cfg
+    loop = ClosedLoop(cfg)
+    law = loop.controller.predictive
+    off, commanded = np.zeros(2), 0.0
+    for _ in range(round(15.0 / cfg.controller.period_s)):
+        rec = loop.tick()
+        off = np.maximum(off, np.abs(law.x_0[0, :2] - np.asarray(rec.x[:2])))
+        commanded = max(commanded, abs(rec.command.delta_c_rad), abs(rec.command.yaw_moment_nm))
+    assert off[0] < 2e-4 and off[1] < 2e-4, off
+    assert commanded < 1e-12
+
+
+@pytest.mark.slow
+def test_the_by_wire_default_does_no_harm_in_its_own_exact_world():
+    """The paper scenario on config/by_wire.yaml (exact sensors and actuators, the driver's
+    angle held per bus sample): the default law tracks the ideal tractor at least as well as
+    no correction on the same bus, in both channels (the study's ratio ≤ 1; the equality is
+    to rounding: below its floors the law stays out of the way). The law that took the held
+    angle as ramping was 1.40 and 2.86 times worse (measured)."""
+    from tractor_hosm_ros.core.scenarios import resolve
+    from tractor_hosm_ros.core.simulate import simulate
+
+    cfg = resolve('by_wire.yaml', 'paper').cfg
+    assert cfg.plant.steer_hold == 'zero_order' and cfg.controller.mode == 'predictive'
+    law = simulate(cfg).metrics
+    none = simulate(with_overrides(cfg, {'controller.mode': 'none'})).metrics
+    ratio = max(law['rms_e_y_mps'] / none['rms_e_y_mps'],
+                law['rms_e_z_rps'] / none['rms_e_z_rps'])
+    assert ratio <= 1.0 + 1e-12, ratio

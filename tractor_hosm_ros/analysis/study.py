@@ -51,6 +51,26 @@ DEFAULT_CONTROLLERS: tuple[tuple[str, float], ...] = (
     ('none', 0.001), ('pi', 0.001), ('hosm', 0.001), ('sampled', 0.010),
     ('predictive', 0.010))
 
+
+
+def no_correction_period(cfg: Config, law_period_s: float,
+                         default_s: float = DEFAULT_CONTROLLERS[0][1]) -> float:
+    """The control period of the no-correction run a bus law at ``law_period_s`` is compared
+    with on the base configuration ``cfg`` (s).
+
+    Where the driver's angle is held over each period (``plant.steer_hold: zero_order``, the
+    by-wire tractor: one bus sample per period) the period is the driver's sample-and-hold,
+    and switching the law off does not change the bus: no correction runs at the law's
+    period, on the same driver samples. At 1 ms instead, the same tractor gets a staircase
+    ten times finer than the law's, and the comparison measures the bus, not the law (paper
+    scenario on config/by_wire.yaml: RMS e_z 5.9e-5 rad/s at 10 ms, 5.3e-5 at 1 ms, with no
+    correction either way). Where it ramps (``first_order``) the period only places the
+    ramp's knots on a continuous steering wheel: ``default_s``, the study's (the paper's
+    1 ms).
+    """
+    return law_period_s if cfg.plant.steer_hold == 'zero_order' else default_s
+
+
 #: Metrics of a cell, per seed, with their units (those of the batch, then the study's own).
 STUDY_METRICS: dict[str, str] = {
     'rms_e_y_mps': 'm/s', 'max_abs_e_y_mps': 'm/s', 'rms_e_z_rps': 'rad/s',
