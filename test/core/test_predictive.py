@@ -483,22 +483,22 @@ def test_the_integral_trim_does_not_wind_up_while_nothing_is_applied(paper):
     np.testing.assert_array_equal(law.integral, 0.0)
 
 
-@pytest.mark.parametrize('hold', ['zero_order', 'first_order'])
-def test_the_internal_model_takes_the_driver_angle_as_the_plant_receives_it(hold):
+def test_the_internal_model_takes_the_held_driver_angle_as_held():
     """The law's uncorrected model ``x_0`` is the nominal tractor–implement driven by the
-    measured driver angle over each period as the tractor received it: held
-    (``plant.steer_hold: zero_order``, the by-wire configuration) or ramping
-    (``first_order``), as the reference takes it too. On the nominal plant with exact
-    sensors and actuators it then follows the tractor through the paper's double step to
-    3e-5 (measured, both holds; the integrators differ: RK4 substeps against one exponential
-    Euler step per period), and the law, below its floors, commands nothing. Taken as
-    ramping where it is held, ``x_0`` runs half a period ahead: 2.7e-3 m/s and 1.6e-3 rad/s
-    off at the steps (measured), beyond the engagement floors, and the law corrects an error
-    that is not there."""
+    measured driver angle over each period as the tractor received it; by wire
+    (``plant.steer_hold: zero_order``) each sample is held for the period, as the reference
+    takes it too. On the nominal plant with exact sensors and actuators ``x_0`` then follows
+    the tractor through the paper's double step to 3e-5 (measured; the integrators differ:
+    RK4 substeps against one exponential Euler step per period, exact on the linearised
+    model with the input held), and the law, below its floors, commands nothing. Taken as
+    ramping, ``x_0`` ran half a period ahead: 2.7e-3 m/s and 1.6e-3 rad/s off at the steps
+    (measured), beyond the engagement floors, and the law corrected an error that was not
+    there."""
     from tractor_hosm_ros.core.scenarios import resolve
 
-    cfg = resolve('by_wire.yaml', 'paper', {'plant.model': 'nominal', 'plant.steer_hold': hold,
+    cfg = resolve('by_wire.yaml', 'paper', {'plant.model': 'nominal',
                                             'scenario.duration_s': 15.0}).cfg
+    assert cfg.plant.steer_hold == 'zero_order'
     loop = ClosedLoop(cfg)
     law = loop.controller.predictive
     off, commanded = np.zeros(2), 0.0

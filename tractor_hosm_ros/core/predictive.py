@@ -396,24 +396,29 @@ class PredictiveLaw:
         # 4. Predict the model and the reference n_p periods ahead, the driver's angle held.
         n_p = self.actuators.horizon
         x, rr = self.x_m.copy(), r_now.copy()
-        if n_p:
-            # In at most PREDICTION_BLOCKS exponential Euler steps, each with the mean of
-            # the actuator outputs over its periods.
-            future = self.actuators.future(n_p)
+        # Held over each period (zero-order hold), the driver's angle steps at the sample and
+        # the fast tire modes settle within the period: the command, held over the period it
+        # acts in, is matched at that period's middle (item 5 of doc/model.md §11's "driver's
+        # input"), half a period more.
+        half = 0.0 if self.first_order else 0.5
+        future = self.actuators.future(n_p + (half > 0.0))
+        if n_p or half:
             a = self._a if self._a is not None else self._jacobian(
                 x, dd + future[0][0], future[0][1], vx)
             a_r = self._reference_jacobian(rr, dd, vx)
-            phis: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+            phis: dict[float, tuple[np.ndarray, np.ndarray]] = {}
             start = 0
-            for size in _blocks(n_p):
+            # In at most PREDICTION_BLOCKS exponential Euler steps, each with the mean of
+            # the actuator outputs over its periods; then the half period.
+            for size in (_blocks(n_p) if n_p else []) + ([half] if half else []):
                 if size not in phis:
                     phis[size] = (exponential_euler(a, size * self.h_s)[1],
                                   exponential_euler(a_r, size * self.h_s)[1])
                 phi, phi_r = phis[size]
-                block = future[start:start + size]
-                dc_a = np.asarray(sum(f[0] for f in block)) / size
-                mz_a = np.asarray(sum(f[1] for f in block)) / size
-                start += size
+                block = future[start:start + max(1, int(size))]
+                dc_a = np.asarray(sum(f[0] for f in block)) / len(block)
+                mz_a = np.asarray(sum(f[1] for f in block)) / len(block)
+                start += int(size)
                 x = x + np.einsum('nij,nj->ni', phi,
                                   self._rates(x, dd + dc_a, mz_a, vx, self.d_used))
                 rr = rr + np.einsum('nij,nj->ni', phi_r, np.stack(
