@@ -10,12 +10,18 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
 1. **Internal model.** The nominal tractor–implement ``x_m`` runs inside the law, driven by
    the measured driver angle, the filtered speed and the actuators' outputs as the law's own
    actuator model predicts them (:class:`ActuatorModel`: dead time, lag and dead band of
-   ``cfg.actuators``). A second copy ``x_0`` runs with no correction at all.
+   ``cfg.actuators``). A second copy ``x_0`` runs with no correction at all. Over each
+   period the driver's angle is what the tractor received (``plant.steer_hold``): the mean
+   of two samples where it ramps, the earlier sample where each is held, as the reference
+   takes it (:func:`.reference.mean_driver_angle`).
 2. **Predictor.** Across the actuators' dead time plus lag ``T_p = T_d + τ`` (a first-order
    lag is a delay of ``τ`` at the frequencies that matter, ``ωτ ≪ 1``): ``x_m`` and the
    reference ``r`` are integrated ``n_p = round(T_p/h)`` periods ahead with the commands
    already in flight, the driver's angle held. The integration is the exponential Euler step
    of :mod:`.observer` (exact on the linearised model, stable at the stiff low speeds).
+   Where the driver's angle is held (``zero_order``) it steps at each sample and the fast
+   tire modes settle within the period: half a period more, so that the command, held over
+   the period it acts in, is matched at that period's middle, not at the step's transient.
 3. **Model matching at the reference state.** The actuator output wanted at ``t + T_p`` is
 
        u = G⁻¹ ( ṙ_p − φ(r_p, ω_i,p, θ_p) − d̂ − K (x_m,p − r_p) )
@@ -397,9 +403,9 @@ class PredictiveLaw:
         n_p = self.actuators.horizon
         x, rr = self.x_m.copy(), r_now.copy()
         # Held over each period (zero-order hold), the driver's angle steps at the sample and
-        # the fast tire modes settle within the period: the command, held over the period it
-        # acts in, is matched at that period's middle (item 5 of doc/model.md §11's "driver's
-        # input"), half a period more.
+        # the fast tire modes settle within the period: half a period more, so that the
+        # command, held over the period it acts in, is matched at that period's middle
+        # (doc/model.md §11, "What the law assumes about the driver's input").
         half = 0.0 if self.first_order else 0.5
         future = self.actuators.future(n_p + (half > 0.0))
         if n_p or half:
