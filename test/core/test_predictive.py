@@ -527,3 +527,43 @@ def test_the_by_wire_default_does_no_harm_in_its_own_exact_world():
     ratio = max(law['rms_e_y_mps'] / none['rms_e_y_mps'],
                 law['rms_e_z_rps'] / none['rms_e_z_rps'])
     assert ratio <= 1.0 + 1e-12, ratio
+
+
+def _held_paper_rtk_ideal(seconds: float) -> dict[str, np.ndarray]:
+    """``paper`` on config/by_wire.yaml (the driver's angle held per bus sample) with
+    ``rtk_ins`` sensors and instantaneous actuators (no horizon), seed 1: per tick the true
+    tracking errors against the ideal tractor of the true inputs and the yaw moment."""
+    from tractor_hosm_ros.core.scenarios import resolve
+
+    cfg = resolve('by_wire.yaml', 'paper', {**expand('sensors', 'rtk_ins'),
+                                            'sensors.seed': 1,
+                                            'scenario.duration_s': seconds}).cfg
+    out = {}
+    for mode in ('predictive', 'none'):
+        loop = ClosedLoop(with_overrides(cfg, {'controller.mode': mode}))
+        rows = [(rec.x[0] - rec.r_true[0], rec.x[1] - rec.r_true[1], rec.command.yaw_moment_nm)
+                for rec in (loop.tick() for _ in range(round(seconds / H)))]
+        out[mode] = np.array(rows)
+    return out
+
+
+@pytest.mark.slow
+def test_a_held_driver_angle_is_matched_at_the_middle_of_the_period(monkeypatch):
+    """Held, the driver's angle steps at every sample and the fast tire modes settle within
+    the period; matched at the start of the period, right after the step, the law's
+    ``ṙ − φ`` is the transient's peak. Over the paper's first step and its reverse (15 s,
+    ``rtk_ins`` sensors, instantaneous actuators) the law matched at the middle of the
+    period tracks better than no correction on the same bus in both channels (measured
+    0.82 and 0.72 over the whole run); matched at the start it put 1.3 kN·m RMS of yaw
+    moment on the tractor over the reverse step and was 1.45 and 3.2 times worse (the whole
+    run, measured)."""
+    from tractor_hosm_ros.core import predictive
+
+    def ratios(run: dict[str, np.ndarray]) -> np.ndarray:
+        rms = np.sqrt(np.mean(run['predictive'][:, :2] ** 2, axis=0))
+        return rms / np.sqrt(np.mean(run['none'][:, :2] ** 2, axis=0))
+    good = ratios(_held_paper_rtk_ideal(15.0))
+    assert np.all(good < 1.0), good
+    monkeypatch.setattr(predictive, 'HELD_MATCH_SHARE', 0.0)  # matched at the step
+    bad = ratios(_held_paper_rtk_ideal(15.0))
+    assert bad[1] > 1.5, bad

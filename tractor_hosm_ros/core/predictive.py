@@ -174,6 +174,11 @@ class Request(NamedTuple):
     d_used_z: np.ndarray
 
 
+HELD_MATCH_SHARE = 0.5
+"""Where the driver's angle is held over each period (``plant.steer_hold: zero_order``): the
+share of the period, past the horizon, at which the command held over it is matched (its
+middle; doc/model.md §11, "What the law assumes about the driver's input")."""
+
 PREDICTION_BLOCKS = 4
 """The predictor integrates its horizon in at most this many exponential Euler steps."""
 
@@ -406,7 +411,7 @@ class PredictiveLaw:
         # the fast tire modes settle within the period: half a period more, so that the
         # command, held over the period it acts in, is matched at that period's middle
         # (doc/model.md §11, "What the law assumes about the driver's input").
-        half = 0.0 if self.first_order else 0.5
+        half = 0.0 if self.first_order else HELD_MATCH_SHARE
         future = self.actuators.future(n_p + (half > 0.0))
         if n_p or half:
             a = self._a if self._a is not None else self._jacobian(
