@@ -52,7 +52,6 @@ DEFAULT_CONTROLLERS: tuple[tuple[str, float], ...] = (
     ('predictive', 0.010))
 
 
-
 def no_correction_period(cfg: Config, law_period_s: float,
                          default_s: float = DEFAULT_CONTROLLERS[0][1]) -> float:
     """The control period of the no-correction run a bus law at ``law_period_s`` is compared

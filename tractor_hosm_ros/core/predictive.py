@@ -435,7 +435,8 @@ class PredictiveLaw:
                 rr = rr + np.einsum('nij,nj->ni', phi_r, np.stack(
                     self.reference.derivative((rr[:, 0], rr[:, 1]), dd, vx), -1))
         self.predicted = x
-        """The internal model's state predicted ``n_p`` periods ahead (diagnostics, tests)."""
+        """The internal model's state predicted ``n_p`` periods ahead, and half a period more
+        where the driver's angle is held (diagnostics, tests)."""
         # 5. Model matching at the predicted reference state.
         r_dot = np.stack(self.reference.derivative((rr[:, 0], rr[:, 1]), dd, vx), -1)
         phi_y, phi_z = self.model.drift(rr[:, 0], rr[:, 1], x[:, 2], x[:, 3], dd, vx)

@@ -153,8 +153,8 @@ class SpeedFilter:
 def mean_driver_angle(last_rad: Any, now_rad: Any, ramps: bool) -> Any:
     """The driver's road-wheel angle over the period from sample ``last_rad`` to sample
     ``now_rad``, averaged as the tractor received it (rad): ramping between the samples
-    (``plant.steer_hold: first_order``, ``ramps`` true) its mean, held
-    (``zero_order``) the last sample. The reference advances the same way
+    (``plant.steer_hold: first_order``, ``ramps`` true) their mean, held
+    (``zero_order``) the earlier sample, ``last_rad``. The reference advances the same way
     (:meth:`ReferenceModel.step`); the observer and the predictive law's internal models
     take this value so that their model of the driver's input is the reference's
     (doc/model.md §11)."""
