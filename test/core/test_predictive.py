@@ -481,3 +481,89 @@ def test_the_integral_trim_does_not_wind_up_while_nothing_is_applied(paper):
                     (0.9 * cfg.predictive.engage_error_y_mps, 0.0))
     assert law.level[0] < 1.0
     np.testing.assert_array_equal(law.integral, 0.0)
+
+
+def test_the_internal_model_takes_the_held_driver_angle_as_held():
+    """The law's uncorrected model ``x_0`` is the nominal tractor–implement driven by the
+    measured driver angle over each period as the tractor received it; by wire
+    (``plant.steer_hold: zero_order``) each sample is held for the period, as the reference
+    takes it too. On the nominal plant with exact sensors and actuators ``x_0`` then follows
+    the tractor through the paper's double step to 3e-5 (measured; the integrators differ:
+    RK4 substeps against one exponential Euler step per period, exact on the linearised
+    model with the input held), and the law, below its floors, commands nothing. Taken as
+    ramping, ``x_0`` ran half a period ahead: 2.7e-3 m/s and 1.6e-3 rad/s off at the steps
+    (measured), beyond the engagement floors, and the law corrected an error that was not
+    there."""
+    from tractor_hosm_ros.core.scenarios import resolve
+
+    cfg = resolve('by_wire.yaml', 'paper', {'plant.model': 'nominal',
+                                            'scenario.duration_s': 15.0}).cfg
+    assert cfg.plant.steer_hold == 'zero_order'
+    loop = ClosedLoop(cfg)
+    law = loop.controller.predictive
+    off, commanded = np.zeros(2), 0.0
+    for _ in range(round(15.0 / cfg.controller.period_s)):
+        rec = loop.tick()
+        off = np.maximum(off, np.abs(law.x_0[0, :2] - np.asarray(rec.x[:2])))
+        commanded = max(commanded, abs(rec.command.delta_c_rad), abs(rec.command.yaw_moment_nm))
+    assert off[0] < 2e-4 and off[1] < 2e-4, off
+    assert commanded < 1e-12
+
+
+@pytest.mark.slow
+def test_the_by_wire_default_does_no_harm_in_its_own_exact_world():
+    """The paper scenario on config/by_wire.yaml (exact sensors and actuators, the driver's
+    angle held per bus sample): the default law tracks the ideal tractor at least as well as
+    no correction on the same bus, in both channels (the study's ratio ≤ 1; the equality is
+    to rounding: below its floors the law stays out of the way). The law that took the held
+    angle as ramping was 1.40 and 2.86 times worse (measured)."""
+    from tractor_hosm_ros.core.scenarios import resolve
+    from tractor_hosm_ros.core.simulate import simulate
+
+    cfg = resolve('by_wire.yaml', 'paper').cfg
+    assert cfg.plant.steer_hold == 'zero_order' and cfg.controller.mode == 'predictive'
+    law = simulate(cfg).metrics
+    none = simulate(with_overrides(cfg, {'controller.mode': 'none'})).metrics
+    ratio = max(law['rms_e_y_mps'] / none['rms_e_y_mps'],
+                law['rms_e_z_rps'] / none['rms_e_z_rps'])
+    assert ratio <= 1.0 + 1e-12, ratio
+
+
+def _held_paper_rtk_ideal(seconds: float) -> dict[str, np.ndarray]:
+    """``paper`` on config/by_wire.yaml (the driver's angle held per bus sample) with
+    ``rtk_ins`` sensors and instantaneous actuators (no horizon), seed 1: per tick the true
+    tracking errors against the ideal tractor of the true inputs and the yaw moment."""
+    from tractor_hosm_ros.core.scenarios import resolve
+
+    cfg = resolve('by_wire.yaml', 'paper', {**expand('sensors', 'rtk_ins'),
+                                            'sensors.seed': 1,
+                                            'scenario.duration_s': seconds}).cfg
+    out = {}
+    for mode in ('predictive', 'none'):
+        loop = ClosedLoop(with_overrides(cfg, {'controller.mode': mode}))
+        rows = [(rec.x[0] - rec.r_true[0], rec.x[1] - rec.r_true[1], rec.command.yaw_moment_nm)
+                for rec in (loop.tick() for _ in range(round(seconds / H)))]
+        out[mode] = np.array(rows)
+    return out
+
+
+@pytest.mark.slow
+def test_a_held_driver_angle_is_matched_at_the_middle_of_the_period(monkeypatch):
+    """Held, the driver's angle steps at every sample and the fast tire modes settle within
+    the period; matched at the start of the period, right after the step, the law's
+    ``ṙ − φ`` is the transient's peak. Over the paper's first step and its reverse (15 s,
+    ``rtk_ins`` sensors, instantaneous actuators) the law matched at the middle of the
+    period tracks better than no correction on the same bus in both channels (measured
+    0.82 and 0.72 over the whole run); matched at the start it put 1.3 kN·m RMS of yaw
+    moment on the tractor over the reverse step and was 1.45 and 3.2 times worse (the whole
+    run, measured)."""
+    from tractor_hosm_ros.core import predictive
+
+    def ratios(run: dict[str, np.ndarray]) -> np.ndarray:
+        rms = np.sqrt(np.mean(run['predictive'][:, :2] ** 2, axis=0))
+        return rms / np.sqrt(np.mean(run['none'][:, :2] ** 2, axis=0))
+    good = ratios(_held_paper_rtk_ideal(15.0))
+    assert np.all(good < 1.0), good
+    monkeypatch.setattr(predictive, 'HELD_MATCH_SHARE', 0.0)  # matched at the step
+    bad = ratios(_held_paper_rtk_ideal(15.0))
+    assert bad[1] > 1.5, bad

@@ -27,7 +27,7 @@ from typing import Any, Callable
 from ..core.params import load_config
 from ..core.presets import PRESETS
 from ..core.resources import BY_WIRE_CONFIG, config_path, scenario_names
-from .study import Axis, StudyResult
+from .study import Axis, StudyResult, no_correction_period
 
 DEG = 180.0 / math.pi
 
@@ -47,6 +47,13 @@ def by_wire_law() -> tuple[str, float]:
     """The by-wire default law: mode and period of config/by_wire.yaml."""
     c = load_config(config_path(BY_WIRE_CONFIG)).controller
     return c.mode, c.period_s
+
+
+def _law_against_none(config: str) -> tuple[tuple[str, float], tuple[str, float]]:
+    """No correction and the by-wire default law, no correction at the period
+    :func:`no_correction_period` gives on the base configuration file ``config``."""
+    law = by_wire_law()
+    return ('none', no_correction_period(load_config(config_path(config)), law[1])), law
 
 
 @dataclass(frozen=True)
@@ -71,7 +78,7 @@ class Grid:
 
 def _do_no_harm(config: str) -> dict[str, Any]:
     return {'scenarios': tuple(sorted(scenario_names())),
-            'controllers': (('none', 0.001), by_wire_law()),
+            'controllers': _law_against_none(config),
             'sensors': tuple(PRESETS['sensors']), 'actuators': tuple(PRESETS['actuators']),
             'seeds': 20}
 
@@ -79,6 +86,7 @@ def _do_no_harm(config: str) -> dict[str, Any]:
 def _do_no_harm_table(result: StudyResult) -> str:
     spec = result.spec
     law = next((m, p) for m, p in spec.controllers if m != 'none')
+    none_s = next(p for m, p in spec.controllers if m == 'none')
     lines = ['| scenario | sensors | actuators | ratio median | ratio p95 | ratio worst | '
              'verdict | target |', '|---|---|---|---|---|---|---|---|']
     harm = []
@@ -98,7 +106,8 @@ def _do_no_harm_table(result: StudyResult) -> str:
                      f"{s['verdict']} | {mark} |")
     last = spec.first_seed + spec.seeds - 1
     lines += ['', f'{len(result.descriptions)} variants, {spec.seeds} noise seeds each '
-              f'({spec.first_seed}–{last}), law {law[0]} at {law[1] * 1e3:g} ms against none '
+              f'({spec.first_seed}–{last}), law {law[0]} at {law[1] * 1e3:g} ms against none at '
+              f'{none_s * 1e3:g} ms '
               f'on {spec.config}; ratio p95 > 1 in {len(harm)} variants'
               + (f' ({", ".join(harm)})' if harm else '')
               + f'; wall time {result.wall_time_s:.0f} s']
@@ -108,7 +117,7 @@ def _do_no_harm_table(result: StudyResult) -> str:
 # --- robustness -------------------------------------------------------------------------------
 
 def _robustness(config: str) -> dict[str, Any]:
-    return {'scenarios': CORRECTION_MATTERS, 'controllers': (('none', 0.001), by_wire_law()),
+    return {'scenarios': CORRECTION_MATTERS, 'controllers': _law_against_none(config),
             'plants': 1000, 'plant_spread': 0.10, 'plant_seed': 0, 'seeds': 1,
             'first_seed': 1}
 

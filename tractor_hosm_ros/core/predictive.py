@@ -10,12 +10,18 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
 1. **Internal model.** The nominal tractor–implement ``x_m`` runs inside the law, driven by
    the measured driver angle, the filtered speed and the actuators' outputs as the law's own
    actuator model predicts them (:class:`ActuatorModel`: dead time, lag and dead band of
-   ``cfg.actuators``). A second copy ``x_0`` runs with no correction at all.
+   ``cfg.actuators``). A second copy ``x_0`` runs with no correction at all. Over each
+   period the driver's angle is what the tractor received (``plant.steer_hold``): the mean
+   of two samples where it ramps, the earlier sample where each is held, as the reference
+   takes it (:func:`.reference.mean_driver_angle`).
 2. **Predictor.** Across the actuators' dead time plus lag ``T_p = T_d + τ`` (a first-order
    lag is a delay of ``τ`` at the frequencies that matter, ``ωτ ≪ 1``): ``x_m`` and the
    reference ``r`` are integrated ``n_p = round(T_p/h)`` periods ahead with the commands
    already in flight, the driver's angle held. The integration is the exponential Euler step
    of :mod:`.observer` (exact on the linearised model, stable at the stiff low speeds).
+   Where the driver's angle is held (``zero_order``) it steps at each sample and the fast
+   tire modes settle within the period: half a period more, so that the command, held over
+   the period it acts in, is matched at that period's middle, not at the step's transient.
 3. **Model matching at the reference state.** The actuator output wanted at ``t + T_p`` is
 
        u = G⁻¹ ( ṙ_p − φ(r_p, ω_i,p, θ_p) − d̂ − K (x_m,p − r_p) )
@@ -90,7 +96,7 @@ from .backend import BATCH
 from .observer import exponential_euler
 from .params import Config
 from .plant import PlantModel
-from .reference import ReferenceModel
+from .reference import ReferenceModel, mean_driver_angle
 from .tires import pacejka
 from .units import DEG
 
@@ -168,6 +174,11 @@ class Request(NamedTuple):
     d_used_z: np.ndarray
 
 
+HELD_MATCH_SHARE = 0.5
+"""Where the driver's angle is held over each period (``plant.steer_hold: zero_order``): the
+share of the period, past the horizon, at which the command held over it is matched (its
+middle; doc/model.md §11, "What the law assumes about the driver's input")."""
+
 PREDICTION_BLOCKS = 4
 """The predictor integrates its horizon in at most this many exponential Euler steps."""
 
@@ -238,6 +249,7 @@ class PredictiveLaw:
         passes."""
         self.offset_filter = 1.0 - math.exp(-self.h_s / p.slip_offset_filter_s)
         self._lf = cfg.vehicle.l_f_t_m
+        self.first_order = cfg.plant.steer_hold == 'first_order'
         self.actuators = ActuatorModel(cfg, n)
         self.reset()
 
@@ -358,7 +370,7 @@ class PredictiveLaw:
         # uncorrected model's and the prediction (all near the same operating point).
         if self._last is not None:
             dd_l, vx_l = self._last
-            dd_l = 0.5 * (dd_l + dd)  # the driver's angle ramped to this sample: its mean
+            dd_l = mean_driver_angle(dd_l, dd, self.first_order)  # as the reference has it
             dc_a, mz_a = self.actuators.applied
             self._a = self._jacobian(self.x_m, dd_l + dc_a, mz_a, vx_l)
             phi = exponential_euler(self._a, self.h_s)[1]
@@ -395,30 +407,36 @@ class PredictiveLaw:
         # 4. Predict the model and the reference n_p periods ahead, the driver's angle held.
         n_p = self.actuators.horizon
         x, rr = self.x_m.copy(), r_now.copy()
-        if n_p:
-            # In at most PREDICTION_BLOCKS exponential Euler steps, each with the mean of
-            # the actuator outputs over its periods.
-            future = self.actuators.future(n_p)
+        # Held over each period (zero-order hold), the driver's angle steps at the sample and
+        # the fast tire modes settle within the period: half a period more, so that the
+        # command, held over the period it acts in, is matched at that period's middle
+        # (doc/model.md §11, "What the law assumes about the driver's input").
+        half = 0.0 if self.first_order else HELD_MATCH_SHARE
+        future = self.actuators.future(n_p + (half > 0.0))
+        if n_p or half:
             a = self._a if self._a is not None else self._jacobian(
                 x, dd + future[0][0], future[0][1], vx)
             a_r = self._reference_jacobian(rr, dd, vx)
-            phis: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+            phis: dict[float, tuple[np.ndarray, np.ndarray]] = {}
             start = 0
-            for size in _blocks(n_p):
+            # In at most PREDICTION_BLOCKS exponential Euler steps, each with the mean of
+            # the actuator outputs over its periods; then the half period.
+            for size in (_blocks(n_p) if n_p else []) + ([half] if half else []):
                 if size not in phis:
                     phis[size] = (exponential_euler(a, size * self.h_s)[1],
                                   exponential_euler(a_r, size * self.h_s)[1])
                 phi, phi_r = phis[size]
-                block = future[start:start + size]
-                dc_a = np.asarray(sum(f[0] for f in block)) / size
-                mz_a = np.asarray(sum(f[1] for f in block)) / size
-                start += size
+                block = future[start:start + max(1, int(size))]
+                dc_a = np.asarray(sum(f[0] for f in block)) / len(block)
+                mz_a = np.asarray(sum(f[1] for f in block)) / len(block)
+                start += int(size)
                 x = x + np.einsum('nij,nj->ni', phi,
                                   self._rates(x, dd + dc_a, mz_a, vx, self.d_used))
                 rr = rr + np.einsum('nij,nj->ni', phi_r, np.stack(
                     self.reference.derivative((rr[:, 0], rr[:, 1]), dd, vx), -1))
         self.predicted = x
-        """The internal model's state predicted ``n_p`` periods ahead (diagnostics, tests)."""
+        """The internal model's state predicted ``n_p`` periods ahead, and half a period more
+        where the driver's angle is held (diagnostics, tests)."""
         # 5. Model matching at the predicted reference state.
         r_dot = np.stack(self.reference.derivative((rr[:, 0], rr[:, 1]), dd, vx), -1)
         phi_y, phi_z = self.model.drift(rr[:, 0], rr[:, 1], x[:, 2], x[:, 3], dd, vx)
