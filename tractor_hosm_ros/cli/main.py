@@ -13,13 +13,14 @@ from types import ModuleType
 from typing import Sequence
 
 from ..core.errors import ExitCode, TractorHosmError
-from . import analyze, bag, launch, montecarlo, paper, shadow, simulate, study
+from . import analyze, bag, doc_figures, launch, montecarlo, paper, shadow, simulate, study
 
 # Subcommand name -> its module: HELP, DESCRIPTION, add_arguments(parser) and a cmd_<name>
-# function (or, for a command with actions, add_arguments setting func per action).
+# function, '-' in the name as '_' (or, for a command with actions, add_arguments setting
+# func per action).
 COMMANDS: dict[str, ModuleType] = {
     'simulate': simulate, 'launch': launch, 'paper': paper, 'bag': bag, 'analyze': analyze,
-    'montecarlo': montecarlo, 'shadow': shadow, 'study': study,
+    'montecarlo': montecarlo, 'shadow': shadow, 'study': study, 'doc-figures': doc_figures,
 }
 
 
@@ -36,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=module.HELP, description=module.DESCRIPTION,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(p)
-        cmd = getattr(module, f'cmd_{name}', None)
+        cmd = getattr(module, f"cmd_{name.replace('-', '_')}", None)
         if cmd is not None:
             p.set_defaults(func=cmd)
     return parser

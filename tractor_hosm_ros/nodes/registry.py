@@ -31,6 +31,10 @@ class NodeInfo:
         Topics it publishes in a simulated (lockstep) run, relative names.
     publishes_by_wire
         Topics it publishes with ``timing: by_wire`` on a tractor (empty: not a by-wire node).
+    subscribes
+        Topics it reads in a simulated (lockstep) run of the default ``hosm`` mode, relative
+        names, besides ``/clock`` (``test/test_graph.py`` compares them with a built node's
+        subscriptions; ``doc/graph.png`` is drawn from them).
     in_graph
         One of the five nodes of the closed-loop graph (started by ``tractor-hosm launch``).
     """
@@ -41,6 +45,7 @@ class NodeInfo:
     publishes: tuple[str, ...]
     publishes_by_wire: tuple[str, ...] = ()
     in_graph: bool = True
+    subscribes: tuple[str, ...] = ()
 
     @property
     def module(self) -> str:
@@ -62,22 +67,30 @@ NODES: dict[str, NodeInfo] = {n.name: n for n in (
              ('/clock', 'tractor/twist', 'tractor/accel', 'implement/twist', 'hitch_angle',
               'odom', 'ground_truth/delta', 'ground_truth/implement_twist',
               'ground_truth/hitch_angle', 'ground_truth/actuators', 'ground_truth/conditions',
-              'ground_truth/reference')),
+              'ground_truth/reference', 'ground_truth/estimate_error'),
+             subscribes=('ground_truth/road_wheel_angle', 'afs/steer_angle_cmd',
+                         'afs/lateral_force', 'rtv/yaw_moment_cmd',
+                         'estimator/tractor_twist')),
     NodeInfo('steer_node', 'SteerNode', "the driver's steering (double step, step, ramp, sine, "
                                         'chirp, CSV profile) and its sensor',
              ('ground_truth/road_wheel_angle', 'driver/road_wheel_angle',
-              'driver/steering_wheel_angle')),
+              'driver/steering_wheel_angle')),  # each tick on /clock
     NodeInfo('reference_node', 'ReferenceNode', 'ideal-tractor reference model',
              ('reference/twist', 'reference/accel'),
-             ('reference/twist', 'reference/accel')),
+             ('reference/twist', 'reference/accel'),
+             subscribes=('driver/road_wheel_angle', 'tractor/twist')),
     NodeInfo('estimator_node', 'EstimatorNode', 'super-twisting (HOSM) estimator of the lumped '
                                                 "uncertainty, or the predictive law's observer",
-             _ESTIMATOR, _ESTIMATOR),
+             _ESTIMATOR, _ESTIMATOR,
+             subscribes=('tractor/twist', 'reference/twist', 'controller/nominal_error_rate')),
     NodeInfo('controller_node', 'ControllerNode', 'control law and actuator limits; by wire: '
                                                   'behind the safety gate',
              _CONTROLLER_COMMON + ('afs/lateral_force',),
              _CONTROLLER_COMMON + ('controller/engaged', 'controller/command_stamped',
-                                   '/diagnostics')),
+                                   '/diagnostics'),
+             subscribes=('tractor/twist', 'implement/twist', 'hitch_angle',
+                         'driver/road_wheel_angle', 'reference/twist', 'reference/accel',
+                         'estimator/chi2')),
     NodeInfo('recorder_node', 'RecorderNode', 'records topics into a rosbag2 bag (MCAP)', (),
              in_graph=False),
     NodeInfo('replay_node', 'ReplayNode', 'plays a bag back (wall clock or lockstep)', (),
