@@ -184,26 +184,34 @@ def test_sim_node_waits_for_every_reader_of_the_tractor_twist(tmp_path, monkeypa
     """The launcher's count of tractor/twist readers (sim_node's start condition) equals the
     subscriptions its nodes make, so an extra reader (``--external-readers``, a recorder)
     is really waited for. Each node is built in its own context with the launcher's
-    arguments; nothing is spun."""
+    arguments; nothing is spun. In the default graph, each node reads exactly the topics
+    the registry lists in ``subscribes`` and publishes only topics of its ``publishes``
+    (doc/graph.png is drawn from them)."""
     import rclpy
 
     from tractor_hosm_ros.launcher.launch import Launch, LaunchOptions
-    from tractor_hosm_ros.nodes.registry import node_class
+    from tractor_hosm_ros.nodes.registry import NODES, node_class
 
     env = graph_env()
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     launch = Launch(LaunchOptions(record_rows=False, log_dir=str(tmp_path), **options))
     topic = launch.remapped('tractor/twist')
     readers = {}
+    absolute = lambda names: {'/' + t.lstrip('/') for t in names}  # noqa: E731
     for name, cmd in launch.commands():
-        if name == 'sim_node':
-            continue
         ctx = rclpy.Context()
         rclpy.init(args=cmd[2:], context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
         try:
             node = node_class(name)(context=ctx)
-            readers[name] = sum(s.topic_name == topic for s in node.subscriptions)
+            subscribed = {s.topic_name for s in node.subscriptions}
+            published = {p.topic_name for p in node.publishers}
             node.destroy_node()
         finally:
             rclpy.try_shutdown(context=ctx)
+        if name != 'sim_node':
+            readers[name] = sum(t == topic for t in subscribed)
+        if not options:
+            info = NODES[name]
+            assert subscribed - {'/clock'} == absolute(info.subscribes), name
+            assert published - {'/parameter_events', '/rosout'} <= absolute(info.publishes), name
     assert launch.tractor_readers() == sum(readers.values()), readers
