@@ -10,7 +10,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: run test env clean
+.PHONY: run test coverage env clean
 
 $(STAMP): setup.py setup.cfg package.xml Makefile
 	@test -n "$(PYTHON)" || { echo "error: need CPython 3.11, 3.12 or 3.13 (ROS 2 Jazzy wheels)"; exit 1; }
@@ -30,6 +30,13 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# Line coverage of the whole suite, node subprocesses included (setup.cfg [coverage:run]);
+# the before/after figures in doc/testing.md come from this target.
+coverage: $(STAMP)
+	$(BIN)/python -m coverage erase
+	$(BIN)/python -m coverage run -m pytest $(PYTEST_ARGS); status=$$?; \
+	$(BIN)/python -m coverage combine --quiet && $(BIN)/python -m coverage report; exit $$status
 
 clean:
 	rm -rf $(VENV) $(OUT) build install log

@@ -1,14 +1,26 @@
-"""What the test suite adds to pytest: the ``ros`` marker, set by what a module uses.
+"""What the test suite adds to pytest: the ``ros`` marker, set by what a module uses, and a
+report of the test modules that took longer than their budget.
 
 A test module that uses the graph helpers (``graph_tools``, ``by_wire_tools``) or rclpy
 starts ROS 2 processes or joins a DDS domain: every test in it is marked ``ros``, so
 ``pytest -m "not ros"`` leaves the graph out without a list to keep up to date. ``slow`` is
 set by hand on the tests it fits (setup.cfg; doc/testing.md gives both definitions).
+
+Each module's wall time and CPU time (the test process and every child process it waited
+for: launchers, nodes, command-line tools) are summed over its tests, set-up and tear-down
+included; at the end of a run the modules over their budget in doc/testing.md (the table
+between the ``budgets`` markers), and the modules without one, are listed. A report, never a
+failure: timings are not pass/fail on a shared machine.
 """
 
 from __future__ import annotations
 
 import inspect
+import os
+import pathlib
+import re
+import resource
+import time
 from types import ModuleType
 from typing import Any
 
@@ -37,3 +49,68 @@ def pytest_collection_modifyitems(config: Any, items: list[pytest.Item]) -> None
             verdict[module.__name__] = uses_ros(module)
         if verdict[module.__name__]:
             item.add_marker(pytest.mark.ros)
+
+
+BUDGETS = pathlib.Path(__file__).resolve().parents[1] / 'doc' / 'testing.md'
+"""The page whose table between ``<!-- budgets:begin -->`` and ``<!-- budgets:end -->`` gives
+each test module its budget: ``| test/test_bag.py | 60 | ... |``, wall seconds."""
+
+
+def budgets(text: str) -> dict[str, float]:
+    """``{module path: budget in wall seconds}`` from the budget table of ``text``."""
+    m = re.search(r'<!-- budgets:begin -->(.*?)<!-- budgets:end -->', text, re.S)
+    out: dict[str, float] = {}
+    for line in m.group(1).splitlines() if m else ():
+        cells = [c.strip().strip('`') for c in line.strip().strip('|').split('|')]
+        if len(cells) >= 2 and cells[0].startswith('test/'):
+            out[cells[0]] = float(cells[1])
+    return out
+
+
+def cpu_s() -> float:
+    """CPU seconds of this process and of every child process it has waited for."""
+    own, children = (resource.getrusage(w) for w in (resource.RUSAGE_SELF,
+                                                     resource.RUSAGE_CHILDREN))
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+_SPENT: dict[str, list[float]] = {}
+"""``{module path: [wall s, CPU s]}`` of this run."""
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Any:
+    wall, cpu = time.monotonic(), cpu_s()
+    yield
+    spent = _SPENT.setdefault(item.nodeid.split('::')[0], [0.0, 0.0])
+    spent[0] += time.monotonic() - wall
+    spent[1] += cpu_s() - cpu
+
+
+def over_budget(spent: dict[str, list[float]], budget: dict[str, float]
+                ) -> list[tuple[str, float, float, float | None]]:
+    """``(module, wall s, CPU s, budget s or None)`` of every module over its budget or
+    without one, slowest first."""
+    rows = [(m, w, c, budget.get(m)) for m, (w, c) in spent.items()
+            if m not in budget or w > budget[m]]
+    return sorted(rows, key=lambda r: -r[1])
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    if not _SPENT:
+        return
+    try:
+        budget = budgets(BUDGETS.read_text(encoding='utf-8'))
+    except OSError:
+        return
+    rows = over_budget(_SPENT, budget)
+    if not rows:
+        return
+    load = os.getloadavg()[0]
+    tr = terminalreporter
+    tr.section('test modules over their budget (doc/testing.md; a report, not a failure)')
+    tr.write_line(f'load average {load:.1f} on {os.cpu_count()} cores; wall s, CPU s of the '
+                  'process and its children')
+    for module, wall, cpu, limit in rows:
+        tr.write_line(f'  {module}: {wall:7.1f} s wall, {cpu:7.1f} s CPU, budget '
+                      + (f'{limit:g} s' if limit is not None else 'none (add it)'))
