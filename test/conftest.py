@@ -3,8 +3,12 @@ report of the test modules that took longer than their budget.
 
 A test module that uses the graph helpers (``graph_tools``, ``by_wire_tools``) or rclpy
 starts ROS 2 processes or joins a DDS domain: every test in it is marked ``ros``, so
-``pytest -m "not ros"`` leaves the graph out without a list to keep up to date. ``slow`` is
-set by hand on the tests it fits (setup.cfg; doc/testing.md gives both definitions).
+``pytest -m "not ros"`` leaves the graph out without a list to keep up to date; so is every
+test that uses a shared graph run (:data:`ROS_FIXTURES`). ``slow`` is set by hand on the
+tests it fits (setup.cfg; doc/testing.md gives both definitions).
+
+Graph runs that several modules read are session fixtures here (:func:`paper_run`), so the
+graph starts once for all of them.
 
 Each module's wall time and CPU time (the test process and every child process it waited
 for: launchers, nodes, command-line tools) are summed over its tests, set-up and tear-down
@@ -20,14 +24,18 @@ import os
 import pathlib
 import re
 import resource
+import subprocess
 import time
 from types import ModuleType
-from typing import Any
+from typing import Any, NamedTuple
 
 import pytest
 
 ROS_ORIGINS = ('graph_tools', 'by_wire_tools', 'rclpy')
 """Top-level modules whose use makes a test module a ``ros`` one."""
+
+ROS_FIXTURES = frozenset({'paper_run'})
+"""Shared graph runs (below): a test that uses one is a ``ros`` test wherever it is."""
 
 
 def uses_ros(module: ModuleType) -> bool:
@@ -47,8 +55,43 @@ def pytest_collection_modifyitems(config: Any, items: list[pytest.Item]) -> None
             continue
         if module.__name__ not in verdict:
             verdict[module.__name__] = uses_ros(module)
-        if verdict[module.__name__]:
+        if verdict[module.__name__] or ROS_FIXTURES & set(getattr(item, 'fixturenames', ())):
             item.add_marker(pytest.mark.ros)
+
+
+# --- graph runs shared by several test modules ------------------------------------------------
+
+class PaperRun(NamedTuple):
+    """One recorded lockstep run of the paper graph and what it left behind."""
+
+    root: pathlib.Path
+    bag: pathlib.Path
+    logs: pathlib.Path
+    csv: pathlib.Path
+    out: subprocess.CompletedProcess
+    duration_s: float
+
+    @property
+    def ticks(self) -> int:
+        return round(self.duration_s / 1e-3)
+
+
+@pytest.fixture(scope='session')
+def paper_run(tmp_path_factory: pytest.TempPathFactory) -> PaperRun:
+    """``tractor-hosm launch --duration 2 --record --log-dir --csv``: the paper graph (HOSM,
+    1 kHz lockstep, perturbed plant) for 2 s, the driver's double step starting at 1 s. Read,
+    never changed, by the bag, graph and console tests (copy what a test alters); started once
+    per session on its own DDS domain, checked to leave no process behind."""
+    from graph_tools import assert_no_orphans, graph_env, launch
+
+    root = tmp_path_factory.mktemp('paper_run')
+    bag, logs, csv, duration_s = root / 'bag', root / 'logs', root / 'run.csv', 2.0
+    env = graph_env()
+    out = launch('--duration', f'{duration_s:g}', '--record', str(bag), '--log-dir', str(logs),
+                 '--csv', str(csv), env=env)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert_no_orphans(env)
+    return PaperRun(root, bag, logs, csv, out, duration_s)
 
 
 BUDGETS = pathlib.Path(__file__).resolve().parents[1] / 'doc' / 'testing.md'

@@ -1,6 +1,6 @@
 """Recording and replay: rosbag2 MCAP bags written by recorder_node, played by replay_node.
 
-One recorded graph run (module fixture) is checked for loss, readability by rosbags and by the
+One recorded graph run (the session's shared ``paper_run``) is checked for loss, readability by rosbags and by the
 mcap reader, and its metadata.yaml against the rosbag2 version 9 layout; replay is checked in
 shadow mode (commands recomputed equal the recorded ones) and bag to bag; killed and damaged
 bags give what they flushed or a clear error.
@@ -9,12 +9,14 @@ bags give what they flushed or a clear error.
 from __future__ import annotations
 
 import json
+import pathlib
 import re
 import shutil
 import signal
 import subprocess
 import sys
 import time
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -29,7 +31,7 @@ from tractor_hosm_ros.bag import io as bag_io  # noqa: E402
 from tractor_hosm_ros.core.simulate import read_csv  # noqa: E402
 from tractor_hosm_ros.core.resources import config_path  # noqa: E402
 
-DURATION = '1.2'
+DURATION = '2'  # the shared paper run's (test/conftest.py, paper_run)
 CONFIG = str(config_path('double_step.yaml'))
 SENSORS = ('/tractor/twist', '/implement/twist', '/hitch_angle', '/driver/road_wheel_angle')
 COMMANDS = ('/afs/steer_angle_cmd', '/rtv/yaw_moment_cmd', '/afs/lateral_force')
@@ -46,15 +48,11 @@ def published_counts(log_dir) -> dict[str, int]:
 
 
 @pytest.fixture(scope='module')
-def recorded(tmp_path_factory):
-    """A recorded lockstep run of the paper graph: bag, node logs, logger CSV."""
-    root = tmp_path_factory.mktemp('recorded')
-    env = graph_env()
-    out = launch('--duration', DURATION, '--record', str(root / 'bag'), '--log-dir',
-                 str(root / 'logs'), '--csv', str(root / 'run.csv'), env=env)
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert_no_orphans(env)
-    return root, out
+def recorded(paper_run):
+    """A recorded lockstep run of the paper graph: bag, node logs, logger CSV (the session's
+    shared run, test/conftest.py; its 2 s are :data:`DURATION`)."""
+    assert paper_run.duration_s == float(DURATION)
+    return paper_run.root, paper_run.out
 
 
 @pytest.mark.slow
@@ -250,17 +248,44 @@ def test_recorder_refuses_to_overwrite(tmp_path):
     assert lr.returncode == 2 and 'refusing to overwrite' in lr.stderr
 
 
-def _recorder_with_publisher(tmp_path, env, flush_s: str, compression: str = 'zstd'):
-    """recorder_node on a live graph run in realtime mode (keeps publishing)."""
-    rec = start_node('recorder_node', '-p', f'bag_path:={tmp_path / "bag"}',
-                     '-p', f'flush_period_s:={flush_s}', '-p', 'use_sim_time:=true',
-                     '-p', f'compression:={compression}', env=env, log=tmp_path / 'rec.log')
+LIVE_RECORDERS = {'SIGINT': ('1.0', 'zstd'), 'SIGTERM': ('1.0', 'zstd'), 'none': ('0.2', 'none'),
+                  'zstd': ('0.2', 'zstd'), 'lz4': ('0.2', 'lz4')}
+"""The recorders of :func:`live_recorders`: ``{name: (flush period s, compression)}``; the
+signal tests stop theirs with the signal, the kill tests kill theirs."""
+
+
+class LiveRecorders(NamedTuple):
+    root: pathlib.Path
+    env: dict
+    procs: dict
+
+
+@pytest.fixture(scope='module')
+def live_recorders(tmp_path_factory):
+    """One live graph run in realtime mode (keeps publishing) and the recorders of
+    :data:`LIVE_RECORDERS` on it, each into its own bag (``root/<name>/bag``). sim_node's
+    first tick waits for all of them (``--external-readers``), so every bag starts at tick 0.
+    Each test ends one recorder its own way; the rest are stopped at the end."""
+    root = tmp_path_factory.mktemp('live')
+    env = graph_env()
+    procs = {}
+    for name, (flush_s, compression) in LIVE_RECORDERS.items():
+        (root / name).mkdir()
+        procs[name] = start_node('recorder_node', '-p', f'bag_path:={root / name / "bag"}',
+                                 '-p', f'flush_period_s:={flush_s}', '-p', 'use_sim_time:=true',
+                                 '-p', f'compression:={compression}', env=env,
+                                 log=root / name / 'rec.log')
     graph = subprocess.Popen(
-        [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'launch', '--duration', '30', '--mode',
-         'realtime', '--rate-factor', '0.5', '--no-rows', '--log-dir', str(tmp_path / 'logs'),
-         '--external-readers', '1'],  # the first tick waits for the recorder
+        [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'launch', '--duration', '60',
+         '--mode', 'realtime', '--rate-factor', '0.5', '--no-rows', '--log-dir',
+         str(root / 'logs'), '--external-readers', str(len(procs))],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    return rec, graph
+    try:
+        yield LiveRecorders(root, env, procs)
+    finally:
+        stop(*procs.values())
+        stop(graph)
+    assert_no_orphans(env)
 
 
 def flushed_counts(bag) -> dict[str, int]:
@@ -296,35 +321,26 @@ def recorder_up(log) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_recorder_closes_the_bag_on_signal(tmp_path, sig):
-    env = graph_env()
-    rec, graph = _recorder_with_publisher(tmp_path, env, '1.0')
-    try:
-        wait_until_flushed(tmp_path / 'bag', {'/tractor/twist': 101}, 'flushed twists')
-        stop(rec, sig=sig)
-        assert rec.returncode == 0, (tmp_path / 'rec.log').read_text()
-    finally:
-        stop(graph)
-    meta = bag_io.info(tmp_path / 'bag')  # complete: metadata.yaml and MCAP summary
+def test_recorder_closes_the_bag_on_signal(live_recorders, sig):
+    here = live_recorders.root / sig.name
+    rec = live_recorders.procs[sig.name]
+    wait_until_flushed(here / 'bag', {'/tractor/twist': 101}, 'flushed twists')
+    stop(rec, sig=sig)
+    assert rec.returncode == 0, (here / 'rec.log').read_text()
+    meta = bag_io.info(here / 'bag')  # complete: metadata.yaml and MCAP summary
     assert meta['topics']['/tractor/twist']['count'] > 0
-    assert 'closed' in (tmp_path / 'rec.log').read_text()
-    assert_no_orphans(env)
+    assert 'closed' in (here / 'rec.log').read_text()
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize('compression', ['none', 'zstd', 'lz4'])
-def test_killed_recorder_leaves_a_readable_prefix(tmp_path, compression):
-    env = graph_env()
-    rec, graph = _recorder_with_publisher(tmp_path, env, '0.2', compression)
-    try:
-        # a prefix of several chunks with more than 100 twists is on disk: kill now
-        wait_until_flushed(tmp_path / 'bag', {'chunks': 3, '/tractor/twist': 101},
-                           'a flushed prefix')
-        rec.send_signal(signal.SIGKILL)
-        rec.wait()
-    finally:
-        stop(graph)
-    bag = tmp_path / 'bag'
+def test_killed_recorder_leaves_a_readable_prefix(live_recorders, tmp_path, compression):
+    bag = live_recorders.root / compression / 'bag'
+    rec = live_recorders.procs[compression]
+    # a prefix of several chunks with more than 100 twists is on disk: kill now
+    wait_until_flushed(bag, {'chunks': 3, '/tractor/twist': 101}, 'a flushed prefix')
+    rec.send_signal(signal.SIGKILL)
+    rec.wait()
     assert not (bag / 'metadata.yaml').exists()
     with pytest.raises(bag_io.BagError, match='did not close this bag'):
         bag_io.info(bag)
@@ -346,7 +362,6 @@ def test_killed_recorder_leaves_a_readable_prefix(tmp_path, compression):
     recovered = bag_io.info(tmp_path / 'recovered')
     assert recovered['message_count'] == len(messages)
     assert recovered['compression'] == compression
-    assert_no_orphans(env)
 
 
 @pytest.mark.slow

@@ -30,29 +30,33 @@ DURATION = '1.6'  # covers the start of the double step at 1 s and its ramp
 
 
 @pytest.fixture(scope='module')
-def offline():
+def offline(paper_run):
+    """The offline simulator over the shared paper run's duration (test/conftest.py)."""
     cfg = with_overrides(load_config(config_path('double_step.yaml')),
-                         {'scenario.duration_s': float(DURATION)})
+                         {'scenario.duration_s': paper_run.duration_s})
     return simulate(cfg)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize('single', [False, True], ids=['multi-process', 'single-process'])
-def test_graph_equals_offline_simulator_and_is_deterministic(tmp_path, offline, single):
-    runs = []
-    for i in range(2):
-        env = graph_env()
-        csv_path = tmp_path / f'graph{i}.csv'
-        out = launch('--duration', DURATION, '--csv', str(csv_path),
-                     *(['--single-process'] if single else []), env=env)
-        assert out.returncode == 0, out.stdout + out.stderr
-        assert 'over the ROS graph' in out.stdout
-        assert_no_orphans(env)
-        runs.append(read_csv(csv_path))
+def test_graph_equals_offline_simulator_and_is_deterministic(tmp_path, paper_run, offline,
+                                                             single):
+    """The session's shared paper run and one more run, multi- or single-process: each
+    equals the offline simulator to 1e-9 on every CSV column, and the two are identical."""
+    env = graph_env()
+    csv_path = tmp_path / 'graph.csv'
+    out = launch('--duration', f'{paper_run.duration_s:g}', '--csv', str(csv_path),
+                 *(['--single-process'] if single else []), env=env)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert_no_orphans(env)
+    runs = [read_csv(paper_run.csv), read_csv(csv_path)]
+    for text in (paper_run.out.stdout, out.stdout):
+        assert 'over the ROS graph' in text
     for name in COLUMNS:
         # Same trajectory as the offline simulator (heading via a quaternion: 1e-15 level).
-        np.testing.assert_allclose(runs[0][name], offline[name], rtol=0, atol=1e-9,
-                                   err_msg=name)
+        for run in runs:
+            np.testing.assert_allclose(run[name], offline[name], rtol=0, atol=1e-9,
+                                       err_msg=name)
         # Two graph runs are identical.
         np.testing.assert_array_equal(runs[0][name], runs[1][name], err_msg=name)
     assert np.max(np.abs(offline['yaw_moment_nm'])) > 100.0  # the controller did act

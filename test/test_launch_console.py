@@ -291,16 +291,11 @@ def test_a_lockstep_run_stops_at_the_wall_limit_and_reports_the_ticks_it_made(tm
 
 
 @pytest.fixture(scope='module')
-def recorded(tmp_path_factory):
+def recorded(paper_run):
     """A 2 s lockstep run of the paper graph, recorded (as the quick start does); the
-    driver's double step starts at 1 s."""
-    root = tmp_path_factory.mktemp('recorded')
-    env = graph_env()
-    out = run('launch', '--duration', '2', '--record', str(root / 'bag'), '--log-dir',
-              str(root / 'logs'), env=env)
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert_no_orphans(env)
-    return root, out
+    driver's double step starts at 1 s (the session's shared run, test/conftest.py)."""
+    assert paper_run.ticks == 2000
+    return paper_run.root, paper_run.out
 
 
 def test_the_recorder_reports_after_the_metrics_without_its_table(recorded):
