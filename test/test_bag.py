@@ -250,22 +250,25 @@ def test_recorder_refuses_to_overwrite(tmp_path):
 
 LIVE_RECORDERS = {'SIGINT': ('1.0', 'zstd'), 'SIGTERM': ('1.0', 'zstd'), 'none': ('0.2', 'none'),
                   'zstd': ('0.2', 'zstd'), 'lz4': ('0.2', 'lz4')}
-"""The recorders of :func:`live_recorders`: ``{name: (flush period s, compression)}``; the
-signal tests stop theirs with the signal, the kill tests kill theirs."""
+"""The recorders of :func:`live_recorders`: ``{name: (flush period s, compression)}``. The
+first two are stopped with their signal, the others killed (SIGKILL)."""
 
 
-class LiveRecorders(NamedTuple):
-    root: pathlib.Path
-    env: dict
-    procs: dict
+class Ended(NamedTuple):
+    """A recorder of :func:`live_recorders` after it was ended."""
+
+    bag: pathlib.Path
+    log: pathlib.Path
+    returncode: int
 
 
 @pytest.fixture(scope='module')
-def live_recorders(tmp_path_factory):
+def live_recorders(tmp_path_factory) -> dict[str, Ended]:
     """One live graph run in realtime mode (keeps publishing) and the recorders of
-    :data:`LIVE_RECORDERS` on it, each into its own bag (``root/<name>/bag``). sim_node's
-    first tick waits for all of them (``--external-readers``), so every bag starts at tick 0.
-    Each test ends one recorder its own way; the rest are stopped at the end."""
+    :data:`LIVE_RECORDERS` on it, each into its own bag. sim_node's first tick waits for all
+    of them (``--external-readers``), so every bag starts at tick 0. Each recorder is ended
+    once what its test needs is flushed: more than 100 twists (signals), and three chunks
+    (kills); the tests then read what each left."""
     root = tmp_path_factory.mktemp('live')
     env = graph_env()
     procs = {}
@@ -280,12 +283,23 @@ def live_recorders(tmp_path_factory):
          '--mode', 'realtime', '--rate-factor', '0.5', '--no-rows', '--log-dir',
          str(root / 'logs'), '--external-readers', str(len(procs))],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    ended = {}
     try:
-        yield LiveRecorders(root, env, procs)
+        for name, rec in procs.items():
+            bag = root / name / 'bag'
+            if name.startswith('SIG'):
+                wait_until_flushed(bag, {'/tractor/twist': 101}, 'flushed twists')
+                stop(rec, sig=getattr(signal, name))
+            else:  # a prefix of several chunks with more than 100 twists is on disk: kill now
+                wait_until_flushed(bag, {'chunks': 3, '/tractor/twist': 101}, 'a flushed prefix')
+                rec.send_signal(signal.SIGKILL)
+                rec.wait()
+            ended[name] = Ended(bag, root / name / 'rec.log', rec.returncode)
     finally:
         stop(*procs.values())
         stop(graph)
     assert_no_orphans(env)
+    return ended
 
 
 def flushed_counts(bag) -> dict[str, int]:
@@ -322,25 +336,17 @@ def recorder_up(log) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_recorder_closes_the_bag_on_signal(live_recorders, sig):
-    here = live_recorders.root / sig.name
-    rec = live_recorders.procs[sig.name]
-    wait_until_flushed(here / 'bag', {'/tractor/twist': 101}, 'flushed twists')
-    stop(rec, sig=sig)
-    assert rec.returncode == 0, (here / 'rec.log').read_text()
-    meta = bag_io.info(here / 'bag')  # complete: metadata.yaml and MCAP summary
+    rec = live_recorders[sig.name]
+    assert rec.returncode == 0, rec.log.read_text()
+    meta = bag_io.info(rec.bag)  # complete: metadata.yaml and MCAP summary
     assert meta['topics']['/tractor/twist']['count'] > 0
-    assert 'closed' in (here / 'rec.log').read_text()
+    assert 'closed' in rec.log.read_text()
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize('compression', ['none', 'zstd', 'lz4'])
 def test_killed_recorder_leaves_a_readable_prefix(live_recorders, tmp_path, compression):
-    bag = live_recorders.root / compression / 'bag'
-    rec = live_recorders.procs[compression]
-    # a prefix of several chunks with more than 100 twists is on disk: kill now
-    wait_until_flushed(bag, {'chunks': 3, '/tractor/twist': 101}, 'a flushed prefix')
-    rec.send_signal(signal.SIGKILL)
-    rec.wait()
+    bag = live_recorders[compression].bag
     assert not (bag / 'metadata.yaml').exists()
     with pytest.raises(bag_io.BagError, match='did not close this bag'):
         bag_io.info(bag)
