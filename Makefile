@@ -28,8 +28,9 @@ run: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
 	$(BIN)/tractor-hosm paper --out $(OUT)
 
+# PYTEST_ARGS: e.g. '-m "not ros"' (the fast tier) or '-n 2' (two workers, doc/testing.md).
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 # Line coverage of the whole suite, node subprocesses included (setup.cfg [coverage:run]);
 # the before/after figures in doc/testing.md come from this target.

@@ -29,7 +29,8 @@ setup(
         'bag': ['rosbags>=0.10.9', 'mcap>=1.6', 'mcap-ros2-support', 'zstandard', 'lz4'],
         'plot': ['matplotlib'],
         'test': ['pytest', 'pytest-timeout', 'mypy', 'types-PyYAML',
-                 'colcon-common-extensions', 'hypothesis', 'coverage>=7.10'],
+                 'colcon-common-extensions', 'hypothesis', 'coverage>=7.10',
+                 'pytest-xdist'],
     },
     zip_safe=True,
     entry_points={

@@ -19,13 +19,14 @@ failure: timings are not pass/fail on a shared machine.
 
 from __future__ import annotations
 
+import fcntl
 import inspect
+import json
 import os
 import pathlib
 import re
 import resource
 import subprocess
-import time
 from types import ModuleType
 from typing import Any, NamedTuple
 
@@ -81,16 +82,26 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> PaperRun:
     """``tractor-hosm launch --duration 2 --record --log-dir --csv``: the paper graph (HOSM,
     1 kHz lockstep, perturbed plant) for 2 s, the driver's double step starting at 1 s. Read,
     never changed, by the bag, graph and console tests (copy what a test alters); started once
-    per session on its own DDS domain, checked to leave no process behind."""
+    per session on its own DDS domain, checked to leave no process behind. Under pytest-xdist
+    the first worker that needs it runs it and the others read the same run."""
     from graph_tools import assert_no_orphans, graph_env, launch
 
-    root = tmp_path_factory.mktemp('paper_run')
+    shared = os.environ.get('PYTEST_XDIST_WORKER') is not None
+    root = tmp_path_factory.getbasetemp().parent / 'paper_run' if shared \
+        else tmp_path_factory.mktemp('paper_run')
+    root.mkdir(exist_ok=True)
     bag, logs, csv, duration_s = root / 'bag', root / 'logs', root / 'run.csv', 2.0
-    env = graph_env()
-    out = launch('--duration', f'{duration_s:g}', '--record', str(bag), '--log-dir', str(logs),
-                 '--csv', str(csv), env=env)
+    done = root / 'launch.json'
+    with (root / 'lock').open('w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # the other workers wait here for the first
+        if not done.exists():
+            env = graph_env()
+            out = launch('--duration', f'{duration_s:g}', '--record', str(bag), '--log-dir',
+                         str(logs), '--csv', str(csv), env=env)
+            assert_no_orphans(env)
+            done.write_text(json.dumps([out.args, out.returncode, out.stdout, out.stderr]))
+    out = subprocess.CompletedProcess(*json.loads(done.read_text()))
     assert out.returncode == 0, out.stdout + out.stderr
-    assert_no_orphans(env)
     return PaperRun(root, bag, logs, csv, out, duration_s)
 
 
@@ -120,14 +131,29 @@ def cpu_s() -> float:
 _SPENT: dict[str, list[float]] = {}
 """``{module path: [wall s, CPU s]}`` of this run."""
 
+_CPU_MARK = pytest.StashKey[float]()
+
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Any:
-    wall, cpu = time.monotonic(), cpu_s()
+    item.stash[_CPU_MARK] = cpu_s()
     yield
-    spent = _SPENT.setdefault(item.nodeid.split('::')[0], [0.0, 0.0])
-    spent[0] += time.monotonic() - wall
-    spent[1] += cpu_s() - cpu
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: Any) -> Any:
+    report = (yield).get_result()
+    now = cpu_s()
+    # CPU seconds of this phase travel with its report (to the controller under xdist)
+    report.user_properties = [*report.user_properties,
+                              ('cpu_s', now - item.stash.get(_CPU_MARK, now))]
+    item.stash[_CPU_MARK] = now
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    spent = _SPENT.setdefault(report.nodeid.split('::')[0], [0.0, 0.0])
+    spent[0] += report.duration
+    spent[1] += dict(report.user_properties).get('cpu_s', 0.0)
 
 
 def over_budget(spent: dict[str, list[float]], budget: dict[str, float]

@@ -28,10 +28,19 @@ def _domains_in_use() -> set[str]:
     return used
 
 
+def _other_workers_domain(domain: int) -> bool:
+    """Under pytest-xdist each worker takes the domains ``≡ its index`` modulo the number of
+    workers, so two workers never choose the same free domain at the same moment."""
+    worker, count = os.environ.get('PYTEST_XDIST_WORKER', ''), \
+        int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+    return worker.startswith('gw') and domain % count != int(worker[2:]) % count
+
+
 def graph_env() -> dict[str, str]:
     used = _domains_in_use()
     _DOMAIN[0] += 1
-    while str(_DOMAIN[0] % 230) in used or _DOMAIN[0] % 230 == 0:
+    while str(_DOMAIN[0] % 230) in used or _DOMAIN[0] % 230 == 0 or \
+            _other_workers_domain(_DOMAIN[0] % 230):
         _DOMAIN[0] += 1
     return {**os.environ, 'ROS_DOMAIN_ID': str(_DOMAIN[0] % 230),
             'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
