@@ -63,11 +63,17 @@ def _help_pages() -> list[tuple[str, ...]]:
 
 
 @pytest.mark.parametrize('args', _help_pages(), ids=lambda a: ' '.join(a))
-def test_every_help_page_is_plain_text(args):
-    out = run(*args)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith('usage: tractor-hosm')
-    assert rst_markup(out.stdout) == [], out.stdout
+def test_every_help_page_is_plain_text(args, capsys):
+    """In the test process (the pages are argparse's, the same in the installed command:
+    the next test runs that one)."""
+    from tractor_hosm_ros.cli.main import main
+
+    with pytest.raises(SystemExit) as done:
+        main(list(args))
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith('usage: tractor-hosm')
+    assert rst_markup(out) == [], out
 
 
 def test_every_command_is_listed_with_its_help_line():
