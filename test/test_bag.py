@@ -1,9 +1,10 @@
 """Recording and replay: rosbag2 MCAP bags written by recorder_node, played by replay_node.
 
-One recorded graph run (the session's shared ``paper_run``) is checked for loss, readability by rosbags and by the
-mcap reader, and its metadata.yaml against the rosbag2 version 9 layout; replay is checked in
-shadow mode (commands recomputed equal the recorded ones) and bag to bag; killed and damaged
-bags give what they flushed or a clear error.
+One recorded graph run (the session's shared ``paper_run``, test/conftest.py) is checked for
+loss, readability by rosbags and by the mcap reader, and its metadata.yaml against the
+rosbag2 version 9 layout; replay is checked in shadow mode (commands recomputed equal the
+recorded ones) and bag to bag; killed and damaged bags give what they flushed or a clear
+error (five recorders on one live graph).
 """
 
 from __future__ import annotations

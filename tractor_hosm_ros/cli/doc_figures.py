@@ -461,8 +461,8 @@ def write_figure(name: str, out: pathlib.Path) -> pathlib.Path:
     path = out / f'{name}.png'
     try:
         out.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=100, bbox_inches='tight', metadata={DATA_KEY: json.dumps(data, sort_keys=True),
-                                             'Software': None})
+        fig.savefig(path, dpi=100, bbox_inches='tight',
+                    metadata={DATA_KEY: json.dumps(data, sort_keys=True), 'Software': None})
     except OSError as err:
         raise FigureError(f'cannot write {path}: {err.strerror}') from err
     return path
