@@ -229,7 +229,7 @@ def draw_geometry(data: dict[str, Any]) -> Any:
     fig = Figure(figsize=(10, 5.0))
     ax = fig.add_subplot()
     p = {k: tuple(v) for k, v in data['points_m'].items()}
-    psi_i, theta, delta = data['implement_heading_rad'], data['theta_rad'], data['delta_f_rad']
+    psi_i, delta = data['implement_heading_rad'], data['delta_f_rad']
     L = data['lengths_m']
     # bodies
     _box(ax, ((p['front_axle'][0] + p['rear_axle'][0]) / 2, 0.0),
