@@ -26,7 +26,7 @@ from graph_tools import (assert_no_orphans, graph_env, launch,  # noqa: E402
                          our_processes, wait_for)
 
 
-DURATION = '1.6'  # covers the start of the double step at 1 s and its ramp
+DURATION = '1.2'  # covers the start of the double step at 1 s and its ramp (0.125 s)
 
 
 @pytest.fixture(scope='module')
