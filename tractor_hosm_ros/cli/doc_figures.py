@@ -224,10 +224,34 @@ def _box(ax: Any, centre: Any, length: float, width: float, heading: float,
     ax.add_patch(Polygon(corners, closed=True, fc=colour, ec=colour, alpha=alpha))
 
 
-def draw_geometry(data: dict[str, Any]) -> Any:
+def _edge(ax: Any, start: Any, end: Any, label: str, colour: str, rad: float,
+          shrink: float) -> None:
+    """A curved arrow from ``start`` to ``end`` with ``label`` at its bulge (arc3: the control
+    point is offset by ``rad`` times the length, to the left of the direction)."""
+    (xa, ya), (xb, yb) = start, end
+    _arrow(ax, start, end, colour, lw=1.2, rad=rad, shrinkA=shrink, shrinkB=shrink)
+    mx, my = (xa + xb) / 2 + rad * (yb - ya) * 0.5, (ya + yb) / 2 - rad * (xb - xa) * 0.5
+    ax.text(mx, my, label, fontsize=7, ha='center', va='center', color=colour,
+            bbox={'fc': 'white', 'ec': 'none', 'alpha': 0.85, 'pad': 0.5})
+
+
+def _canvas(width_in: float, height_in: float) -> tuple[Any, Any]:
+    """A figure of that size (inches) and its one axes."""
     Figure, _, _ = _matplotlib()
-    fig = Figure(figsize=(10, 5.0))
-    ax = fig.add_subplot()
+    fig = Figure(figsize=(width_in, height_in))
+    return fig, fig.add_subplot()
+
+
+def _diagram(ax: Any, xlim: tuple[float, float], ylim: tuple[float, float], title: str) -> None:
+    """Limits, no axes, the title."""
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.axis('off')
+    ax.set_title(title, fontsize=10)
+
+
+def draw_geometry(data: dict[str, Any]) -> Any:
+    fig, ax = _canvas(10, 5.0)
     p = {k: tuple(v) for k, v in data['points_m'].items()}
     psi_i, delta = data['implement_heading_rad'], data['delta_f_rad']
     L = data['lengths_m']
@@ -325,9 +349,7 @@ def draw_geometry(data: dict[str, Any]) -> Any:
 
 
 def draw_graph(data: dict[str, Any]) -> Any:
-    Figure, _, _ = _matplotlib()
-    fig = Figure(figsize=(12, 8.5))
-    ax = fig.add_subplot()
+    fig, ax = _canvas(12, 8.5)
     nodes = data['nodes']
     pos = {n: (math.cos(math.pi / 2 + 2 * math.pi * i / len(nodes)) * 4.0,
                math.sin(math.pi / 2 + 2 * math.pi * i / len(nodes)) * 3.0)
@@ -342,14 +364,7 @@ def draw_graph(data: dict[str, Any]) -> Any:
         if not e['to']:
             unread[e['from']].append(e['topic'])
     for (a, b), names in pairs.items():
-        (xa, ya), (xb, yb) = pos[a], pos[b]
-        _arrow(ax, (xa, ya), (xb, yb), NODE_COLOURS.get(a, 'k'), lw=1.2, rad=0.18,
-               shrinkA=40, shrinkB=40)
-        # label at the arc's bulge (arc3: control point offset rad * length, normal left)
-        mx, my = (xa + xb) / 2 + 0.18 * (yb - ya) * 0.5, (ya + yb) / 2 - 0.18 * (xb - xa) * 0.5
-        ax.text(mx, my, '\n'.join(names), fontsize=7, ha='center', va='center',
-                color=NODE_COLOURS.get(a, 'k'),
-                bbox={'fc': 'white', 'ec': 'none', 'alpha': 0.8, 'pad': 0.5})
+        _edge(ax, pos[a], pos[b], '\n'.join(names), NODE_COLOURS.get(a, 'k'), 0.18, 40)
     for n, (x, y) in pos.items():
         ax.text(x, y, n, ha='center', va='center', fontsize=11, color='white', weight='bold',
                 bbox={'boxstyle': 'round,pad=0.5', 'fc': NODE_COLOURS.get(n, 'k')})
@@ -361,18 +376,13 @@ def draw_graph(data: dict[str, Any]) -> Any:
                  'control tick (lockstep: 1 kHz in the paper run), controller/config once, '
                  'latched.')
     ax.text(-6.0, -3.75, '\n'.join(lines), ha='left', va='top', fontsize=7.5, color='0.3')
-    ax.set_xlim(-6.2, 6.2)
-    ax.set_ylim(-5.6, 3.6)
-    ax.axis('off')
-    ax.set_title('The closed-loop node graph: who publishes which topic to whom '
-                 '(nodes/registry.py)', fontsize=10)
+    _diagram(ax, (-6.2, 6.2), (-5.6, 3.6), 'The closed-loop node graph: who publishes which '
+             'topic to whom (nodes/registry.py)')
     return fig
 
 
 def draw_gate(data: dict[str, Any]) -> Any:
-    Figure, _, _ = _matplotlib()
-    fig = Figure(figsize=(10, 7))
-    ax = fig.add_subplot()
+    fig, ax = _canvas(10, 7)
     states = data['states']
     layout = {'FAULT': (0.0, 2.2), 'DISENGAGED': (-3.0, 0.0), 'ARMING': (0.0, -2.2),
               'ENGAGED': (3.0, 0.0)}
@@ -387,11 +397,7 @@ def draw_gate(data: dict[str, Any]) -> Any:
             ax.text(x, y + 0.42 if y >= 0 else y - 0.42, 'stays: ' + ', '.join(conds),
                     ha='center', va='bottom' if y >= 0 else 'top', fontsize=7, color='0.35')
             continue
-        (xa, ya), (xb, yb) = pos[src], pos[dst]
-        _arrow(ax, (xa, ya), (xb, yb), 'tab:blue', lw=1.2, rad=0.2, shrinkA=35, shrinkB=35)
-        mx, my = (xa + xb) / 2 + 0.2 * (yb - ya) * 0.5, (ya + yb) / 2 - 0.2 * (xb - xa) * 0.5
-        ax.text(mx, my, label, fontsize=7, ha='center', va='center', color='tab:blue',
-                bbox={'fc': 'white', 'ec': 'none', 'alpha': 0.85, 'pad': 0.5})
+        _edge(ax, pos[src], pos[dst], label, 'tab:blue', 0.2, 35)
     colours = {'FAULT': '#c44e52', 'DISENGAGED': '0.45', 'ARMING': '#dd8452',
                'ENGAGED': '#55a868'}
     for s, (x, y) in pos.items():
@@ -401,11 +407,8 @@ def draw_gate(data: dict[str, Any]) -> Any:
                      '(core/safety.py). Output: the law\'s request, clipped, only in ENGAGED;\n'
                      'elsewhere a ramp to zero at the rate limits.', ha='center', fontsize=8,
             color='0.3')
-    ax.set_xlim(-4.5, 4.5)
-    ax.set_ylim(-4.0, 3.2)
-    ax.axis('off')
-    ax.set_title("The safety gate's state machine (first true condition -> next state)",
-                 fontsize=10)
+    _diagram(ax, (-4.5, 4.5), (-4.0, 3.2),
+             "The safety gate's state machine (first true condition -> next state)")
     return fig
 
 
@@ -429,10 +432,7 @@ def draw_tick(data: dict[str, Any]) -> Any:
                     transform=ax.get_yaxis_transform())
             if k:
                 _arrow(ax, (-0.35, y + 0.72), (-0.35, y + 0.28), '0.4', lw=0.8, ms=7)
-        ax.set_xlim(-1.0, 1.0)
-        ax.set_ylim(-n + 0.4, 0.8)
-        ax.axis('off')
-        ax.set_title(f'one tick, controller.mode = {mode}', fontsize=10)
+        _diagram(ax, (-1.0, 1.0), (-n + 0.4, 0.8), f'one tick, controller.mode = {mode}')
     fig.suptitle('Data flow of one control tick: the calls ClosedLoop.tick makes, in order '
                  '(core/tick.py), and the node that runs each', fontsize=10)
     fig.subplots_adjust(left=0.02, right=0.98, top=0.9, bottom=0.02, wspace=0.3)
