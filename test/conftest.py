@@ -12,9 +12,10 @@ graph starts once for all of them.
 
 Each module's wall time and CPU time (the test process and every child process it waited
 for: launchers, nodes, command-line tools) are summed over its tests, set-up and tear-down
-included; at the end of a run the modules over their budget in doc/testing.md (the table
-between the ``budgets`` markers), and the modules without one, are listed. A report, never a
-failure: timings are not pass/fail on a shared machine.
+included; at the end of a run the modules whose CPU time is over their budget in
+doc/testing.md (the table between the ``budgets`` markers), and the modules without one, are
+listed. CPU time, because wall time on a shared machine says more about the machine than
+about the tests. A report, never a failure: timings are not pass/fail.
 """
 
 from __future__ import annotations
@@ -107,11 +108,11 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> PaperRun:
 
 BUDGETS = pathlib.Path(__file__).resolve().parents[1] / 'doc' / 'testing.md'
 """The page whose table between ``<!-- budgets:begin -->`` and ``<!-- budgets:end -->`` gives
-each test module its budget: ``| test/test_bag.py | 60 | ... |``, wall seconds."""
+each test module its budget: ``| `test/test_bag.py` | 60 | ... |``, CPU seconds."""
 
 
 def budgets(text: str) -> dict[str, float]:
-    """``{module path: budget in wall seconds}`` from the budget table of ``text``."""
+    """``{module path: budget in CPU seconds}`` from the budget table of ``text``."""
     m = re.search(r'<!-- budgets:begin -->(.*?)<!-- budgets:end -->', text, re.S)
     out: dict[str, float] = {}
     for line in m.group(1).splitlines() if m else ():
@@ -158,11 +159,11 @@ def pytest_runtest_logreport(report: pytest.TestReport) -> None:
 
 def over_budget(spent: dict[str, list[float]], budget: dict[str, float]
                 ) -> list[tuple[str, float, float, float | None]]:
-    """``(module, wall s, CPU s, budget s or None)`` of every module over its budget or
-    without one, slowest first."""
+    """``(module, wall s, CPU s, budget s or None)`` of every module whose CPU time is over
+    its budget or that has none, the most CPU first."""
     rows = [(m, w, c, budget.get(m)) for m, (w, c) in spent.items()
-            if m not in budget or w > budget[m]]
-    return sorted(rows, key=lambda r: -r[1])
+            if m not in budget or c > budget[m]]
+    return sorted(rows, key=lambda r: -r[2])
 
 
 def pytest_terminal_summary(terminalreporter: Any) -> None:
@@ -177,9 +178,10 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
         return
     load = os.getloadavg()[0]
     tr = terminalreporter
-    tr.section('test modules over their budget (doc/testing.md; a report, not a failure)')
-    tr.write_line(f'load average {load:.1f} on {os.cpu_count()} cores; wall s, CPU s of the '
+    tr.section('test modules over their CPU budget (doc/testing.md; a report, not a failure)')
+    tr.write_line(f'load average {load:.1f} on {os.cpu_count()} cores; CPU s of the test '
                   'process and its children')
+    width = max(len(r[0]) for r in rows)
     for module, wall, cpu, limit in rows:
-        tr.write_line(f'  {module}: {wall:7.1f} s wall, {cpu:7.1f} s CPU, budget '
-                      + (f'{limit:g} s' if limit is not None else 'none (add it)'))
+        tr.write_line(f'  {module:{width}}  {cpu:7.1f} s CPU ({wall:6.1f} s wall), budget '
+                      + (f'{limit:g} s' if limit is not None else 'none: add it'))
