@@ -31,12 +31,15 @@ class NodeInfo:
         Topics it publishes in a simulated (lockstep) run, relative names.
     publishes_by_wire
         Topics it publishes with ``timing: by_wire`` on a tractor (empty: not a by-wire node).
+    predictive_only
+        Of those, the topics it publishes only with ``controller.mode: predictive`` (the
+        observer's); a launcher that waits for them in another mode waits for nothing.
+    in_graph
+        One of the five nodes of the closed-loop graph (started by ``tractor-hosm launch``).
     subscribes
         Topics it reads in a simulated (lockstep) run of the default ``hosm`` mode, relative
         names, besides ``/clock`` (``test/test_graph.py`` compares them with a built node's
         subscriptions; ``doc/graph.png`` is drawn from them).
-    in_graph
-        One of the five nodes of the closed-loop graph (started by ``tractor-hosm launch``).
     """
 
     name: str
@@ -44,6 +47,7 @@ class NodeInfo:
     summary: str
     publishes: tuple[str, ...]
     publishes_by_wire: tuple[str, ...] = ()
+    predictive_only: tuple[str, ...] = ()
     in_graph: bool = True
     subscribes: tuple[str, ...] = ()
 
@@ -56,9 +60,14 @@ class NodeInfo:
         """Whether the node runs on a tractor's bus (``timing: by_wire``)."""
         return bool(self.publishes_by_wire)
 
+    def topics(self, mode: str, by_wire: bool = False) -> tuple[str, ...]:
+        """The topics it publishes with ``controller.mode`` ``mode``, by wire or simulated."""
+        base = self.publishes_by_wire if by_wire and self.by_wire else self.publishes
+        return tuple(t for t in base if mode == 'predictive' or t not in self.predictive_only)
 
-_ESTIMATOR = ('estimator/chi1', 'estimator/chi2', 'estimator/tractor_twist',
-              'estimator/chi2_std')  # the last two: predictive mode only
+
+_OBSERVER = ('estimator/tractor_twist', 'estimator/chi2_std')
+_ESTIMATOR = ('estimator/chi1', 'estimator/chi2') + _OBSERVER
 _CONTROLLER_COMMON = ('afs/steer_angle_cmd', 'rtv/yaw_moment_cmd', 'controller/tracking_error',
                       'controller/nominal_error_rate', 'controller/config')
 
@@ -81,7 +90,7 @@ NODES: dict[str, NodeInfo] = {n.name: n for n in (
              subscribes=('driver/road_wheel_angle', 'tractor/twist')),
     NodeInfo('estimator_node', 'EstimatorNode', 'super-twisting (HOSM) estimator of the lumped '
                                                 "uncertainty, or the predictive law's observer",
-             _ESTIMATOR, _ESTIMATOR,
+             _ESTIMATOR, _ESTIMATOR, predictive_only=_OBSERVER,
              subscribes=('tractor/twist', 'reference/twist', 'controller/nominal_error_rate')),
     NodeInfo('controller_node', 'ControllerNode', 'control law and actuator limits; by wire: '
                                                   'behind the safety gate',
