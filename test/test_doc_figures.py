@@ -61,9 +61,8 @@ def test_the_gate_figure_is_the_transition_table(drawn):
     assert data['states'] == [s.value for s in safety.GateState]
     rows = [[r[0].value, r[1], r[2].value] for r in doc_figures.gate_transitions()]
     assert data['transitions'] == rows
-    table = getattr(safety, 'TRANSITIONS', None)
-    if table is not None:
-        assert rows == [[r.state.value, r.condition, r.next_state.value] for r in table]
+    assert rows == [[r.state.value, r.condition, r.next_state.value]
+                    for r in safety.TRANSITIONS]
     # every state has a row for every condition: the machine is complete
     conditions = {r[1] for r in rows}
     for state in safety.GateState:

@@ -131,19 +131,9 @@ def gate_data() -> dict[str, Any]:
 
 
 def gate_transitions() -> tuple[tuple[Any, str, Any], ...]:
-    """``(state, condition, next_state)`` of every row of the gate's transition table:
-    ``core/safety.py``'s ``TRANSITIONS`` where it has one, else the precedence its
-    :meth:`~..core.safety.SafetyGate.command` evaluates (the module docstring's *States*)."""
-    table = getattr(safety, 'TRANSITIONS', None)
-    if table is not None:
-        return tuple((r.state, r.condition, r.next_state) for r in table)
-    s = safety.GateState
-    rows = []
-    for state in s:
-        rows += [(state, 'fault', s.FAULT), (state, 'not_requested', s.DISENGAGED),
-                 (state, 'out_of_speed_range', s.DISENGAGED), (state, 'arming', s.ARMING),
-                 (state, 'held', s.ENGAGED)]
-    return tuple(rows)
+    """``(state, condition, next_state)`` of every row of the gate's transition table,
+    ``core/safety.py``'s :data:`~..core.safety.TRANSITIONS`."""
+    return tuple((r.state, r.condition, r.next_state) for r in safety.TRANSITIONS)
 
 
 def tick_data(cfg: Config | None = None) -> dict[str, Any]:
