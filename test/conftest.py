@@ -5,7 +5,7 @@ A test module that uses the graph helpers (``graph_tools``, ``by_wire_tools``) o
 starts ROS 2 processes or joins a DDS domain: every test in it is marked ``ros``, so
 ``pytest -m "not ros"`` leaves the graph out without a list to keep up to date; so is every
 test that uses a shared graph run (:data:`ROS_FIXTURES`). ``slow`` is set by hand on the
-tests it fits (setup.cfg; doc/testing.md gives both definitions).
+tests it fits (pyproject.toml; doc/testing.md gives both definitions).
 
 Graph runs that several modules read are session fixtures here (:func:`paper_run`), so the
 graph starts once for all of them.

@@ -13,14 +13,28 @@ from types import ModuleType
 from typing import Sequence
 
 from ..core.errors import ExitCode, TractorHosmError
-from . import analyze, bag, doc_figures, launch, montecarlo, paper, shadow, simulate, study
+from . import (
+    analyze,
+    bag,
+    compare,
+    config,
+    doc_figures,
+    launch,
+    montecarlo,
+    paper,
+    shadow,
+    simulate,
+    slope_bound,
+    study,
+)
 
 # Subcommand name -> its module: HELP, DESCRIPTION, add_arguments(parser) and a cmd_<name>
 # function, '-' in the name as '_' (or, for a command with actions, add_arguments setting
 # func per action).
 COMMANDS: dict[str, ModuleType] = {
     'simulate': simulate, 'launch': launch, 'paper': paper, 'bag': bag, 'analyze': analyze,
-    'montecarlo': montecarlo, 'shadow': shadow, 'study': study, 'doc-figures': doc_figures,
+    'montecarlo': montecarlo, 'shadow': shadow, 'study': study, 'config': config,
+    'slope-bound': slope_bound, 'compare': compare, 'doc-figures': doc_figures,
 }
 
 

@@ -80,7 +80,7 @@ from .params import Config
 from .safety import (ESTIMATE, HITCH_ANGLE, IMPLEMENT_TWIST, REFERENCE, ROAD_WHEEL_ANGLE,
                      TRACTOR_ACCEL, TRACTOR_TWIST, GateError, GateState, GateStatus,
                      InputCheck, SafetyGate, SpeedRange)
-from .sensors import Truth
+from .sensors import ChannelValues
 from .tick import EstimatorStage, ObserverStage, ReferenceStage
 
 LAW_INPUTS: tuple[str, ...] = (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL_ANGLE,
@@ -540,11 +540,11 @@ class ByWireObserver:
         return ObserverOutput(est, float(stage.v_x_mps), (v_y - parsed[0], w - parsed[1]),
                               not self.degraded)
 
-    def _start_afresh(self, measured: Truth, t_s: float) -> None:
+    def _start_afresh(self, measured: ChannelValues, t_s: float) -> None:
         self.stage.restart(measured)
         self._t_restart = t_s
 
-    def _judge(self, est: ObserverEstimate, measured: Truth, t_s: float) -> None:
+    def _judge(self, est: ObserverEstimate, measured: ChannelValues, t_s: float) -> None:
         """The health verdict, with hysteresis: degraded when the health average exceeds its
         limit; consistent again once it is back below the clear level with a full
         ``health_window_s`` of evidence since the last restart. A degraded observer restarts
@@ -559,7 +559,7 @@ class ByWireObserver:
         if self.degraded and since_restart >= self.window_s:
             self._start_afresh(measured, t_s)
 
-    def _held_estimate(self, measured: Truth) -> ObserverEstimate:
+    def _held_estimate(self, measured: ChannelValues) -> ObserverEstimate:
         """The estimate of an observer held restarted: the measured motion, no disturbance,
         a fresh health average (what :meth:`core.tick.ObserverStage.restart` starts from)."""
         def one(v: float) -> np.ndarray:
@@ -570,13 +570,13 @@ class ByWireObserver:
             one(measured.implement_yaw_rate), one(measured.hitch_angle), zero, zero,
             one(math.nan), zero, zero, one(1.0), np.asarray([True]), zero, zero)
 
-    def _measured(self) -> Truth:
+    def _measured(self) -> ChannelValues:
         """The latest accepted value of every channel (zero for one never received: it is
         then never new, so never fused)."""
         def value(ch: str, j: int) -> float:
             sample = self._latest.get(ch)
             return sample[0][j] if sample is not None else 0.0
-        return Truth(value(TRACTOR_TWIST, 0), value(TRACTOR_TWIST, 1), value(TRACTOR_TWIST, 2),
+        return ChannelValues(value(TRACTOR_TWIST, 0), value(TRACTOR_TWIST, 1), value(TRACTOR_TWIST, 2),
                      value(TRACTOR_ACCEL, 0), value(IMPLEMENT_TWIST, 1),
                      value(IMPLEMENT_TWIST, 2), value(HITCH_ANGLE, 0),
                      value(ROAD_WHEEL_ANGLE, 0))
