@@ -110,7 +110,9 @@ def geometry_data(cfg: Config | None = None) -> dict[str, Any]:
 
 
 def graph_data() -> dict[str, Any]:
-    """Nodes of the closed-loop graph, and per topic its publisher and readers."""
+    """Nodes of the closed-loop graph, per topic its publisher and readers, the tick rate of
+    the paper run (every topic is published once per tick in lockstep) and the topics
+    published once, latched."""
     from ..nodes.registry import GRAPH_NODES, NODES
 
     edges = []
@@ -119,7 +121,9 @@ def graph_data() -> dict[str, Any]:
             readers = [n for n in GRAPH_NODES if topic in NODES[n].subscribes]
             edges.append({'topic': topic, 'from': pub, 'to': readers,
                           'type': topics.TOPIC_TYPES.get(topic, '')})
-    return {'nodes': list(GRAPH_NODES), 'edges': edges}
+    period_s = paper_config().controller.period_s
+    return {'nodes': list(GRAPH_NODES), 'edges': edges, 'tick_rate_hz': 1.0 / period_s,
+            'latched': [topics.RUN_CONFIG]}
 
 
 def gate_data() -> dict[str, Any]:
@@ -362,9 +366,9 @@ def draw_graph(data: dict[str, Any]) -> Any:
     for n, names in unread.items():
         for i in range(0, len(names), 4):
             lines.append(('    ' if i else f'  {n}: ') + ', '.join(names[i:i + 4]))
-    lines.append('sim_node publishes /clock after each tick; every topic is published once per '
-                 'control tick (lockstep: 1 kHz in the paper run), controller/config once, '
-                 'latched.')
+    lines.append(f"sim_node publishes /clock after each tick; every topic is published once per "
+                 f"control tick (lockstep: {data['tick_rate_hz']:g} Hz in the paper run), "
+                 f"{', '.join(data['latched'])} once, latched.")
     ax.text(-6.0, -3.75, '\n'.join(lines), ha='left', va='top', fontsize=7.5, color='0.3')
     _diagram(ax, (-6.2, 6.2), (-5.6, 3.6), 'The closed-loop node graph: who publishes which '
              'topic to whom (nodes/registry.py)')
