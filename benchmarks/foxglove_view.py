@@ -36,8 +36,12 @@ def _free_port() -> int:
 
 
 def _env(domain: int) -> dict[str, str]:
-    return {**os.environ, 'ROS_DOMAIN_ID': str(domain),
-            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
+    return {
+        **os.environ,
+        'ROS_DOMAIN_ID': str(domain),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+        'PYTHONUNBUFFERED': '1',
+    }
 
 
 GRAPH = ('sim_node', 'steer_node', 'reference_node', 'estimator_node', 'controller_node')
@@ -54,8 +58,10 @@ def _graph_cpu(domain: int, seen: dict[int, tuple[str, float]]) -> None:
         try:
             with open(f'/proc/{d.name}/cmdline', 'rb') as f:
                 cmd = f.read().decode(errors='replace')
-            node = next((n for n in GRAPH + ('foxglove_node',) if f'nodes.{n}' in cmd),
-                        'launcher' if 'cli.main\0launch' in cmd else None)
+            node = next(
+                (n for n in GRAPH + ('foxglove_node',) if f'nodes.{n}' in cmd),
+                'launcher' if 'cli.main\0launch' in cmd else None,
+            )
             if node is None:
                 continue
             with open(f'/proc/{d.name}/environ', 'rb') as f:
@@ -71,20 +77,42 @@ def _graph_cpu(domain: int, seen: dict[int, tuple[str, float]]) -> None:
 def run_once(duration: float, foxglove: bool, domain: int, work: str) -> dict[str, float]:
     """One launch; its real-time factor and, with the view, what the client received."""
     summary = os.path.join(work, f'run_{domain}.json')
-    cmd = [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'launch', '--duration',
-           str(duration), '--json', summary, '--log-dir', os.path.join(work, f'logs_{domain}')]
+    cmd = [
+        sys.executable,
+        '-m',
+        'tractor_hosm_ros.cli.main',
+        'launch',
+        '--duration',
+        str(duration),
+        '--json',
+        summary,
+        '--log-dir',
+        os.path.join(work, f'logs_{domain}'),
+    ]
     client = None
     seen_path = os.path.join(work, f'seen_{domain}.json')
     if foxglove:
         port = _free_port()
         cmd += ['--foxglove', '--foxglove-port', str(port)]
-        client = subprocess.Popen([sys.executable, '-m',
-                                   'tractor_hosm_ros.bag.foxglove_client',
-                                   f'ws://127.0.0.1:{port}', '--seconds', '3600',
-                                   '--connect-timeout', '120', '--json', seen_path],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    proc = subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+        client = subprocess.Popen(
+            [
+                sys.executable,
+                '-m',
+                'tractor_hosm_ros.bag.foxglove_client',
+                f'ws://127.0.0.1:{port}',
+                '--seconds',
+                '3600',
+                '--connect-timeout',
+                '120',
+                '--json',
+                seen_path,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    proc = subprocess.Popen(
+        cmd, env=_env(domain), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     cpu: dict[int, tuple[str, float]] = {}
     while proc.poll() is None:
         _graph_cpu(domain, cpu)
@@ -97,9 +125,12 @@ def run_once(duration: float, foxglove: bool, domain: int, work: str) -> dict[st
         raise SystemExit(f'launch failed ({out.returncode}):\n{out.stdout}\n{out.stderr}')
     with open(summary, encoding='utf-8') as f:
         m = json.load(f)
-    result = {'rtf': float(m['real_time_factor']), 'wall_s': float(m['wall_time_s']),
-              'graph_cpu_s': sum(c for n, c in cpu.values() if n in GRAPH),
-              'launcher_cpu_s': sum(c for n, c in cpu.values() if n == 'launcher')}
+    result = {
+        'rtf': float(m['real_time_factor']),
+        'wall_s': float(m['wall_time_s']),
+        'graph_cpu_s': sum(c for n, c in cpu.values() if n in GRAPH),
+        'launcher_cpu_s': sum(c for n, c in cpu.values() if n == 'launcher'),
+    }
     if client is not None:
         with open(seen_path, encoding='utf-8') as f:
             seen = json.load(f)
@@ -111,8 +142,9 @@ def run_once(duration: float, foxglove: bool, domain: int, work: str) -> dict[st
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--pairs', type=int, default=5, help='runs with and without (default 5)')
-    p.add_argument('--duration', type=float, default=5.0,
-                   help='simulated seconds per run (default 5)')
+    p.add_argument(
+        '--duration', type=float, default=5.0, help='simulated seconds per run (default 5)'
+    )
     p.add_argument('--domain', type=int, default=130, help='first ROS_DOMAIN_ID to use')
     p.add_argument('--json', help='write the results here')
     args = p.parse_args()
@@ -126,38 +158,59 @@ def main() -> int:
                 r = run_once(args.duration, foxglove, domain, work)
                 r['foxglove'] = foxglove
                 rows.append(r)
-                print(f'pair {i + 1}: {"with" if foxglove else "without"} view: real-time '
-                      f'factor {r["rtf"]:.3f}, graph CPU {r["graph_cpu_s"]:.1f} s, launcher '
-                      f'CPU {r["launcher_cpu_s"]:.1f} s', file=sys.stderr, flush=True)
+                print(
+                    f'pair {i + 1}: {"with" if foxglove else "without"} view: real-time '
+                    f'factor {r["rtf"]:.3f}, graph CPU {r["graph_cpu_s"]:.1f} s, launcher '
+                    f'CPU {r["launcher_cpu_s"]:.1f} s',
+                    file=sys.stderr,
+                    flush=True,
+                )
     without = [r['rtf'] for r in rows if not r['foxglove']]
     with_view = [r['rtf'] for r in rows if r['foxglove']]
     pairs = [(rows[2 * i], rows[2 * i + 1]) for i in range(args.pairs)]
-    ratios = [(b if b['foxglove'] else a)['rtf'] / (a if b['foxglove'] else b)['rtf']
-              for a, b in pairs]
+    ratios = [
+        (b if b['foxglove'] else a)['rtf'] / (a if b['foxglove'] else b)['rtf'] for a, b in pairs
+    ]
     med_without, med_with = statistics.median(without), statistics.median(with_view)
-    print(f'Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, '
-          f'CPython {platform.python_version()}, tractor_hosm_ros from '
-          f'{os.path.dirname(tractor_hosm_ros.__file__)}; 1-minute load average {load:.1f} at '
-          f'the start; {time.strftime("%Y-%m-%d")}.\n')
-    print('| pair | real-time factor without view | with view + client | ratio | CPU of the '
-          'five graph nodes without / with (s) | launcher CPU without / with (s), the bridge '
-          'runs there | messages received (channels) |')
+    print(
+        f'Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, '
+        f'CPython {platform.python_version()}, tractor_hosm_ros from '
+        f'{os.path.dirname(tractor_hosm_ros.__file__)}; 1-minute load average {load:.1f} at '
+        f'the start; {time.strftime("%Y-%m-%d")}.\n'
+    )
+    print(
+        '| pair | real-time factor without view | with view + client | ratio | CPU of the '
+        'five graph nodes without / with (s) | launcher CPU without / with (s), the bridge '
+        'runs there | messages received (channels) |'
+    )
     print('|---|---|---|---|---|---|---|')
     for i, (a, b) in enumerate(pairs):
         off, on = (a, b) if b['foxglove'] else (b, a)
-        print(f'| {i + 1} | {off["rtf"]:.3f} | {on["rtf"]:.3f} | {on["rtf"] / off["rtf"]:.3f} '
-              f'| {off["graph_cpu_s"]:.1f} / {on["graph_cpu_s"]:.1f} '
-              f'| {off["launcher_cpu_s"]:.1f} / {on["launcher_cpu_s"]:.1f} '
-              f'| {on.get("messages", 0)} ({on.get("channels", 0)}) |')
+        print(
+            f'| {i + 1} | {off["rtf"]:.3f} | {on["rtf"]:.3f} | {on["rtf"] / off["rtf"]:.3f} '
+            f'| {off["graph_cpu_s"]:.1f} / {on["graph_cpu_s"]:.1f} '
+            f'| {off["launcher_cpu_s"]:.1f} / {on["launcher_cpu_s"]:.1f} '
+            f'| {on.get("messages", 0)} ({on.get("channels", 0)}) |'
+        )
     cpu_off = statistics.median(r['graph_cpu_s'] for r in rows if not r['foxglove'])
     cpu_on = statistics.median(r['graph_cpu_s'] for r in rows if r['foxglove'])
-    print(f'| median | {med_without:.3f} | {med_with:.3f} | {med_with / med_without:.3f} '
-          f'(median of the pair ratios {statistics.median(ratios):.3f}) '
-          f'| {cpu_off:.1f} / {cpu_on:.1f} ({cpu_on / cpu_off:.3f}) | | |')
+    print(
+        f'| median | {med_without:.3f} | {med_with:.3f} | {med_with / med_without:.3f} '
+        f'(median of the pair ratios {statistics.median(ratios):.3f}) '
+        f'| {cpu_off:.1f} / {cpu_on:.1f} ({cpu_on / cpu_off:.3f}) | | |'
+    )
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
-            json.dump({'rows': rows, 'median_without': med_without,
-                       'median_with': med_with, 'ratios': ratios}, f, indent=1)
+            json.dump(
+                {
+                    'rows': rows,
+                    'median_without': med_without,
+                    'median_with': med_with,
+                    'ratios': ratios,
+                },
+                f,
+                indent=1,
+            )
     return 0
 
 

@@ -88,8 +88,9 @@ class Domains:
         raise SystemExit(f'error: every ROS domain of {self.ids[0]}-{self.ids[-1]} is in use')
 
 
-def start_up_s(command: list[str], args: list[str], domain: int, timeout_s: float,
-               log: pathlib.Path) -> float:
+def start_up_s(
+    command: list[str], args: list[str], domain: int, timeout_s: float, log: pathlib.Path
+) -> float:
     """Wall time from starting ``command launch ARGS`` to its first-tick line (s).
 
     Raises
@@ -98,14 +99,23 @@ def start_up_s(command: list[str], args: list[str], domain: int, timeout_s: floa
         The run printed no first-tick line or did not end with status 0 (its output is in
         ``log``).
     """
-    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain),
-           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
+    env = {
+        **os.environ,
+        'ROS_DOMAIN_ID': str(domain),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+        'PYTHONUNBUFFERED': '1',
+    }
     lines: list[str] = []
     seen: list[float] = []
     t0 = time.monotonic()
-    proc = subprocess.Popen([*command, 'launch', *args], env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [*command, 'launch', *args],
+        env=env,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
 
     def read() -> None:
         assert proc.stdout is not None
@@ -113,6 +123,7 @@ def start_up_s(command: list[str], args: list[str], domain: int, timeout_s: floa
             if not seen and FIRST_TICK.match(line):
                 seen.append(time.monotonic())
             lines.append(line)
+
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     try:
@@ -125,8 +136,9 @@ def start_up_s(command: list[str], args: list[str], domain: int, timeout_s: floa
         reader.join(timeout=10.0)
         log.write_text(''.join(lines), encoding='utf-8')
     if not seen or code != 0:
-        raise RuntimeError(f'exit status {code}, first tick {"seen" if seen else "not seen"}'
-                           f' (output: {log})')
+        raise RuntimeError(
+            f'exit status {code}, first tick {"seen" if seen else "not seen"} (output: {log})'
+        )
     return seen[0] - t0
 
 
@@ -136,8 +148,11 @@ def _load() -> str:
 
 def table(variants: list[Variant], labels: list[str]) -> list[str]:
     """Markdown rows: one per recording choice, median and max per command side by side."""
-    head = '| start-up, launch to first tick | ' + ' | '.join(
-        f'{label}: median s | {label}: max s' for label in labels) + ' |'
+    head = (
+        '| start-up, launch to first tick | '
+        + ' | '.join(f'{label}: median s | {label}: max s' for label in labels)
+        + ' |'
+    )
     rows = [head, '|---|' + '---:|---:|' * len(labels)]
     for record in (False, True):
         cells = []
@@ -155,19 +170,32 @@ def table(variants: list[Variant], labels: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split('\n\n')[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument('--runs', type=int, default=5, help='runs of each variant (default 5)')
-    p.add_argument('--duration', type=float, default=0.2,
-                   help='simulated seconds of each run (default 0.2)')
+    p.add_argument(
+        '--duration', type=float, default=0.2, help='simulated seconds of each run (default 0.2)'
+    )
     p.add_argument('--label', default='this tree', help='name of this environment')
-    p.add_argument('--vs', metavar='TRACTOR_HOSM',
-                   help="another tractor-hosm executable (another commit's environment)")
+    p.add_argument(
+        '--vs',
+        metavar='TRACTOR_HOSM',
+        help="another tractor-hosm executable (another commit's environment)",
+    )
     p.add_argument('--vs-label', default='other', help="name of the --vs command's version")
-    p.add_argument('--domains', default='150-229', metavar='FIRST-LAST',
-                   help='ROS domain IDs to use (default 150-229)')
-    p.add_argument('--timeout', type=float, default=300.0,
-                   help='wall seconds before a run counts as hung (default 300)')
+    p.add_argument(
+        '--domains',
+        default='150-229',
+        metavar='FIRST-LAST',
+        help='ROS domain IDs to use (default 150-229)',
+    )
+    p.add_argument(
+        '--timeout',
+        type=float,
+        default=300.0,
+        help='wall seconds before a run counts as hung (default 300)',
+    )
     p.add_argument('--json', type=pathlib.Path, help='also write the results to this file')
     args = p.parse_args(argv)
     if args.runs < 1 or args.duration <= 0.0:
@@ -181,14 +209,16 @@ def main(argv: list[str] | None = None) -> int:
         if shutil.which(args.vs) is None:
             p.error(f'--vs {args.vs}: not an executable')
         commands.append((args.vs_label, [args.vs]))
-    variants = [Variant(label, cmd, record) for label, cmd in commands
-                for record in (False, True)]
+    variants = [Variant(label, cmd, record) for label, cmd in commands for record in (False, True)]
     work = pathlib.Path(tempfile.mkdtemp(prefix='startup_bench_'))
     load_before = _load()
-    print(f'tractor_hosm_ros of this environment: {pathlib.Path(tractor_hosm_ros.__file__).parent}'
-          f'\n{args.runs} runs of each of {len(variants)} variants, --duration '
-          f'{args.duration:g}; {os.cpu_count()} cores, load average {load_before}; outputs in '
-          f'{work}', flush=True)
+    print(
+        f'tractor_hosm_ros of this environment: {pathlib.Path(tractor_hosm_ros.__file__).parent}'
+        f'\n{args.runs} runs of each of {len(variants)} variants, --duration '
+        f'{args.duration:g}; {os.cpu_count()} cores, load average {load_before}; outputs in '
+        f'{work}',
+        flush=True,
+    )
     for i in range(args.runs):
         for v in variants:
             name = f'{re.sub(r"[^A-Za-z0-9]+", "_", v.label)}_{"rec" if v.record else "plain"}_{i}'
@@ -199,23 +229,44 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 s = start_up_s(v.command, run_args, domain, args.timeout, work / f'{name}.out')
                 v.start_s.append(s)
-                print(f'  run {i + 1}/{args.runs} {v.label}, '
-                      f'{"recorded" if v.record else "unrecorded"}: first tick {s:.1f} s after '
-                      f'the launch (domain {domain})', flush=True)
+                print(
+                    f'  run {i + 1}/{args.runs} {v.label}, '
+                    f'{"recorded" if v.record else "unrecorded"}: first tick {s:.1f} s after '
+                    f'the launch (domain {domain})',
+                    flush=True,
+                )
             except (RuntimeError, subprocess.TimeoutExpired) as err:
                 v.failures.append(str(err))
-                print(f'  run {i + 1}/{args.runs} {v.label}, '
-                      f'{"recorded" if v.record else "unrecorded"}: failed: {err}', flush=True)
+                print(
+                    f'  run {i + 1}/{args.runs} {v.label}, '
+                    f'{"recorded" if v.record else "unrecorded"}: failed: {err}',
+                    flush=True,
+                )
     rows = table(variants, [label for label, _ in commands])
     print(f'\nload average before {load_before}, after {_load()} (1, 5, 15 min)')
     print('\n'.join(rows))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({
-            'duration_s': args.duration, 'runs': args.runs, 'load_before': load_before,
-            'load_after': _load(),
-            'variants': [{'label': v.label, 'record': v.record, 'start_up_s': v.start_s,
-                          'failures': v.failures} for v in variants]}, indent=1))
+        args.json.write_text(
+            json.dumps(
+                {
+                    'duration_s': args.duration,
+                    'runs': args.runs,
+                    'load_before': load_before,
+                    'load_after': _load(),
+                    'variants': [
+                        {
+                            'label': v.label,
+                            'record': v.record,
+                            'start_up_s': v.start_s,
+                            'failures': v.failures,
+                        }
+                        for v in variants
+                    ],
+                },
+                indent=1,
+            )
+        )
     return 0 if not any(v.failures for v in variants) else 1
 
 

@@ -28,6 +28,7 @@ pytest.importorskip('rclpy')
 
 from by_wire_tools import GOOD, FakeTractor, jitter_of  # noqa: E402
 from graph_tools import assert_no_orphans, graph_env, start_node, stop  # noqa: E402
+
 from tractor_hosm_ros.core.by_wire import ByWireController  # noqa: E402
 from tractor_hosm_ros.core.control import Controller  # noqa: E402
 from tractor_hosm_ros.core.params import load_config, with_overrides  # noqa: E402

@@ -12,15 +12,26 @@ import math
 import pathlib
 
 import pytest
-
 from test_safety import GOOD, H  # the 64 Hz grid and good samples of every channel
+
 from tractor_hosm_ros.core import safety
 from tractor_hosm_ros.core.params import SafetyParams, load_config, with_overrides
 from tractor_hosm_ros.core.resources import config_path
-from tractor_hosm_ros.core.safety import (CONDITIONS, ESTIMATE, TRACTOR_ACCEL, TRACTOR_TWIST,
-                                          TRANSITIONS, GateState, Level, SafetyGate,
-                                          SpeedRange, Transition, decide, required_channels,
-                                          transition_table_markdown)
+from tractor_hosm_ros.core.safety import (
+    CONDITIONS,
+    ESTIMATE,
+    TRACTOR_ACCEL,
+    TRACTOR_TWIST,
+    TRANSITIONS,
+    GateState,
+    Level,
+    SafetyGate,
+    SpeedRange,
+    Transition,
+    decide,
+    required_channels,
+    transition_table_markdown,
+)
 
 BUS = ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle', 'reference')
 DOC = pathlib.Path(__file__).resolve().parents[2] / 'doc' / 'by_wire.md'

@@ -310,15 +310,12 @@ def draw_geometry(data: dict[str, Any]) -> Any:
                 fontsize=9)
     # dimensions along the bodies
     y_dim = -1.55
-    marks = [('front_axle', 'cg', 'l_f_t', r'$l_{f,t}$'), ('cg', 'rear_axle', 'l_r_t',
-                                                         r'$l_{r,t}$'),
-             ('rear_axle', 'hitch', None, None)]
-    for a, b, key, label in marks:
-        if key is None:
-            continue
+    marks = [('front_axle', 'cg', 'l_f_t', r'$l_{f,t}$'),
+             ('cg', 'rear_axle', 'l_r_t', r'$l_{r,t}$')]
+    for a, b, key, symbol in marks:
         xa, xb = p[a][0], p[b][0]
         ax.annotate('', (xa, y_dim), (xb, y_dim), arrowprops={'arrowstyle': '<->', 'lw': 0.8})
-        ax.text((xa + xb) / 2, y_dim - 0.1, f'{label} {L[key]:g} m', ha='center', va='top',
+        ax.text((xa + xb) / 2, y_dim - 0.1, f'{symbol} {L[key]:g} m', ha='center', va='top',
                 fontsize=8)
     y2 = -2.25
     ax.annotate('', (cg[0], y2), (h[0], y2), arrowprops={'arrowstyle': '<->', 'lw': 0.8})
