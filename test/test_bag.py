@@ -284,18 +284,28 @@ def live_recorders(tmp_path_factory) -> dict[str, Ended]:
          '--mode', 'realtime', '--rate-factor', '0.5', '--no-rows', '--log-dir',
          str(root / 'logs'), '--external-readers', str(len(procs))],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    ended = {}
-    try:
+    needs = {name: {'/tractor/twist': 101} if name.startswith('SIG') else
+             {'chunks': 3, '/tractor/twist': 101} for name in procs}
+    ended: dict[str, Ended] = {}
+
+    def end_the_ready() -> bool:
+        """End each recorder whose bag holds what its test needs (so every bag stays small);
+        True once all are ended."""
         for name, rec in procs.items():
             bag = root / name / 'bag'
+            if name in ended or not all(flushed_counts(bag).get(k, 0) >= n
+                                        for k, n in needs[name].items()):
+                continue
             if name.startswith('SIG'):
-                wait_until_flushed(bag, {'/tractor/twist': 101}, 'flushed twists')
                 stop(rec, sig=getattr(signal, name))
             else:  # a prefix of several chunks with more than 100 twists is on disk: kill now
-                wait_until_flushed(bag, {'chunks': 3, '/tractor/twist': 101}, 'a flushed prefix')
                 rec.send_signal(signal.SIGKILL)
                 rec.wait()
             ended[name] = Ended(bag, root / name / 'rec.log', rec.returncode)
+        return len(ended) == len(procs)
+    try:
+        wait_for(end_the_ready, 180.0, f'every recorder to flush what its test needs ({needs})',
+                 poll_s=0.3)
     finally:
         stop(*procs.values())
         stop(graph)
