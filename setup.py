@@ -37,7 +37,7 @@ setup(
         'live': ['foxglove-sdk>=0.30', 'websockets>=13'],
         'test': ['pytest', 'pytest-timeout', 'mypy', 'types-PyYAML',
                  'colcon-common-extensions', 'hypothesis', 'jsonschema', 'ruff',
-                 'websockets>=13'],
+                 'websockets>=13', 'coverage>=7.10', 'pytest-xdist'],
         # benchmarks/params_libraries.py compares the records with these libraries
         'bench': ['pydantic>=2', 'cattrs'],
     },

@@ -26,33 +26,37 @@ from graph_tools import (assert_no_orphans, graph_env, launch,  # noqa: E402
                          our_processes, wait_for)
 
 
-DURATION = '1.6'  # covers the start of the double step at 1 s and its ramp
+DURATION = '1.2'  # covers the start of the double step at 1 s and its ramp (0.125 s)
 
 
 @pytest.fixture(scope='module')
-def offline():
+def offline(paper_run):
+    """The offline simulator over the shared paper run's duration (test/conftest.py)."""
     cfg = with_overrides(load_config(config_path('double_step.yaml')),
-                         {'scenario.duration_s': float(DURATION)})
+                         {'scenario.duration_s': paper_run.duration_s})
     return simulate(cfg)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize('single', [False, True], ids=['multi-process', 'single-process'])
-def test_graph_equals_offline_simulator_and_is_deterministic(tmp_path, offline, single):
-    runs = []
-    for i in range(2):
-        env = graph_env()
-        csv_path = tmp_path / f'graph{i}.csv'
-        out = launch('--duration', DURATION, '--csv', str(csv_path),
-                     *(['--single-process'] if single else []), env=env)
-        assert out.returncode == 0, out.stdout + out.stderr
-        assert 'over the ROS graph' in out.stdout
-        assert_no_orphans(env)
-        runs.append(read_csv(csv_path))
+def test_graph_equals_offline_simulator_and_is_deterministic(tmp_path, paper_run, offline,
+                                                             single):
+    """The session's shared paper run and one more run, multi- or single-process: each
+    equals the offline simulator to 1e-9 on every CSV column, and the two are identical."""
+    env = graph_env()
+    csv_path = tmp_path / 'graph.csv'
+    out = launch('--duration', f'{paper_run.duration_s:g}', '--csv', str(csv_path),
+                 *(['--single-process'] if single else []), env=env)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert_no_orphans(env)
+    runs = [read_csv(paper_run.csv), read_csv(csv_path)]
+    for text in (paper_run.out.stdout, out.stdout):
+        assert 'over the ROS graph' in text
     for name in COLUMNS:
         # Same trajectory as the offline simulator (heading via a quaternion: 1e-15 level).
-        np.testing.assert_allclose(runs[0][name], offline[name], rtol=0, atol=1e-9,
-                                   err_msg=name)
+        for run in runs:
+            np.testing.assert_allclose(run[name], offline[name], rtol=0, atol=1e-9,
+                                       err_msg=name)
         # Two graph runs are identical.
         np.testing.assert_array_equal(runs[0][name], runs[1][name], err_msg=name)
     assert np.max(np.abs(offline['yaw_moment_nm'])) > 100.0  # the controller did act
@@ -184,26 +188,34 @@ def test_sim_node_waits_for_every_reader_of_the_tractor_twist(tmp_path, monkeypa
     """The launcher's count of tractor/twist readers (sim_node's start condition) equals the
     subscriptions its nodes make, so an extra reader (``--external-readers``, a recorder)
     is really waited for. Each node is built in its own context with the launcher's
-    arguments; nothing is spun."""
+    arguments; nothing is spun. In the default graph, each node reads exactly the topics
+    the registry lists in ``subscribes`` and publishes only topics of its ``publishes``
+    (doc/graph.png is drawn from them)."""
     import rclpy
 
     from tractor_hosm_ros.launcher.launch import Launch, LaunchOptions
-    from tractor_hosm_ros.nodes.registry import node_class
+    from tractor_hosm_ros.nodes.registry import NODES, node_class
 
     env = graph_env()
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     launch = Launch(LaunchOptions(record_rows=False, log_dir=str(tmp_path), **options))
     topic = launch.remapped('tractor/twist')
     readers = {}
+    absolute = lambda names: {'/' + t.lstrip('/') for t in names}  # noqa: E731
     for name, cmd in launch.commands():
-        if name == 'sim_node':
-            continue
         ctx = rclpy.Context()
         rclpy.init(args=cmd[2:], context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
         try:
             node = node_class(name)(context=ctx)
-            readers[name] = sum(s.topic_name == topic for s in node.subscriptions)
+            subscribed = {s.topic_name for s in node.subscriptions}
+            published = {p.topic_name for p in node.publishers}
             node.destroy_node()
         finally:
             rclpy.try_shutdown(context=ctx)
+        if name != 'sim_node':
+            readers[name] = sum(t == topic for t in subscribed)
+        if not options:
+            info = NODES[name]
+            assert subscribed - {'/clock'} == absolute(info.subscribes), name
+            assert published - {'/parameter_events', '/rosout'} <= absolute(info.publishes), name
     assert launch.tractor_readers() == sum(readers.values()), readers

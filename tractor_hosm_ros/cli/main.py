@@ -18,6 +18,7 @@ from . import (
     bag,
     compare,
     config,
+    doc_figures,
     launch,
     montecarlo,
     paper,
@@ -28,11 +29,12 @@ from . import (
 )
 
 # Subcommand name -> its module: HELP, DESCRIPTION, add_arguments(parser) and a cmd_<name>
-# function (or, for a command with actions, add_arguments setting func per action).
+# function, '-' in the name as '_' (or, for a command with actions, add_arguments setting
+# func per action).
 COMMANDS: dict[str, ModuleType] = {
     'simulate': simulate, 'launch': launch, 'paper': paper, 'bag': bag, 'analyze': analyze,
     'montecarlo': montecarlo, 'shadow': shadow, 'study': study, 'config': config,
-    'slope-bound': slope_bound, 'compare': compare,
+    'slope-bound': slope_bound, 'compare': compare, 'doc-figures': doc_figures,
 }
 
 
