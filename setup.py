@@ -10,23 +10,35 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     description='HOSM-estimator-based AFS/RTV control of a tractor with towed implement, '
-                'as ROS 2 Jazzy nodes',
+    'as ROS 2 Jazzy nodes',
     license='Apache-2.0',
     python_requires='>=3.11',
     packages=find_packages(exclude=['test', 'test.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
-        (f'share/{PACKAGE}/config', sorted(glob('config/*.yaml')) + sorted(glob('config/*.csv'))
-         + ['config/schema.json', 'config/scenario.schema.json']),
+        (
+            f'share/{PACKAGE}/config',
+            sorted(glob('config/*.yaml'))
+            + sorted(glob('config/*.csv'))
+            + ['config/schema.json', 'config/scenario.schema.json'],
+        ),
         (f'share/{PACKAGE}/config/scenarios', sorted(glob('config/scenarios/*.yaml'))),
         (f'share/{PACKAGE}/config/foxglove', sorted(glob('config/foxglove/*.json'))),
         (f'share/{PACKAGE}/launch', sorted(glob('launch/*.launch.xml'))),
     ],
     # ROS itself comes from apt (colcon build) or from the 'ros' extra (pip workflow); it is
     # never a hard requirement, so a colcon build next to apt's rclpy does not pull wheels.
-    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'attrs>=22.2',
-                      'dask[distributed]', 'tqdm', 'numba'],
+    install_requires=[
+        'setuptools',
+        'numpy',
+        'scipy',
+        'pyyaml',
+        'attrs>=22.2',
+        'dask[distributed]',
+        'tqdm',
+        'numba',
+    ],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
         # zstandard and lz4 decompress chunks in bag_check (mcap's own requirements too)
@@ -35,9 +47,19 @@ setup(
         # the live view: Foxglove's WebSocket server (--foxglove, foxglove_node) and the
         # headless client (bag/foxglove_client.py)
         'live': ['foxglove-sdk>=0.30', 'websockets>=13'],
-        'test': ['pytest', 'pytest-timeout', 'mypy', 'types-PyYAML',
-                 'colcon-common-extensions', 'hypothesis', 'jsonschema', 'ruff',
-                 'websockets>=13', 'coverage>=7.10', 'pytest-xdist'],
+        'test': [
+            'pytest',
+            'pytest-timeout',
+            'mypy',
+            'types-PyYAML',
+            'colcon-common-extensions',
+            'hypothesis',
+            'jsonschema',
+            'ruff',
+            'websockets>=13',
+            'coverage>=7.10',
+            'pytest-xdist',
+        ],
         # benchmarks/params_libraries.py compares the records with these libraries
         'bench': ['pydantic>=2', 'cattrs'],
     },

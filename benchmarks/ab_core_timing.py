@@ -28,11 +28,15 @@ except ImportError:  # checkouts from before the Monte Carlo moved
     from tractor_hosm_ros.core.batch import draw_factors, simulate_batch  # type: ignore
 
 ROOT = pathlib.Path(tractor_hosm_ros.__file__).resolve().parent.parent
-SINGLE = {'single_hosm_1ms': {'controller.mode': 'hosm'},
-          'single_sampled_10ms': {'controller.mode': 'sampled', 'controller.period_s': 0.01},
-          'single_none_1ms': {'controller.mode': 'none'}}
-BATCH = {'mc_hosm_1ms': {'controller.mode': 'hosm'},
-         'mc_sampled_10ms': {'controller.mode': 'sampled', 'controller.period_s': 0.01}}
+SINGLE = {
+    'single_hosm_1ms': {'controller.mode': 'hosm'},
+    'single_sampled_10ms': {'controller.mode': 'sampled', 'controller.period_s': 0.01},
+    'single_none_1ms': {'controller.mode': 'none'},
+}
+BATCH = {
+    'mc_hosm_1ms': {'controller.mode': 'hosm'},
+    'mc_sampled_10ms': {'controller.mode': 'sampled', 'controller.period_s': 0.01},
+}
 
 
 def best(fn, repeat: int) -> float:

@@ -63,8 +63,12 @@ class SectionResult:
     notes: list[str] = field(default_factory=list)
 
     def markdown(self) -> str:
-        lines = [f'**{self.title}**', '', '| ' + ' | '.join(self.header) + ' |',
-                 '|' + '---|' * len(self.header)]
+        lines = [
+            f'**{self.title}**',
+            '',
+            '| ' + ' | '.join(self.header) + ' |',
+            '|' + '---|' * len(self.header),
+        ]
         lines += ['| ' + ' | '.join(r) + ' |' for r in self.rows]
         if self.notes:
             lines += [''] + [f'- {n}' for n in self.notes]
@@ -81,12 +85,15 @@ class Section:
 SECTIONS: dict[str, Section] = {}
 
 
-def section(name: str, help: str) -> Callable[[Callable[[Options], SectionResult]],
-                                                Callable[[Options], SectionResult]]:
+def section(
+    name: str, help: str
+) -> Callable[[Callable[[Options], SectionResult]], Callable[[Options], SectionResult]]:
     """Register a benchmark section under ``name`` (its command-line flag is ``--name``)."""
+
     def register(fn: Callable[[Options], SectionResult]) -> Callable[[Options], SectionResult]:
         SECTIONS[name] = Section(name, help, fn)
         return fn
+
     return register
 
 
@@ -106,11 +113,16 @@ def machine() -> dict[str, Any]:
         pass
     import scipy
 
-    return {'cpu': model, 'cores': os.cpu_count(), 'python': platform.python_version(),
-            'implementation': platform.python_implementation(), 'platform': platform.platform(),
-            'numpy': np.__version__, 'scipy': scipy.__version__,
-            'load_average_1min_at_start': os.getloadavg()[0] if hasattr(os, 'getloadavg')
-            else None}
+    return {
+        'cpu': model,
+        'cores': os.cpu_count(),
+        'python': platform.python_version(),
+        'implementation': platform.python_implementation(),
+        'platform': platform.platform(),
+        'numpy': np.__version__,
+        'scipy': scipy.__version__,
+        'load_average_1min_at_start': os.getloadavg()[0] if hasattr(os, 'getloadavg') else None,
+    }
 
 
 def paper_config(**overrides: Any) -> Config:
@@ -125,11 +137,14 @@ def fmt_s(seconds: float) -> str:
 
 # The continuous closed loop in the paper's force form without actuator limits: the form in
 # which the continuous-time law of doc/model.md §6 is defined. Our discrete run uses the same.
-NO_LIMITS = {'plant.form': 'force', 'controller.mode': 'hosm',
-             'controller.limits.afs_angle_max_deg': 45.0,
-             'controller.limits.afs_rate_max_deg_s': 1.0e4,
-             'controller.limits.yaw_moment_max_nm': 1.0e6,
-             'controller.limits.yaw_moment_rate_max_nm_s': 1.0e9}
+NO_LIMITS = {
+    'plant.form': 'force',
+    'controller.mode': 'hosm',
+    'controller.limits.afs_angle_max_deg': 45.0,
+    'controller.limits.afs_rate_max_deg_s': 1.0e4,
+    'controller.limits.yaw_moment_max_nm': 1.0e6,
+    'controller.limits.yaw_moment_rate_max_nm_s': 1.0e9,
+}
 
 
 # Decades from loose to tight, each refined at 1-2-5, until solve_ivp is as accurate as ours.
@@ -192,16 +207,26 @@ class ContinuousLoop:
         phy, phz = self.nominal.drift(v, wt, wi, th, dd)
         force, mz = self.nominal.input_for(
             -p.k_p_y * ey - p.k_i_y * iy + rd[0] - c2y - phy,
-            -p.k_p_z * ez - p.k_i_z * iz + rd[1] - c2z - phz)
+            -p.k_p_z * ez - p.k_i_z * iz + rd[1] - c2z - phz,
+        )
         gy, gz = self.nominal.input_effect(force, mz)
         nuy, nuz = phy + gy - rd[0], phz + gz - rd[1]
         a = self.true.accelerations(v, wt, wi, th, dd, force, mz)
         sy, sz = c1y - ey, c1z - ez
-        return [a[0], a[1], a[2], wt - wi, rd[0], rd[1], ey, ez,
-                -est.lambda1_y * math.copysign(math.sqrt(abs(sy)), sy) + c2y + nuy,
-                -est.lambda2_y * ((sy > 0.0) - (sy < 0.0)),
-                -est.lambda1_z * math.copysign(math.sqrt(abs(sz)), sz) + c2z + nuz,
-                -est.lambda2_z * ((sz > 0.0) - (sz < 0.0))]
+        return [
+            a[0],
+            a[1],
+            a[2],
+            wt - wi,
+            rd[0],
+            rd[1],
+            ey,
+            ez,
+            -est.lambda1_y * math.copysign(math.sqrt(abs(sy)), sy) + c2y + nuy,
+            -est.lambda2_y * ((sy > 0.0) - (sy < 0.0)),
+            -est.lambda1_z * math.copysign(math.sqrt(abs(sz)), sz) + c2z + nuz,
+            -est.lambda2_z * ((sz > 0.0) - (sz < 0.0)),
+        ]
 
     def solve(self, rtol: float, t_eval: np.ndarray, budget_s: float) -> dict[str, Any]:
         from scipy.integrate import solve_ivp
@@ -210,16 +235,33 @@ class ContinuousLoop:
         start, cpu = time.perf_counter(), time.process_time()
         self.deadline = start + budget_s
         try:
-            sol = solve_ivp(self.rhs, (0.0, float(t_eval[-1])), np.zeros(12), method='RK45',
-                            rtol=rtol, atol=rtol * 1e-3, t_eval=t_eval)
+            sol = solve_ivp(
+                self.rhs,
+                (0.0, float(t_eval[-1])),
+                np.zeros(12),
+                method='RK45',
+                rtol=rtol,
+                atol=rtol * 1e-3,
+                t_eval=t_eval,
+            )
         except BudgetExceeded as stop:
-            return {'rtol': rtol, 'finished': False, 'wall_time_s': time.perf_counter() - start,
-                    'cpu_time_s': time.process_time() - cpu, 'reached_t_s': stop.t_s,
-                    'rhs_evaluations': self.evaluations}
-        return {'rtol': rtol, 'finished': bool(sol.success),
+            return {
+                'rtol': rtol,
+                'finished': False,
                 'wall_time_s': time.perf_counter() - start,
                 'cpu_time_s': time.process_time() - cpu,
-                'rhs_evaluations': int(sol.nfev), 'v_y': sol.y[0], 'w_t': sol.y[1]}
+                'reached_t_s': stop.t_s,
+                'rhs_evaluations': self.evaluations,
+            }
+        return {
+            'rtol': rtol,
+            'finished': bool(sol.success),
+            'wall_time_s': time.perf_counter() - start,
+            'cpu_time_s': time.process_time() - cpu,
+            'rhs_evaluations': int(sol.nfev),
+            'v_y': sol.y[0],
+            'w_t': sol.y[1],
+        }
 
 
 def rel_error(a: tuple[np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.ndarray]) -> float:
@@ -233,14 +275,22 @@ def discrete_run(cfg: Config, h_s: float) -> dict[str, Any]:
     res = simulate(c)
     cpu = time.process_time() - cpu
     every = int(round(0.001 / h_s))
-    return {'period_s': h_s, 'wall_time_s': res.wall_time_s, 'cpu_time_s': cpu,
-            'success': res.success,
-            'saturated_ticks': res.saturated_ticks,
-            'v_y': res['v_y_mps'][::every], 'w_t': res['yaw_rate_rps'][::every]}
+    return {
+        'period_s': h_s,
+        'wall_time_s': res.wall_time_s,
+        'cpu_time_s': cpu,
+        'success': res.success,
+        'saturated_ticks': res.saturated_ticks,
+        'v_y': res['v_y_mps'][::every],
+        'w_t': res['yaw_rate_rps'][::every],
+    }
 
 
-@section('single-run', 'one offline run of the paper scenario at 1 ms against scipy solve_ivp '
-                       'of the continuous closed loop at equal accuracy')
+@section(
+    'single-run',
+    'one offline run of the paper scenario at 1 ms against scipy solve_ivp '
+    'of the continuous closed loop at equal accuracy',
+)
 def bench_single_run(opt: Options) -> SectionResult:
     duration = 5.0 if opt.quick else 35.0
     # 1. The headline: the shipped configuration, as `tractor-hosm simulate` runs it.
@@ -285,9 +335,14 @@ def bench_single_run(opt: Options) -> SectionResult:
         if r['finished']:
             r['error'] = rel_error((r.pop('v_y'), r.pop('w_t')), ref)
         ivp.append(r)
-        log(f'  solve_ivp RK45 rtol {rtol:g}: {r["wall_time_s"]:.2f} s, '
-            + (f'error {r["error"]:.2e}' if r['finished'] else
-               f'stopped at t = {r["reached_t_s"]:.2f} s (budget)'))
+        log(
+            f'  solve_ivp RK45 rtol {rtol:g}: {r["wall_time_s"]:.2f} s, '
+            + (
+                f'error {r["error"]:.2e}'
+                if r['finished']
+                else f'stopped at t = {r["reached_t_s"]:.2f} s (budget)'
+            )
+        )
         if r['finished'] and r['error'] <= ours_err:
             chosen = r
             break
@@ -299,21 +354,40 @@ def bench_single_run(opt: Options) -> SectionResult:
         check = loop.solve(chosen['rtol'] / 10, t_grid, opt.solve_ivp_budget_s)
         if check['finished']:
             check['error'] = rel_error((check.pop('v_y'), check.pop('w_t')), ref)
-        log(f'  solve_ivp check rtol {check["rtol"]:g}: {check["wall_time_s"]:.2f} s'
-            + (f', error {check["error"]:.2e}' if check['finished'] else ' (budget)'))
+        log(
+            f'  solve_ivp check rtol {check["rtol"]:g}: {check["wall_time_s"]:.2f} s'
+            + (f', error {check["error"]:.2e}' if check['finished'] else ' (budget)')
+        )
 
     def rtf(w: float) -> str:
         return f'{duration / w:.1f}x' if w > 0 else 'n/a'
 
     best = int(np.argmin([r.wall_time_s for r in shipped]))
     rows = [
-        ('ours, shipped config (angle form, limits), hosm at 1 ms', fmt_s(wall),
-         fmt_s(shipped_cpu[best]), rtf(wall), 'n/a', f'best of {len(shipped)}'),
-        ('ours, force form, no limits, hosm at 1 ms', fmt_s(ours['wall_time_s']),
-         fmt_s(ours['cpu_time_s']), rtf(ours['wall_time_s']), f'{ours_err:.1e}',
-         'the 1 kHz sampled-data loop: its error is the sampling of the law, not integration'),
-        (f'ours at {h_fine * 1e3:g} ms', fmt_s(fine['wall_time_s']), fmt_s(fine['cpu_time_s']),
-         rtf(fine['wall_time_s']), f'{fine_err:.1e}', 'part of the reference'),
+        (
+            'ours, shipped config (angle form, limits), hosm at 1 ms',
+            fmt_s(wall),
+            fmt_s(shipped_cpu[best]),
+            rtf(wall),
+            'n/a',
+            f'best of {len(shipped)}',
+        ),
+        (
+            'ours, force form, no limits, hosm at 1 ms',
+            fmt_s(ours['wall_time_s']),
+            fmt_s(ours['cpu_time_s']),
+            rtf(ours['wall_time_s']),
+            f'{ours_err:.1e}',
+            'the 1 kHz sampled-data loop: its error is the sampling of the law, not integration',
+        ),
+        (
+            f'ours at {h_fine * 1e3:g} ms',
+            fmt_s(fine['wall_time_s']),
+            fmt_s(fine['cpu_time_s']),
+            rtf(fine['wall_time_s']),
+            f'{fine_err:.1e}',
+            'part of the reference',
+        ),
     ]
     for r in ivp + ([check] if check else []):
         label = f'solve_ivp RK45, rtol {r["rtol"]:g}, atol rtol/1000'
@@ -322,13 +396,27 @@ def bench_single_run(opt: Options) -> SectionResult:
         if r is check:
             label += ' (check of the reference)'
         if r['finished']:
-            rows.append((label, fmt_s(r['wall_time_s']), fmt_s(r['cpu_time_s']),
-                         rtf(r['wall_time_s']), f'{r["error"]:.1e}',
-                         f'{r["rhs_evaluations"]} RHS evaluations'))
+            rows.append(
+                (
+                    label,
+                    fmt_s(r['wall_time_s']),
+                    fmt_s(r['cpu_time_s']),
+                    rtf(r['wall_time_s']),
+                    f'{r["error"]:.1e}',
+                    f'{r["rhs_evaluations"]} RHS evaluations',
+                )
+            )
         else:
-            rows.append((label, f'> {fmt_s(r["wall_time_s"])}', fmt_s(r['cpu_time_s']), 'n/a',
-                         'n/a', f'stopped by the budget at t = {r["reached_t_s"]:.2f} s of '
-                                f'{duration:g} s'))
+            rows.append(
+                (
+                    label,
+                    f'> {fmt_s(r["wall_time_s"])}',
+                    fmt_s(r['cpu_time_s']),
+                    'n/a',
+                    'n/a',
+                    f'stopped by the budget at t = {r["reached_t_s"]:.2f} s of {duration:g} s',
+                )
+            )
     notes = [
         f'Error: largest deviation of v_y and ω_t over the run from the continuous closed '
         f'loop, relative to their peak. Reference: the sampled-data loop at '
@@ -342,41 +430,62 @@ def bench_single_run(opt: Options) -> SectionResult:
     if done:
         # The tried rtol whose error is nearest ours (in ratio), whichever side it falls on.
         near = min(done, key=lambda r: abs(math.log(r['error'] / ours_err)))
-        notes.append(f'Nearest accuracy to our 1 ms run ({ours_err:.1e}): solve_ivp at rtol '
-                     f'{near["rtol"]:g} (error {near["error"]:.1e}) takes '
-                     f'{near["wall_time_s"] / ours["wall_time_s"]:.1f}x our wall time '
-                     f'({near["cpu_time_s"] / ours["cpu_time_s"]:.1f}x our CPU time).')
+        notes.append(
+            f'Nearest accuracy to our 1 ms run ({ours_err:.1e}): solve_ivp at rtol '
+            f'{near["rtol"]:g} (error {near["error"]:.1e}) takes '
+            f'{near["wall_time_s"] / ours["wall_time_s"]:.1f}x our wall time '
+            f'({near["cpu_time_s"] / ours["cpu_time_s"]:.1f}x our CPU time).'
+        )
     if chosen is not None:
-        notes.append(f'At least as accurate as our 1 ms run: rtol {chosen["rtol"]:g} (error '
-                     f'{chosen["error"]:.1e}), {chosen["wall_time_s"] / ours["wall_time_s"]:.1f}x '
-                     f'our wall time. For that accuracy our loop needs a finer period: at '
-                     f'{h_fine * 1e3:g} ms ({fine_err:.1e}) it takes '
-                     f'{fine["wall_time_s"] / chosen["wall_time_s"]:.2f}x the wall time of that '
-                     f'solve_ivp run.')
+        notes.append(
+            f'At least as accurate as our 1 ms run: rtol {chosen["rtol"]:g} (error '
+            f'{chosen["error"]:.1e}), {chosen["wall_time_s"] / ours["wall_time_s"]:.1f}x '
+            f'our wall time. For that accuracy our loop needs a finer period: at '
+            f'{h_fine * 1e3:g} ms ({fine_err:.1e}) it takes '
+            f'{fine["wall_time_s"] / chosen["wall_time_s"]:.2f}x the wall time of that '
+            f'solve_ivp run.'
+        )
     data = {
-        'duration_s': duration, 'shipped_config_wall_time_s': wall,
+        'duration_s': duration,
+        'shipped_config_wall_time_s': wall,
         'shipped_config_cpu_time_s': shipped_cpu[best],
         'shipped_config_real_time_factor': duration / wall,
-        'discrete': [{k: v for k, v in r.items() if k not in ('v_y', 'w_t')}
-                     | {'error': rel_error((r['v_y'], r['w_t']), ref)} for r in runs.values()],
-        'solve_ivp': ivp, 'solve_ivp_check': check,
+        'discrete': [
+            {k: v for k, v in r.items() if k not in ('v_y', 'w_t')}
+            | {'error': rel_error((r['v_y'], r['w_t']), ref)}
+            for r in runs.values()
+        ],
+        'solve_ivp': ivp,
+        'solve_ivp_check': check,
         'chosen_rtol': None if chosen is None else chosen['rtol'],
         'error_definition': 'max over the run of |x - x_ref| / max |x_ref|, x in (v_y, w_t)',
         'reference': f'Richardson extrapolation of the discrete loop at {h_fine} s and '
-                     f'{h_fine / 2} s',
+        f'{h_fine / 2} s',
     }
     return SectionResult(
         f'Single run: {duration:g} s double step (perturbed plant) against scipy solve_ivp',
-        data, ('run', 'wall time', 'CPU time', 'real-time factor (wall)',
-               'error vs continuous loop', 'note'),
-        rows, notes)
+        data,
+        (
+            'run',
+            'wall time',
+            'CPU time',
+            'real-time factor (wall)',
+            'error vs continuous loop',
+            'note',
+        ),
+        rows,
+        notes,
+    )
 
 
 # --- Monte Carlo throughput -----------------------------------------------------------------
 
 
-@section('montecarlo', 'Monte Carlo throughput (plant-runs per second) of the vectorised '
-                       'closed loop against looping the single-run simulator')
+@section(
+    'montecarlo',
+    'Monte Carlo throughput (plant-runs per second) of the vectorised '
+    'closed loop against looping the single-run simulator',
+)
 def bench_montecarlo(opt: Options) -> SectionResult:
     from tractor_hosm_ros.core.montecarlo import draw_factors, sample_config, simulate_batch
 
@@ -398,26 +507,59 @@ def bench_montecarlo(opt: Options) -> SectionResult:
         cpu = time.process_time()
         res = simulate_batch(cfg, factors[:n])
         cpu = time.process_time() - cpu
-        batches.append({'samples': n, 'wall_time_s': res.wall_time_s, 'cpu_time_s': cpu,
-                        'plant_runs_per_s': n / res.wall_time_s,
-                        'diverged': int(res.diverged.sum())})
+        batches.append(
+            {
+                'samples': n,
+                'wall_time_s': res.wall_time_s,
+                'cpu_time_s': cpu,
+                'plant_runs_per_s': n / res.wall_time_s,
+                'diverged': int(res.diverged.sum()),
+            }
+        )
         loop_total = n * per_run
         log(f'  batch of {n}: {res.wall_time_s:.2f} s')
-        rows.append((str(n), fmt_s(res.wall_time_s), fmt_s(cpu), f'{n / res.wall_time_s:.3g}',
-                     fmt_s(loop_total), f'{1 / per_run:.3g}',
-                     f'{loop_total / res.wall_time_s:.2g}x'))
-    notes = [f'Controller hosm at 1 ms, {duration:g} s double step per plant, factors uniform '
-             f'in [0.90, 1.10]. The loop column is extrapolated: the mean wall time of '
-             f'{looped} single runs through simulate() times N (the runs are independent, so '
-             f'the loop scales linearly).']
-    data = {'duration_s': duration, 'controller': 'hosm', 'period_s': 0.001,
-            'looped_runs': looped, 'looped_wall_time_s': loop_times,
-            'looped_cpu_time_s': loop_cpu,
-            'loop_plant_runs_per_s': 1 / per_run, 'batches': batches}
+        rows.append(
+            (
+                str(n),
+                fmt_s(res.wall_time_s),
+                fmt_s(cpu),
+                f'{n / res.wall_time_s:.3g}',
+                fmt_s(loop_total),
+                f'{1 / per_run:.3g}',
+                f'{loop_total / res.wall_time_s:.2g}x',
+            )
+        )
+    notes = [
+        f'Controller hosm at 1 ms, {duration:g} s double step per plant, factors uniform '
+        f'in [0.90, 1.10]. The loop column is extrapolated: the mean wall time of '
+        f'{looped} single runs through simulate() times N (the runs are independent, so '
+        f'the loop scales linearly).'
+    ]
+    data = {
+        'duration_s': duration,
+        'controller': 'hosm',
+        'period_s': 0.001,
+        'looped_runs': looped,
+        'looped_wall_time_s': loop_times,
+        'looped_cpu_time_s': loop_cpu,
+        'loop_plant_runs_per_s': 1 / per_run,
+        'batches': batches,
+    }
     return SectionResult(
-        f'Monte Carlo throughput: {duration:g} s double step per plant, hosm at 1 ms', data,
-        ('plants N', 'vectorised wall time', 'CPU time', 'plant-runs/s',
-         'simulate() loop, extrapolated', 'loop plant-runs/s', 'speed-up'), rows, notes)
+        f'Monte Carlo throughput: {duration:g} s double step per plant, hosm at 1 ms',
+        data,
+        (
+            'plants N',
+            'vectorised wall time',
+            'CPU time',
+            'plant-runs/s',
+            'simulate() loop, extrapolated',
+            'loop plant-runs/s',
+            'speed-up',
+        ),
+        rows,
+        notes,
+    )
 
 
 # --- the ROS graph and the recorder (benchmarks/graph_bench.py) -----------------------------
@@ -429,8 +571,11 @@ def _graph_bench() -> Any:
     return graph_bench
 
 
-@section('graph', 'node graph at 1 kHz lockstep (multi- and single-process, both executors) '
-                  'against a bare rclpy round trip measured in the same run')
+@section(
+    'graph',
+    'node graph at 1 kHz lockstep (multi- and single-process, both executors) '
+    'against a bare rclpy round trip measured in the same run',
+)
 def bench_graph(opt: Options) -> SectionResult:
     gb = _graph_bench()
     duration = 3.0 if opt.quick else 10.0
@@ -440,8 +585,17 @@ def bench_graph(opt: Options) -> SectionResult:
         log(f'graph: bare rclpy publish->subscribe round trip between two processes ({ex})')
         rts[ex] = rt = gb.roundtrip(500 if opt.quick else 3000, ex)
         log(f'  round trip p50 {rt["p50_ms"]:.3f} ms')
-        rows.append((f'bare round trip (2 processes, Float64), {names[ex]}', '—', '—',
-                     f'{rt["p50_ms"]:.3f}', f'{rt["p90_ms"]:.3f}', f'{rt["p99_ms"]:.3f}', '1'))
+        rows.append(
+            (
+                f'bare round trip (2 processes, Float64), {names[ex]}',
+                '—',
+                '—',
+                f'{rt["p50_ms"]:.3f}',
+                f'{rt["p90_ms"]:.3f}',
+                f'{rt["p99_ms"]:.3f}',
+                '1',
+            )
+        )
     for ex in gb.EXECUTORS:
         for single in (False, True):
             where = 'one process' if single else 'five processes'
@@ -450,31 +604,64 @@ def bench_graph(opt: Options) -> SectionResult:
             runs.append(r)
             log(f'  real-time factor {r["real_time_factor"]:.3f}')
             q = r['tick_ms']
-            rows.append((f'graph, {where}, {names[ex]}', f'{r["ticks_per_s"]:.0f}',
-                         f'{r["real_time_factor"]:.2f}', f'{q["p50"]:.3f}', f'{q["p90"]:.3f}',
-                         f'{q["p99"]:.3f}', f'{q["p50"] / rts[ex]["p50_ms"]:.1f}'))
-    notes = [f'{duration:g} s of the paper scenario (hosm, 1 ms lockstep, no run logger, no '
-             'recorder). Tick time: wall time from sim_node publishing the state of tick k to '
-             'its having the commands of tick k and publishing tick k+1, per tick. The nodes '
-             'spin rclpy\'s events executor (the default) or its SingleThreadedExecutor '
-             '(`TRACTOR_HOSM_EXECUTOR=single`); the ratio is against the round trip with the '
-             'same executor. Target: ≤ 1.5 bare round trips per tick (≥ 1× real time).']
-    return SectionResult('ROS graph at 1 kHz lockstep', {'roundtrip': rts, 'graph': runs},
-                         ('', 'ticks/s', 'real-time factor', 'tick p50 (ms)', 'p90 (ms)',
-                          'p99 (ms)', 'p50 / round trip'), rows, notes)
+            rows.append(
+                (
+                    f'graph, {where}, {names[ex]}',
+                    f'{r["ticks_per_s"]:.0f}',
+                    f'{r["real_time_factor"]:.2f}',
+                    f'{q["p50"]:.3f}',
+                    f'{q["p90"]:.3f}',
+                    f'{q["p99"]:.3f}',
+                    f'{q["p50"] / rts[ex]["p50_ms"]:.1f}',
+                )
+            )
+    notes = [
+        f'{duration:g} s of the paper scenario (hosm, 1 ms lockstep, no run logger, no '
+        'recorder). Tick time: wall time from sim_node publishing the state of tick k to '
+        'its having the commands of tick k and publishing tick k+1, per tick. The nodes '
+        "spin rclpy's events executor (the default) or its SingleThreadedExecutor "
+        '(`TRACTOR_HOSM_EXECUTOR=single`); the ratio is against the round trip with the '
+        'same executor. Target: ≤ 1.5 bare round trips per tick (≥ 1× real time).'
+    ]
+    return SectionResult(
+        'ROS graph at 1 kHz lockstep',
+        {'roundtrip': rts, 'graph': runs},
+        (
+            '',
+            'ticks/s',
+            'real-time factor',
+            'tick p50 (ms)',
+            'p90 (ms)',
+            'p99 (ms)',
+            'p50 / round trip',
+        ),
+        rows,
+        notes,
+    )
 
 
 @section('recorder', 'recorder_node: sustained messages per second with zero loss')
 def bench_recorder(opt: Options) -> SectionResult:
     gb = _graph_bench()
-    rates = (5000.0, 10000.0) if opt.quick else (5000.0, 10000.0, 15000.0, 20000.0, 30000.0, 40000.0)
+    rates = (
+        (5000.0, 10000.0) if opt.quick else (5000.0, 10000.0, 15000.0, 20000.0, 30000.0, 40000.0)
+    )
     seconds = 3.0 if opt.quick else 5.0
     rows, data = [], gb.recorder(rates, seconds)
     for r in data:
-        log(f'recorder: offered {r["offered_msgs_per_s"]:.0f}/s, sent {r["sent"]}, '
-            f'in bag {r["in_bag"]}')
-        rows.append((f'{r["offered_msgs_per_s"]:.0f}', f'{r["sent_per_s"]:.0f}',
-                     str(r['sent']), str(r['in_bag']), str(r['lost'])))
+        log(
+            f'recorder: offered {r["offered_msgs_per_s"]:.0f}/s, sent {r["sent"]}, '
+            f'in bag {r["in_bag"]}'
+        )
+        rows.append(
+            (
+                f'{r["offered_msgs_per_s"]:.0f}',
+                f'{r["sent_per_s"]:.0f}',
+                str(r['sent']),
+                str(r['in_bag']),
+                str(r['lost']),
+            )
+        )
     # Zero loss at a rate and at every lower one: a loss at a lower rate is not outrun by
     # luck at a higher one.
     lossless = []
@@ -482,43 +669,59 @@ def bench_recorder(opt: Options) -> SectionResult:
         if r['lost']:
             break
         lossless.append(r['sent_per_s'])
-    losses = [f"{r['lost']} at {r['offered_msgs_per_s']:.0f}/s" for r in data if r['lost']]
-    notes = [f'TwistStamped on 10 topics from one publisher process, {seconds:g} s per rate, '
-             'reliable transient-local keep-last 1000 (the graph\'s QoS); the recorder in its '
-             'own process. Highest rate with zero loss there and at every lower rate: '
-             + (f'{max(lossless):.0f} messages/s' if lossless else 'none of these')
-             + (f' (lost: {", ".join(losses)})' if losses else '')
-             + '. The 1 kHz graph publishes 17 messages per tick: 17 000 messages/s at 1× '
-             'real time.']
-    return SectionResult('Recorder throughput', {'rates': data}, (
-        'offered (msg/s)', 'achieved (msg/s)', 'sent', 'in bag', 'lost'), rows, notes)
+    losses = [f'{r["lost"]} at {r["offered_msgs_per_s"]:.0f}/s' for r in data if r['lost']]
+    notes = [
+        f'TwistStamped on 10 topics from one publisher process, {seconds:g} s per rate, '
+        "reliable transient-local keep-last 1000 (the graph's QoS); the recorder in its "
+        'own process. Highest rate with zero loss there and at every lower rate: '
+        + (f'{max(lossless):.0f} messages/s' if lossless else 'none of these')
+        + (f' (lost: {", ".join(losses)})' if losses else '')
+        + '. The 1 kHz graph publishes 17 messages per tick: 17 000 messages/s at 1× '
+        'real time.'
+    ]
+    return SectionResult(
+        'Recorder throughput',
+        {'rates': data},
+        ('offered (msg/s)', 'achieved (msg/s)', 'sent', 'in bag', 'lost'),
+        rows,
+        notes,
+    )
 
 
 # --- driver ---------------------------------------------------------------------------------
 
 
 def machine_line(m: dict[str, Any]) -> str:
-    return (f"Machine: {m['cpu']}, {m['cores']} cores, {m['implementation']} {m['python']}, "
-            f"numpy {m['numpy']}, scipy {m['scipy']}, {m['platform']}. The machine is shared: "
-            'wall times vary by tens of per cent between runs; CPU times vary less.')
+    return (
+        f'Machine: {m["cpu"]}, {m["cores"]} cores, {m["implementation"]} {m["python"]}, '
+        f'numpy {m["numpy"]}, scipy {m["scipy"]}, {m["platform"]}. The machine is shared: '
+        'wall times vary by tens of per cent between runs; CPU times vary less.'
+    )
 
 
 def section_chunk(name: str, result: SectionResult, command: str, load: float | None) -> str:
     """One section's text in the docs, delimited so that a later run of other sections keeps it."""
     load_s = '' if load is None else f', 1-minute load average {load:.1f} at the start'
-    return (f'<!-- section:{name} -->\n{result.markdown()}\n\nMeasured with `{command}`{load_s}.'
-            f'\n<!-- /section:{name} -->')
+    return (
+        f'<!-- section:{name} -->\n{result.markdown()}\n\nMeasured with `{command}`{load_s}.'
+        f'\n<!-- /section:{name} -->'
+    )
 
 
-def update_doc(info: dict[str, Any], chunks: dict[str, str],
-                  readme: pathlib.Path = ROOT / 'doc' / 'benchmarks.md') -> None:
+def update_doc(
+    info: dict[str, Any],
+    chunks: dict[str, str],
+    readme: pathlib.Path = ROOT / 'doc' / 'benchmarks.md',
+) -> None:
     """Replace the sections just measured in the block of doc/benchmarks.md, keep the others."""
     doc = readme.read_text(encoding='utf-8')
     if BEGIN not in doc or END not in doc:
         raise SystemExit(f'error: {readme} has no {BEGIN} ... {END} markers')
     a, b = doc.index(BEGIN) + len(BEGIN), doc.index(END)
-    old = {m.group(1): m.group(0) for m in re.finditer(
-        r'<!-- section:(\S+) -->.*?<!-- /section:\1 -->', doc[a:b], flags=re.S)}
+    old = {
+        m.group(1): m.group(0)
+        for m in re.finditer(r'<!-- section:(\S+) -->.*?<!-- /section:\1 -->', doc[a:b], flags=re.S)
+    }
     merged = {**old, **chunks}
     order = [n for n in SECTIONS if n in merged] + [n for n in merged if n not in SECTIONS]
     block = machine_line(info) + '\n\n' + '\n\n'.join(merged[n] for n in order)
@@ -528,37 +731,59 @@ def update_doc(info: dict[str, Any], chunks: dict[str, str],
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        description=__doc__.split('\n\n')[0] + ' Without section flags every section runs.')
+        description=__doc__.split('\n\n')[0] + ' Without section flags every section runs.'
+    )
     for s in SECTIONS.values():
-        parser.add_argument(f'--{s.name}', action='append_const', const=s.name,
-                            dest='sections', help=s.help)
-    parser.add_argument('--quick', action='store_true',
-                        help='5 s scenario instead of 35 s, Monte Carlo up to N = 100')
-    parser.add_argument('--json', default=str(ROOT / 'out' / 'benchmarks.json'),
-                        metavar='PATH', help='results file (default out/benchmarks.json)')
-    parser.add_argument('--doc', action='store_true',
-                        help='replace the benchmarks block of doc/benchmarks.md')
-    parser.add_argument('--solve-ivp-budget', type=float, default=900.0, metavar='SECONDS',
-                        help='wall-time budget of one solve_ivp call (default 900 s); a call '
-                             'over budget is reported as unfinished')
+        parser.add_argument(
+            f'--{s.name}', action='append_const', const=s.name, dest='sections', help=s.help
+        )
+    parser.add_argument(
+        '--quick',
+        action='store_true',
+        help='5 s scenario instead of 35 s, Monte Carlo up to N = 100',
+    )
+    parser.add_argument(
+        '--json',
+        default=str(ROOT / 'out' / 'benchmarks.json'),
+        metavar='PATH',
+        help='results file (default out/benchmarks.json)',
+    )
+    parser.add_argument(
+        '--doc', action='store_true', help='replace the benchmarks block of doc/benchmarks.md'
+    )
+    parser.add_argument(
+        '--solve-ivp-budget',
+        type=float,
+        default=900.0,
+        metavar='SECONDS',
+        help='wall-time budget of one solve_ivp call (default 900 s); a call '
+        'over budget is reported as unfinished',
+    )
     args = parser.parse_args(argv)
     names = args.sections or list(SECTIONS)
     opt = Options(quick=args.quick, solve_ivp_budget_s=args.solve_ivp_budget)
     info = machine()
-    log(f"{info['cpu']}, {info['cores']} cores, Python {info['python']}")
+    log(f'{info["cpu"]}, {info["cores"]} cores, Python {info["python"]}')
     results = []
     for name in names:
         log(f'== {name}')
         results.append(SECTIONS[name].run(opt))
-    command = 'python benchmarks/benchmarks.py ' + ' '.join(argv if argv is not None
-                                                         else sys.argv[1:])
-    doc = {'machine': info, 'command': command.strip(), 'quick': args.quick,
-           'sections': {n: r.data for n, r in zip(names, results)}}
+    command = 'python benchmarks/benchmarks.py ' + ' '.join(
+        argv if argv is not None else sys.argv[1:]
+    )
+    doc = {
+        'machine': info,
+        'command': command.strip(),
+        'quick': args.quick,
+        'sections': {n: r.data for n, r in zip(names, results)},
+    }
     out = pathlib.Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1, default=float) + '\n', encoding='utf-8')
-    chunks = {n: section_chunk(n, r, command.strip(), info['load_average_1min_at_start'])
-              for n, r in zip(names, results)}
+    chunks = {
+        n: section_chunk(n, r, command.strip(), info['load_average_1min_at_start'])
+        for n, r in zip(names, results)
+    }
     print(machine_line(info) + '\n\n' + '\n\n'.join(r.markdown() for r in results))
     log(f'JSON: {out}')
     if args.doc:

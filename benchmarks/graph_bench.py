@@ -27,9 +27,13 @@ EXECUTORS = ('events', 'single')  # tractor_hosm_ros.ros_common.make_executor
 
 def _env(executor: str = 'events') -> dict[str, str]:
     _DOMAIN[0] += 1
-    return {**os.environ, 'ROS_DOMAIN_ID': str(_DOMAIN[0] % 230),
-            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1',
-            'TRACTOR_HOSM_EXECUTOR': executor}
+    return {
+        **os.environ,
+        'ROS_DOMAIN_ID': str(_DOMAIN[0] % 230),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+        'PYTHONUNBUFFERED': '1',
+        'TRACTOR_HOSM_EXECUTOR': executor,
+    }
 
 
 def _executor(context: Any, kind: str | None = None) -> Any:
@@ -55,9 +59,12 @@ def _stop(proc: subprocess.Popen) -> None:
 def _qos() -> Any:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
 
 
 def pong() -> None:
@@ -90,9 +97,13 @@ def roundtrip(n: int = 3000, executor: str = 'events') -> dict[str, Any]:
     from std_msgs.msg import Float64
 
     env = _env(executor)
-    proc = subprocess.Popen([sys.executable, __file__, 'pong'], env=env,
-                            start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, __file__, 'pong'],
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
     node = rclpy.create_node('ping', context=ctx)
@@ -103,8 +114,9 @@ def roundtrip(n: int = 3000, executor: str = 'events') -> dict[str, Any]:
     ex.add_node(node)
     try:
         deadline = time.monotonic() + 30
-        while (pub.get_subscription_count() == 0 or node.count_publishers('pong') == 0) \
-                and time.monotonic() < deadline:
+        while (
+            pub.get_subscription_count() == 0 or node.count_publishers('pong') == 0
+        ) and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
         time.sleep(0.5)
         rtt = []
@@ -115,9 +127,14 @@ def roundtrip(n: int = 3000, executor: str = 'events') -> dict[str, Any]:
                 ex.spin_once(timeout_sec=1.0)
             rtt.append(time.perf_counter() - t0)
         d = np.array(rtt[100:]) * 1e3
-        return {'n': n, 'executor': executor, 'p50_ms': float(np.percentile(d, 50)),
-                'p90_ms': float(np.percentile(d, 90)), 'p99_ms': float(np.percentile(d, 99)),
-                'mean_ms': float(d.mean())}
+        return {
+            'n': n,
+            'executor': executor,
+            'p50_ms': float(np.percentile(d, 50)),
+            'p90_ms': float(np.percentile(d, 90)),
+            'p99_ms': float(np.percentile(d, 99)),
+            'mean_ms': float(d.mean()),
+        }
     finally:
         ex.shutdown()
         node.destroy_node()
@@ -128,15 +145,30 @@ def roundtrip(n: int = 3000, executor: str = 'events') -> dict[str, Any]:
 # --- the lockstep graph ---------------------------------------------------------------------
 
 
-def graph(duration_s: float = 5.0, single: bool = False,
-          executor: str = 'events') -> dict[str, Any]:
+def graph(
+    duration_s: float = 5.0, single: bool = False, executor: str = 'events'
+) -> dict[str, Any]:
     """The paper graph at 1 kHz lockstep: ticks per second, real-time factor, tick latency."""
     env = _env(executor)
     with tempfile.TemporaryDirectory(prefix='tractor_bench_') as tmp:
         out = subprocess.run(
-            [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'launch', '--duration', str(duration_s),
-             '--no-rows', '--log-dir', tmp, *(['--single-process'] if single else [])],
-            env=env, capture_output=True, text=True, timeout=3600)
+            [
+                sys.executable,
+                '-m',
+                'tractor_hosm_ros.cli.main',
+                'launch',
+                '--duration',
+                str(duration_s),
+                '--no-rows',
+                '--log-dir',
+                tmp,
+                *(['--single-process'] if single else []),
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=3600,
+        )
         if out.returncode != 0:
             raise RuntimeError(out.stdout + out.stderr)
         log = pathlib.Path(tmp, 'graph.log' if single else 'sim_node.log').read_text()
@@ -145,9 +177,15 @@ def graph(duration_s: float = 5.0, single: bool = False,
     if not (m and q):
         raise RuntimeError(f'no timing in the sim_node log:\n{log[-2000:]}')
     ticks, wall = int(m.group(1)), float(m.group(2))
-    return {'processes': 'single' if single else 'multi', 'executor': executor, 'ticks': ticks, 'wall_s': wall,
-            'ticks_per_s': ticks / wall, 'real_time_factor': ticks * 1e-3 / wall,
-            'tick_ms': json.loads(q.group(1))}
+    return {
+        'processes': 'single' if single else 'multi',
+        'executor': executor,
+        'ticks': ticks,
+        'wall_s': wall,
+        'ticks_per_s': ticks / wall,
+        'real_time_factor': ticks * 1e-3 / wall,
+        'tick_ms': json.loads(q.group(1)),
+    }
 
 
 # --- the recorder ---------------------------------------------------------------------------
@@ -164,8 +202,7 @@ def _flood(rate_hz: float, seconds: float, topics: int, env: dict[str, str]) -> 
     pubs = [node.create_publisher(TwistStamped, f'flood/t{i}', _qos()) for i in range(topics)]
     try:
         deadline = time.monotonic() + 30
-        while any(p.get_subscription_count() == 0 for p in pubs) and \
-                time.monotonic() < deadline:
+        while any(p.get_subscription_count() == 0 for p in pubs) and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)
         per_ms = rate_hz / 1000.0
@@ -184,8 +221,9 @@ def _flood(rate_hz: float, seconds: float, topics: int, env: dict[str, str]) -> 
         rclpy.try_shutdown(context=ctx)
 
 
-def recorder(rates_hz: tuple[float, ...] = (5000, 10000, 20000), seconds: float = 5.0,
-             topics: int = 10) -> list[dict[str, Any]]:
+def recorder(
+    rates_hz: tuple[float, ...] = (5000, 10000, 20000), seconds: float = 5.0, topics: int = 10
+) -> list[dict[str, Any]]:
     """Messages per second recorder_node keeps with zero loss (sent vs in the bag)."""
     from tractor_hosm_ros.bag import io as bag_io
 
@@ -194,20 +232,37 @@ def recorder(rates_hz: tuple[float, ...] = (5000, 10000, 20000), seconds: float 
         env = _env()
         with tempfile.TemporaryDirectory(prefix='tractor_bench_') as tmp:
             bag = pathlib.Path(tmp, 'bag')
-            rec = subprocess.Popen([sys.executable, '-m', 'tractor_hosm_ros.nodes.recorder_node',
-                                    '--ros-args', '-p', f'bag_path:={bag}',
-                                    '-p', 'topics:=' + ','.join(f'/flood/t{i}'
-                                                                for i in range(topics))],
-                                   env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.DEVNULL)
+            rec = subprocess.Popen(
+                [
+                    sys.executable,
+                    '-m',
+                    'tractor_hosm_ros.nodes.recorder_node',
+                    '--ros-args',
+                    '-p',
+                    f'bag_path:={bag}',
+                    '-p',
+                    'topics:=' + ','.join(f'/flood/t{i}' for i in range(topics)),
+                ],
+                env=env,
+                start_new_session=True,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
             try:
                 sent = _flood(rate, seconds, topics, env)
                 time.sleep(3.0)  # let it drain
             finally:
                 _stop(rec)
             got = bag_io.info(bag)['message_count']
-        rows.append({'offered_msgs_per_s': rate, 'sent': sent, 'in_bag': got,
-                     'sent_per_s': sent / seconds, 'lost': sent - got})
+        rows.append(
+            {
+                'offered_msgs_per_s': rate,
+                'sent': sent,
+                'in_bag': got,
+                'sent_per_s': sent / seconds,
+                'lost': sent - got,
+            }
+        )
     return rows
 
 
@@ -219,11 +274,18 @@ def main() -> None:
     if a.what == 'pong':
         pong()
         return
-    print(json.dumps({'roundtrip': [roundtrip(500 if a.quick else 3000, e) for e in EXECUTORS],
-                      'graph': [graph(2.0 if a.quick else 5.0, s, e)
-                                for e in EXECUTORS for s in (False, True)],
-                      'recorder': recorder((5000,) if a.quick else (5000, 10000, 20000))},
-                     indent=2))
+    print(
+        json.dumps(
+            {
+                'roundtrip': [roundtrip(500 if a.quick else 3000, e) for e in EXECUTORS],
+                'graph': [
+                    graph(2.0 if a.quick else 5.0, s, e) for e in EXECUTORS for s in (False, True)
+                ],
+                'recorder': recorder((5000,) if a.quick else (5000, 10000, 20000)),
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == '__main__':

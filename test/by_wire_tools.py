@@ -32,17 +32,27 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 
-BUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                     reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
+BUS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 # Observers keep every command (keep-all): a rate check needs each consecutive pair.
-RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
+RECORD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_ALL,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 # Inputs with the tractor at rest relative to a steady left turn of the driver: the law has
 # an error to correct, so the commands sit away from zero (at the limits) while engaged.
-GOOD = {'tractor_twist': (1.944, 0.0, 0.0), 'implement_twist': (1.944, 0.0, 0.0),
-        'hitch_angle': (0.0,), 'road_wheel_angle': (0.05,)}
+GOOD = {
+    'tractor_twist': (1.944, 0.0, 0.0),
+    'implement_twist': (1.944, 0.0, 0.0),
+    'hitch_angle': (0.0,),
+    'road_wheel_angle': (0.05,),
+}
 BAD = {'nan': math.nan, 'inf': math.inf, 'absurd': 1e9}
 HERE = pathlib.Path(__file__).resolve().parent
 
@@ -81,8 +91,14 @@ class FakeTractor:
     does not move), 0.0 leaves it nothing to do (every command and estimate stays zero).
     """
 
-    def __init__(self, domain: int, rate_hz: float = 100.0, road_wheel_rad: float = 0.05,
-                 corrupt_estimates: bool = False, accel: bool = False) -> None:
+    def __init__(
+        self,
+        domain: int,
+        rate_hz: float = 100.0,
+        road_wheel_rad: float = 0.05,
+        corrupt_estimates: bool = False,
+        accel: bool = False,
+    ) -> None:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
@@ -106,23 +122,25 @@ class FakeTractor:
             'tractor_twist': n.create_publisher(TwistStamped, 'tractor/twist', BUS_QOS),
             'implement_twist': n.create_publisher(TwistStamped, 'implement/twist', BUS_QOS),
             'hitch_angle': n.create_publisher(Float64, 'hitch_angle', BUS_QOS),
-            'road_wheel_angle': n.create_publisher(Float64, 'driver/road_wheel_angle',
-                                                   BUS_QOS),
+            'road_wheel_angle': n.create_publisher(Float64, 'driver/road_wheel_angle', BUS_QOS),
         }
         # The lateral specific force of a tractor going straight (the predictive law's input).
-        self.pub_accel = n.create_publisher(AccelStamped, 'tractor/accel', BUS_QOS) \
-            if accel else None
+        self.pub_accel = (
+            n.create_publisher(AccelStamped, 'tractor/accel', BUS_QOS) if accel else None
+        )
         self.accel_on = accel
         # A second, faulty source of estimates (every one of them implausible).
-        self.pub_estimate = n.create_publisher(AccelStamped, 'estimator/chi2', BUS_QOS) \
-            if corrupt_estimates else None
+        self.pub_estimate = (
+            n.create_publisher(AccelStamped, 'estimator/chi2', BUS_QOS)
+            if corrupt_estimates
+            else None
+        )
         self.corrupt_estimates = False
-        n.create_subscription(Float64, 'afs/steer_angle_cmd', self._on(self.bus.afs),
-                              RECORD_QOS)
-        n.create_subscription(Float64, 'rtv/yaw_moment_cmd', self._on(self.bus.rtv),
-                              RECORD_QOS)
-        n.create_subscription(Vector3Stamped, 'controller/command_stamped', self._on_stamped,
-                              RECORD_QOS)
+        n.create_subscription(Float64, 'afs/steer_angle_cmd', self._on(self.bus.afs), RECORD_QOS)
+        n.create_subscription(Float64, 'rtv/yaw_moment_cmd', self._on(self.bus.rtv), RECORD_QOS)
+        n.create_subscription(
+            Vector3Stamped, 'controller/command_stamped', self._on_stamped, RECORD_QOS
+        )
         n.create_subscription(TwistStamped, 'estimator/chi1', self._on_chi1, 50)
         n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
         self.engage = n.create_client(SetBool, 'controller_node/engage')
@@ -190,6 +208,7 @@ class FakeTractor:
         def callback(msg: Float64) -> None:
             with self.lock:
                 store.append(Sample(time.monotonic(), msg.data))
+
         return callback
 
     def _on_stamped(self, msg: Vector3Stamped) -> None:
@@ -206,9 +225,14 @@ class FakeTractor:
         for st in msg.status:
             if st.name.startswith('controller_node'):
                 with self.lock:
-                    self.bus.diagnostics.append((time.monotonic(), st.level[0] if isinstance(
-                        st.level, bytes) else int(st.level), st.message,
-                        {kv.key: kv.value for kv in st.values}))
+                    self.bus.diagnostics.append(
+                        (
+                            time.monotonic(),
+                            st.level[0] if isinstance(st.level, bytes) else int(st.level),
+                            st.message,
+                            {kv.key: kv.value for kv in st.values},
+                        )
+                    )
 
     # --- queries --------------------------------------------------------------------------
 
@@ -228,13 +252,22 @@ class FakeTractor:
         with self.lock:
             return [d for d in self.bus.diagnostics if d[0] >= t_s]
 
-    def first_frame_since(self, t_s: float, v_x_mps: float | None = None,
-                          road_wheel_rad: float | None = None) -> float:
+    def first_frame_since(
+        self, t_s: float, v_x_mps: float | None = None, road_wheel_rad: float | None = None
+    ) -> float:
         """When the first frame after ``t_s`` with these values was published (waits)."""
+
         def found() -> float | None:
             with self.lock:
-                return next((t for t, v, d in self.frames if t >= t_s
-                             and v_x_mps in (None, v) and road_wheel_rad in (None, d)), None)
+                return next(
+                    (
+                        t
+                        for t, v, d in self.frames
+                        if t >= t_s and v_x_mps in (None, v) and road_wheel_rad in (None, d)
+                    ),
+                    None,
+                )
+
         self.wait_for(lambda: found() is not None, 10.0, 'the next frame')
         t = found()
         assert t is not None
@@ -251,8 +284,9 @@ class FakeTractor:
             if predicate():
                 return time.monotonic()
             time.sleep(0.005)
-        raise AssertionError(f'timed out after {timeout_s:g} s waiting for {what}; last '
-                             f'status {self.last_status()}')
+        raise AssertionError(
+            f'timed out after {timeout_s:g} s waiting for {what}; last status {self.last_status()}'
+        )
 
     def state(self) -> str:
         st = self.last_status()
@@ -338,8 +372,9 @@ RATE_TOLERANCE_S = 3e-9
 rounding at each end and the gate's documented 1 ns zero snap (core/safety.py)."""
 
 
-def assert_rate_limited(records: list[Stamped], afs_rate: float, mz_rate: float,
-                        afs_max: float, mz_max: float) -> None:
+def assert_rate_limited(
+    records: list[Stamped], afs_rate: float, mz_rate: float, afs_max: float, mz_max: float
+) -> None:
     """Consecutive issued commands differ by at most rate x (time between them) + tolerance.
 
     The times are the commands' own stamps: the gate's time, read after the law's
@@ -350,17 +385,20 @@ def assert_rate_limited(records: list[Stamped], afs_rate: float, mz_rate: float,
         dt = b.t_cmd_s - a.t_cmd_s
         assert dt >= 0.0, (a, b)
         for name, va, vb, rate, max_abs in (
-                ('AFS angle', a.afs_angle_rad, b.afs_angle_rad, afs_rate, afs_max),
-                ('yaw moment', a.yaw_moment_nm, b.yaw_moment_nm, mz_rate, mz_max)):
+            ('AFS angle', a.afs_angle_rad, b.afs_angle_rad, afs_rate, afs_max),
+            ('yaw moment', a.yaw_moment_nm, b.yaw_moment_nm, mz_rate, mz_max),
+        ):
             assert math.isfinite(vb) and abs(vb) <= max_abs, (name, b)
             bound = rate * (dt + RATE_TOLERANCE_S) * (1 + 1e-12)
             assert abs(vb - va) <= bound, (
                 f'{name} changed by {abs(vb - va):.6g} in {dt * 1e3:.3f} ms: more than '
-                f'{bound:.6g} (rate {rate:g}/s); commands {a} -> {b}')
+                f'{bound:.6g} (rate {rate:g}/s); commands {a} -> {b}'
+            )
 
 
-def assert_mirror_matches_bus(bus: FakeTractor, records: list[Stamped],
-                              timeout_s: float = 10.0) -> None:
+def assert_mirror_matches_bus(
+    bus: FakeTractor, records: list[Stamped], timeout_s: float = 10.0
+) -> None:
     """The stamped mirror carries exactly the values published on the two command topics.
 
     The three topics are delivered independently: the mirror of the last period can arrive
@@ -374,16 +412,31 @@ def assert_mirror_matches_bus(bus: FakeTractor, records: list[Stamped],
         with bus.lock:
             pairs = list(zip([s.value for s in bus.bus.afs], [s.value for s in bus.bus.rtv]))
         # the records as a contiguous run of the received command pairs
-        return any(pairs[i:i + n] == values for i in range(len(pairs) - n + 1))
-    bus.wait_for(matched, timeout_s, 'the stamped mirror to equal the commands on '
-                 'afs/steer_angle_cmd, rtv/yaw_moment_cmd')
+        return any(pairs[i : i + n] == values for i in range(len(pairs) - n + 1))
+
+    bus.wait_for(
+        matched,
+        timeout_s,
+        'the stamped mirror to equal the commands on afs/steer_angle_cmd, rtv/yaw_moment_cmd',
+    )
 
 
-def start_patched_node(patch: str, name: str, *ros_args: str, env: dict[str, str],
-                       log: pathlib.Path) -> subprocess.Popen:
+def start_patched_node(
+    patch: str, name: str, *ros_args: str, env: dict[str, str], log: pathlib.Path
+) -> subprocess.Popen:
     """Start node ``name`` with a deliberate defect ``patch`` (test/patched_node.py)."""
     fh = log.open('w', encoding='utf-8')
-    return subprocess.Popen([sys.executable, str(HERE / 'patched_node.py'), patch,
-                             f'tractor_hosm_ros.nodes.{name}', '--ros-args', *ros_args],
-                            env=env, stdout=fh,
-                            stderr=subprocess.STDOUT, start_new_session=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            str(HERE / 'patched_node.py'),
+            patch,
+            f'tractor_hosm_ros.nodes.{name}',
+            '--ros-args',
+            *ros_args,
+        ],
+        env=env,
+        stdout=fh,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )

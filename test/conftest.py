@@ -63,6 +63,7 @@ def pytest_collection_modifyitems(config: Any, items: list[pytest.Item]) -> None
 
 # --- graph runs shared by several test modules ------------------------------------------------
 
+
 class PaperRun(NamedTuple):
     """One recorded lockstep run of the paper graph and what it left behind."""
 
@@ -88,8 +89,11 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> PaperRun:
     from graph_tools import assert_no_orphans, graph_env, launch
 
     shared = os.environ.get('PYTEST_XDIST_WORKER') is not None
-    root = tmp_path_factory.getbasetemp().parent / 'paper_run' if shared \
+    root = (
+        tmp_path_factory.getbasetemp().parent / 'paper_run'
+        if shared
         else tmp_path_factory.mktemp('paper_run')
+    )
     root.mkdir(exist_ok=True)
     bag, logs, csv, duration_s = root / 'bag', root / 'logs', root / 'run.csv', 2.0
     done = root / 'launch.json'
@@ -97,8 +101,17 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> PaperRun:
         fcntl.flock(lock, fcntl.LOCK_EX)  # the other workers wait here for the first
         if not done.exists():
             env = graph_env()
-            out = launch('--duration', f'{duration_s:g}', '--record', str(bag), '--log-dir',
-                         str(logs), '--csv', str(csv), env=env)
+            out = launch(
+                '--duration',
+                f'{duration_s:g}',
+                '--record',
+                str(bag),
+                '--log-dir',
+                str(logs),
+                '--csv',
+                str(csv),
+                env=env,
+            )
             assert_no_orphans(env)
             done.write_text(json.dumps([out.args, out.returncode, out.stdout, out.stderr]))
     out = subprocess.CompletedProcess(*json.loads(done.read_text()))
@@ -124,8 +137,9 @@ def budgets(text: str) -> dict[str, float]:
 
 def cpu_s() -> float:
     """CPU seconds of this process and of every child process it has waited for."""
-    own, children = (resource.getrusage(w) for w in (resource.RUSAGE_SELF,
-                                                     resource.RUSAGE_CHILDREN))
+    own, children = (
+        resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+    )
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
@@ -146,8 +160,10 @@ def pytest_runtest_makereport(item: pytest.Item, call: Any) -> Any:
     report = (yield).get_result()
     now = cpu_s()
     # CPU seconds of this phase travel with its report (to the controller under xdist)
-    report.user_properties = [*report.user_properties,
-                              ('cpu_s', now - item.stash.get(_CPU_MARK, now))]
+    report.user_properties = [
+        *report.user_properties,
+        ('cpu_s', now - item.stash.get(_CPU_MARK, now)),
+    ]
     item.stash[_CPU_MARK] = now
 
 
@@ -157,12 +173,14 @@ def pytest_runtest_logreport(report: pytest.TestReport) -> None:
     spent[1] += dict(report.user_properties).get('cpu_s', 0.0)
 
 
-def over_budget(spent: dict[str, list[float]], budget: dict[str, float]
-                ) -> list[tuple[str, float, float, float | None]]:
+def over_budget(
+    spent: dict[str, list[float]], budget: dict[str, float]
+) -> list[tuple[str, float, float, float | None]]:
     """``(module, wall s, CPU s, budget s or None)`` of every module whose CPU time is over
     its budget or that has none, the most CPU first."""
-    rows = [(m, w, c, budget.get(m)) for m, (w, c) in spent.items()
-            if m not in budget or c > budget[m]]
+    rows = [
+        (m, w, c, budget.get(m)) for m, (w, c) in spent.items() if m not in budget or c > budget[m]
+    ]
     return sorted(rows, key=lambda r: -r[2])
 
 
@@ -179,9 +197,13 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
     load = os.getloadavg()[0]
     tr = terminalreporter
     tr.section('test modules over their CPU budget (doc/testing.md; a report, not a failure)')
-    tr.write_line(f'load average {load:.1f} on {os.cpu_count()} cores; CPU s of the test '
-                  'process and its children')
+    tr.write_line(
+        f'load average {load:.1f} on {os.cpu_count()} cores; CPU s of the test '
+        'process and its children'
+    )
     width = max(len(r[0]) for r in rows)
     for module, wall, cpu, limit in rows:
-        tr.write_line(f'  {module:{width}}  {cpu:7.1f} s CPU ({wall:6.1f} s wall), budget '
-                      + (f'{limit:g} s' if limit is not None else 'none: add it'))
+        tr.write_line(
+            f'  {module:{width}}  {cpu:7.1f} s CPU ({wall:6.1f} s wall), budget '
+            + (f'{limit:g} s' if limit is not None else 'none: add it')
+        )

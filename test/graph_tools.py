@@ -22,7 +22,7 @@ def _domains_in_use() -> set[str]:
         try:
             for item in (pid_dir / 'environ').read_bytes().split(b'\0'):
                 if item.startswith(b'ROS_DOMAIN_ID='):
-                    used.add(item[len(b'ROS_DOMAIN_ID='):].decode())
+                    used.add(item[len(b'ROS_DOMAIN_ID=') :].decode())
         except OSError:
             continue
     return used
@@ -31,19 +31,28 @@ def _domains_in_use() -> set[str]:
 def _other_workers_domain(domain: int) -> bool:
     """Under pytest-xdist each worker takes the domains ``≡ its index`` modulo the number of
     workers, so two workers never choose the same free domain at the same moment."""
-    worker, count = os.environ.get('PYTEST_XDIST_WORKER', ''), \
-        int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+    worker, count = (
+        os.environ.get('PYTEST_XDIST_WORKER', ''),
+        int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1')),
+    )
     return worker.startswith('gw') and domain % count != int(worker[2:]) % count
 
 
 def graph_env() -> dict[str, str]:
     used = _domains_in_use()
     _DOMAIN[0] += 1
-    while str(_DOMAIN[0] % 230) in used or _DOMAIN[0] % 230 == 0 or \
-            _other_workers_domain(_DOMAIN[0] % 230):
+    while (
+        str(_DOMAIN[0] % 230) in used
+        or _DOMAIN[0] % 230 == 0
+        or _other_workers_domain(_DOMAIN[0] % 230)
+    ):
         _DOMAIN[0] += 1
-    return {**os.environ, 'ROS_DOMAIN_ID': str(_DOMAIN[0] % 230),
-            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
+    return {
+        **os.environ,
+        'ROS_DOMAIN_ID': str(_DOMAIN[0] % 230),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+        'PYTHONUNBUFFERED': '1',
+    }
 
 
 def our_processes(domain: str) -> list[tuple[int, str]]:
@@ -62,12 +71,18 @@ def our_processes(domain: str) -> list[tuple[int, str]]:
 
 
 def launch(*args: str, env: dict[str, str], timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'launch', *args],
-                          env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'launch', *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
-def wait_for(condition: Callable[[], Any], timeout_s: float, what: str,
-             poll_s: float = 0.05) -> Any:
+def wait_for(
+    condition: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.05
+) -> Any:
     """Poll ``condition()`` until it returns something true and return that; fail naming
     ``what`` after ``timeout_s`` (a guard against a hang, not a bound under test)."""
     deadline = time.monotonic() + timeout_s
@@ -96,13 +111,18 @@ def assert_no_orphans(env: dict[str, str]) -> None:
     assert our_processes(env['ROS_DOMAIN_ID']) == []
 
 
-def start_node(name: str, *ros_args: str, env: dict[str, str], log: pathlib.Path
-               ) -> subprocess.Popen:
+def start_node(
+    name: str, *ros_args: str, env: dict[str, str], log: pathlib.Path
+) -> subprocess.Popen:
     """Start ``python -m tractor_hosm_ros.nodes.<name> --ros-args ...`` in its own process group."""
     fh = log.open('w', encoding='utf-8')
-    return subprocess.Popen([sys.executable, '-m', f'tractor_hosm_ros.nodes.{name}', '--ros-args',
-                             *ros_args], env=env, stdout=fh, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    return subprocess.Popen(
+        [sys.executable, '-m', f'tractor_hosm_ros.nodes.{name}', '--ros-args', *ros_args],
+        env=env,
+        stdout=fh,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
 
 
 def stop(*procs: subprocess.Popen, sig: int = 2, timeout: float = 10.0) -> None:

@@ -26,6 +26,7 @@ def _no_rate_limit() -> None:
 
     def step(self, prev: float, target: float, dt_s: float, to_zero: bool) -> float:
         return target if dt_s > 0.0 else prev
+
     safety._Limiter.step = step  # the defect under test
 
 
@@ -41,6 +42,7 @@ def _law_fails_after(n: int) -> None:
         if calls[0] >= n:
             raise TractorHosmError(f'injected failure of the control law at evaluation {n}')
         return compute(self, *args, **kwargs)
+
     Controller.compute = failing
 
 

@@ -30,8 +30,9 @@ ALL_FIGURES = {s.filename for s in analysis.FIGURES}
 def simulate_run(tmp_path_factory, name, *args):
     d = tmp_path_factory.mktemp(name)
     csv_path, json_path = d / f'{name}.csv', d / f'{name}.json'
-    assert main(['simulate', '--quiet', '--csv', str(csv_path), '--json', str(json_path),
-                 *args]) == 0
+    assert (
+        main(['simulate', '--quiet', '--csv', str(csv_path), '--json', str(json_path), *args]) == 0
+    )
     return csv_path, json_path
 
 
@@ -97,8 +98,7 @@ def test_metrics_json_equals_metrics_of_the_columns(analysed, hosm_run):
 def test_cli_prints_where_it_wrote(hosm_run, tmp_path, capsys):
     csv_path, _ = hosm_run
     out = tmp_path / 'report'
-    assert main(['analyze', str(csv_path), '--out', str(out), '--report', 'md',
-                 '--dpi', '50']) == 0
+    assert main(['analyze', str(csv_path), '--out', str(out), '--report', 'md', '--dpi', '50']) == 0
     captured = capsys.readouterr()
     assert str(out / 'metrics.json') in captured.out
     assert str(out / 'report.md') in captured.out
@@ -112,13 +112,26 @@ def test_default_output_directory_is_next_to_the_run(hosm_run, tmp_path):
     csv_path, json_path = hosm_run
     local = tmp_path / 'run.csv'
     shutil.copy(csv_path, local)
-    assert main(['analyze', str(local), '--json', str(json_path), '--quiet', '--dpi', '40',
-                 '--report', 'md']) == 0
+    assert (
+        main(
+            [
+                'analyze',
+                str(local),
+                '--json',
+                str(json_path),
+                '--quiet',
+                '--dpi',
+                '40',
+                '--report',
+                'md',
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / 'run_analysis' / 'metrics.json').exists()
 
 
-def test_run_without_estimator_skips_estimator_figures_with_a_note(open_loop_run, tmp_path,
-                                                                   capsys):
+def test_run_without_estimator_skips_estimator_figures_with_a_note(open_loop_run, tmp_path, capsys):
     csv_path, _ = open_loop_run
     out = tmp_path / 'out'
     assert main(['analyze', str(csv_path), '--out', str(out), '--quiet', '--dpi', '50']) == 0
@@ -134,8 +147,7 @@ def test_run_without_estimator_skips_estimator_figures_with_a_note(open_loop_run
     assert doc['rms_delta_y_true_after_1s'] > 0.0  # the uncertainty is there all the same
 
 
-def test_without_configuration_estimator_and_speed_come_from_the_columns(hosm_run,
-                                                                        open_loop_run):
+def test_without_configuration_estimator_and_speed_come_from_the_columns(hosm_run, open_loop_run):
     for (csv_path, _), expected in ((hosm_run, True), (open_loop_run, False)):
         columns, _ = analysis.read_run_csv(csv_path)
         run = analysis.Run(columns=columns, config=None, source=str(csv_path))
@@ -194,15 +206,18 @@ def _write_bad(tmp_path, kind):
     return p
 
 
-@pytest.mark.parametrize('kind, message', [
-    ('wrong header', r'missing column\(s\) yaw_rate_rps'),
-    ('truncated row', rf':4: 7 values, the header has {len(COLUMNS)}'),
-    ('non-numeric', r":3: column t_s: 'abc' is not a number"),
-    ('non-finite', r':3: column t_s: value nan is not finite'),
-    ('empty', r'empty file'),
-    ('header only', r'no data rows'),
-    ('time not increasing', r't_s does not increase at tick 1'),
-])
+@pytest.mark.parametrize(
+    'kind, message',
+    [
+        ('wrong header', r'missing column\(s\) yaw_rate_rps'),
+        ('truncated row', rf':4: 7 values, the header has {len(COLUMNS)}'),
+        ('non-numeric', r":3: column t_s: 'abc' is not a number"),
+        ('non-finite', r':3: column t_s: value nan is not finite'),
+        ('empty', r'empty file'),
+        ('header only', r'no data rows'),
+        ('time not increasing', r't_s does not increase at tick 1'),
+    ],
+)
 def test_bad_csv_gives_a_clear_error_and_exit_status_2(tmp_path, capsys, kind, message):
     import re
 
@@ -215,8 +230,9 @@ def test_bad_csv_gives_a_clear_error_and_exit_status_2(tmp_path, capsys, kind, m
     assert not (tmp_path / 'out' / 'metrics.json').exists()
 
 
-@pytest.mark.parametrize('case', ['missing run', 'unknown format', 'garbled summary',
-                                  'missing summary', 'bad config'])
+@pytest.mark.parametrize(
+    'case', ['missing run', 'unknown format', 'garbled summary', 'missing summary', 'bad config']
+)
 def test_bad_inputs_around_the_csv_exit_2(hosm_run, tmp_path, capsys, case):
     csv_path, _ = hosm_run
     args = ['analyze', str(csv_path), '--out', str(tmp_path / 'out'), '--quiet']
@@ -250,8 +266,12 @@ def test_bad_inputs_around_the_csv_exit_2(hosm_run, tmp_path, capsys, case):
 
 def test_bad_csv_as_a_process_prints_no_traceback(tmp_path):
     bad = _write_bad(tmp_path, 'non-numeric')
-    out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'analyze', str(bad)],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'analyze', str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2
     assert 'abc' in out.stderr and 'Traceback' not in out.stderr
 
@@ -291,8 +311,9 @@ def test_bag_directory_and_mcap_go_to_the_bag_reader(hosm_run, tmp_path, monkeyp
         calls.append(path)
         return columns, config, {'path': str(path), 'topics': {'/tractor/twist': {'count': 17}}}
 
-    monkeypatch.setitem(sys.modules, 'tractor_hosm_ros.bag.io',
-                        types.SimpleNamespace(read_columns=read_columns))
+    monkeypatch.setitem(
+        sys.modules, 'tractor_hosm_ros.bag.io', types.SimpleNamespace(read_columns=read_columns)
+    )
     bag = tmp_path / 'bag'
     bag.mkdir()
     mcap = tmp_path / 'bag_0.mcap'
@@ -314,8 +335,9 @@ def test_bag_reader_errors_pass_through(tmp_path, monkeypatch):
     def read_columns(path):
         raise BagError(f'{path}: not a rosbag2 bag (no metadata.yaml)')
 
-    monkeypatch.setitem(sys.modules, 'tractor_hosm_ros.bag.io',
-                        types.SimpleNamespace(read_columns=read_columns))
+    monkeypatch.setitem(
+        sys.modules, 'tractor_hosm_ros.bag.io', types.SimpleNamespace(read_columns=read_columns)
+    )
     bag = tmp_path / 'bag'
     bag.mkdir()
     assert main(['analyze', str(bag), '--quiet']) == 2
@@ -330,8 +352,18 @@ def test_vehicle_geometry_matches_the_plant_pose_function(hosm_run):
     cols = read_csv(csv_path)
     geo = analysis.vehicle_geometry(cols, cfg)
     for k in (0, 1500, 2000, 2999):
-        x = tuple(cols[n][k] for n in ('v_y_mps', 'yaw_rate_rps', 'implement_yaw_rate_rps',
-                                       'hitch_angle_rad', 'heading_rad', 'x_m', 'y_m'))
+        x = tuple(
+            cols[n][k]
+            for n in (
+                'v_y_mps',
+                'yaw_rate_rps',
+                'implement_yaw_rate_rps',
+                'hitch_angle_rad',
+                'heading_rad',
+                'x_m',
+                'y_m',
+            )
+        )
         hx, hy, ix, iy, psi_i = hitch_and_implement(x, cfg.vehicle)
         np.testing.assert_allclose(geo.hitch[k], (hx, hy), atol=1e-12)
         np.testing.assert_allclose(geo.implement_cg[k], (ix, iy), atol=1e-12)
@@ -339,8 +371,9 @@ def test_vehicle_geometry_matches_the_plant_pose_function(hosm_run):
     v = cfg.vehicle
     dist = np.hypot(*(geo.implement_axle - geo.hitch).T)
     np.testing.assert_allclose(dist, v.l_f_i_m + v.l_r_i_m, rtol=1e-12)
-    np.testing.assert_allclose(np.hypot(*(geo.front_axle - geo.rear_axle).T),
-                               v.l_f_t_m + v.l_r_t_m, rtol=1e-12)
+    np.testing.assert_allclose(
+        np.hypot(*(geo.front_axle - geo.rear_axle).T), v.l_f_t_m + v.l_r_t_m, rtol=1e-12
+    )
 
 
 def test_lateral_offset_on_a_circle():
@@ -348,21 +381,24 @@ def test_lateral_offset_on_a_circle():
     phi = np.linspace(0.0, 1.5, 2000)  # counter-clockwise: the centre is on the left
     path = radius * np.column_stack([np.sin(phi), 1.0 - np.cos(phi)])
     lag = 4.0
-    inside = (radius - offset) * np.column_stack([np.sin(phi - lag / radius),
-                                                  1.0 - np.cos(phi - lag / radius)])
+    inside = (radius - offset) * np.column_stack(
+        [np.sin(phi - lag / radius), 1.0 - np.cos(phi - lag / radius)]
+    )
     inside[:, 1] += offset
     got = analysis.lateral_offset_m(path, inside, lag_m=lag)
     # Points whose foot is on the path (not on its straight extension before the start):
     on_path = phi - lag / radius > 0.01
     np.testing.assert_allclose(got[on_path], offset, atol=1e-4)
-    right = analysis.lateral_offset_m(path, path + 0.3 * np.column_stack([np.sin(phi),
-                                                                          -np.cos(phi)]))
+    right = analysis.lateral_offset_m(
+        path, path + 0.3 * np.column_stack([np.sin(phi), -np.cos(phi)])
+    )
     np.testing.assert_allclose(right, -0.3, atol=1e-4)
 
 
 def test_implement_cuts_inside_a_left_turn_by_the_nearest_distance(tmp_path_factory):
-    csv_path, _ = simulate_run(tmp_path_factory, 'turn', '--controller', 'none', '--period',
-                               '0.01', '--duration', '12')
+    csv_path, _ = simulate_run(
+        tmp_path_factory, 'turn', '--controller', 'none', '--period', '0.01', '--duration', '12'
+    )
     cfg = load_config(config_path('double_step.yaml'))
     cols = read_csv(csv_path)
     geo = analysis.vehicle_geometry(cols, cfg)
@@ -380,22 +416,31 @@ def test_implement_cuts_inside_a_left_turn_by_the_nearest_distance(tmp_path_fact
 def test_ideal_path_of_a_steady_turn_is_a_circle():
     t = np.linspace(0.0, 20.0, 4001)
     v_x, omega = 2.0, 0.1
-    cols = {'t_s': t, 'yaw_rate_ref_rps': np.full_like(t, omega), 'v_y_ref_mps': np.zeros_like(t),
-            'heading_rad': np.zeros_like(t), 'x_m': np.zeros_like(t), 'y_m': np.zeros_like(t)}
+    cols = {
+        't_s': t,
+        'yaw_rate_ref_rps': np.full_like(t, omega),
+        'v_y_ref_mps': np.zeros_like(t),
+        'heading_rad': np.zeros_like(t),
+        'x_m': np.zeros_like(t),
+        'y_m': np.zeros_like(t),
+    }
     path = analysis.ideal_path(cols, v_x)
     r = v_x / omega
     np.testing.assert_allclose(path[:, 0], r * np.sin(omega * t), atol=1e-4)
     np.testing.assert_allclose(path[:, 1], r * (1.0 - np.cos(omega * t)), atol=1e-4)
 
 
-@pytest.mark.parametrize('peak, unit, factor, shown', [
-    (5.4e-5, 'm/s', 1e6, 'µm/s'),
-    (3.0e4, 'N m', 1e-3, 'kN m'),
-    (4.5e-3, 'deg/s', 1e3, '10⁻³ deg/s'),
-    (0.5, 'm/s', 1.0, 'm/s'),
-    (0.0, 'deg', 1.0, 'deg'),
-    (2.5e-17, 'deg', 1.0, 'deg'),  # round-off of a zero command: not magnified
-])
+@pytest.mark.parametrize(
+    'peak, unit, factor, shown',
+    [
+        (5.4e-5, 'm/s', 1e6, 'µm/s'),
+        (3.0e4, 'N m', 1e-3, 'kN m'),
+        (4.5e-3, 'deg/s', 1e3, '10⁻³ deg/s'),
+        (0.5, 'm/s', 1.0, 'm/s'),
+        (0.0, 'deg', 1.0, 'deg'),
+        (2.5e-17, 'deg', 1.0, 'deg'),  # round-off of a zero command: not magnified
+    ],
+)
 def test_scaled_unit(peak, unit, factor, shown):
     got_factor, got_shown = analysis.scaled_unit([np.array([0.0, -peak])], unit)
     assert got_factor == pytest.approx(factor) and got_shown == shown
@@ -416,7 +461,8 @@ def test_columns_are_checked(hosm_run):
 
 def test_extra_csv_columns_are_ignored(hosm_run, tmp_path):
     cols = read_csv(hosm_run[0])
-    p = write_csv(tmp_path / 'extra.csv', {**cols, 'note_x': cols['t_s'] * 0.0},
-                  list(COLUMNS) + ['note_x'])
+    p = write_csv(
+        tmp_path / 'extra.csv', {**cols, 'note_x': cols['t_s'] * 0.0}, list(COLUMNS) + ['note_x']
+    )
     run = analysis.load_run(p)
     assert run.info['ignored_columns'] == ['note_x'] and set(run.columns) == set(COLUMNS)

@@ -78,8 +78,12 @@ def test_nothing_lost_and_every_message_decodes(recorded):
             reader.deserialize(raw, conn.msgtype)
             n += 1
         assert n == reader.message_count == sum(in_bag.values())
-        times = [t for _, t, _ in reader.messages(
-            [c for c in reader.connections if c.topic == '/tractor/twist'])]
+        times = [
+            t
+            for _, t, _ in reader.messages(
+                [c for c in reader.connections if c.topic == '/tractor/twist']
+            )
+        ]
         # log times on the simulated clock: within the run's simulated span
         assert 0 <= min(times) and max(times) <= int(float(DURATION) * 1e9)
 
@@ -116,10 +120,16 @@ def test_metadata_follows_rosbag2_version_9(recorded):
     info = doc['rosbag2_bagfile_information']
     assert info['version'] == 9 and info['storage_identifier'] == 'mcap'
     assert info['ros_distro'] == 'jazzy'
-    for key, kind in (('duration', dict), ('starting_time', dict), ('message_count', int),
-                      ('topics_with_message_count', list), ('relative_file_paths', list),
-                      ('files', list), ('compression_format', str),
-                      ('compression_mode', str)):
+    for key, kind in (
+        ('duration', dict),
+        ('starting_time', dict),
+        ('message_count', int),
+        ('topics_with_message_count', list),
+        ('relative_file_paths', list),
+        ('files', list),
+        ('compression_format', str),
+        ('compression_mode', str),
+    ):
         assert isinstance(info[key], kind), key
     assert isinstance(info['duration']['nanoseconds'], int)
     assert isinstance(info['starting_time']['nanoseconds_since_epoch'], int)
@@ -131,8 +141,13 @@ def test_metadata_follows_rosbag2_version_9(recorded):
     total = 0
     for entry in info['topics_with_message_count']:
         meta = entry['topic_metadata']
-        assert set(meta) >= {'name', 'type', 'serialization_format', 'offered_qos_profiles',
-                             'type_description_hash'}
+        assert set(meta) >= {
+            'name',
+            'type',
+            'serialization_format',
+            'offered_qos_profiles',
+            'type_description_hash',
+        }
         assert meta['serialization_format'] == 'cdr'
         assert re.fullmatch(r'RIHS01_[0-9a-f]{64}', meta['type_description_hash'])
         qos = meta['offered_qos_profiles']
@@ -145,8 +160,11 @@ def test_metadata_follows_rosbag2_version_9(recorded):
         total += entry['message_count']
     assert total == info['message_count']
     # the graph's tick topics are offered reliable and transient-local (TICK_QOS)
-    tick = next(e for e in info['topics_with_message_count']
-                if e['topic_metadata']['name'] == '/tractor/twist')
+    tick = next(
+        e
+        for e in info['topics_with_message_count']
+        if e['topic_metadata']['name'] == '/tractor/twist'
+    )
     assert tick['topic_metadata']['offered_qos_profiles'][0]['durability'] == 'transient_local'
     # type hashes agree with the Jazzy type store
     store = bag_io.typestore()
@@ -198,8 +216,16 @@ def test_log_time_is_the_tick_of_every_message(recorded):
             checked += 1
     assert checked >= 17 * ticks  # every per-tick topic of the graph was checked
     # the simulator's own topics, /clock and the commands are placed exactly on their tick
-    for topic in ('/clock', '/tractor/twist', '/implement/twist', '/hitch_angle', '/odom',
-                  '/afs/steer_angle_cmd', '/rtv/yaw_moment_cmd', '/afs/lateral_force'):
+    for topic in (
+        '/clock',
+        '/tractor/twist',
+        '/implement/twist',
+        '/hitch_angle',
+        '/odom',
+        '/afs/steer_angle_cmd',
+        '/rtv/yaw_moment_cmd',
+        '/afs/lateral_force',
+    ):
         assert worst[topic] == 0, (topic, worst[topic])
 
 
@@ -239,9 +265,20 @@ def test_bag_rows_equal_the_live_run(recorded):
 def test_recorder_refuses_to_overwrite(tmp_path):
     env = graph_env()
     (tmp_path / 'bag').mkdir()
-    out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.nodes.recorder_node',
-                          '--ros-args', '-p', f'bag_path:={tmp_path / "bag"}'],
-                         env=env, capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'tractor_hosm_ros.nodes.recorder_node',
+            '--ros-args',
+            '-p',
+            f'bag_path:={tmp_path / "bag"}',
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2
     assert 'exists already; refusing to overwrite' in out.stderr
     assert 'Traceback' not in out.stderr
@@ -249,8 +286,13 @@ def test_recorder_refuses_to_overwrite(tmp_path):
     assert lr.returncode == 2 and 'refusing to overwrite' in lr.stderr
 
 
-LIVE_RECORDERS = {'SIGINT': ('1.0', 'zstd'), 'SIGTERM': ('1.0', 'zstd'), 'none': ('0.2', 'none'),
-                  'zstd': ('0.2', 'zstd'), 'lz4': ('0.2', 'lz4')}
+LIVE_RECORDERS = {
+    'SIGINT': ('1.0', 'zstd'),
+    'SIGTERM': ('1.0', 'zstd'),
+    'none': ('0.2', 'none'),
+    'zstd': ('0.2', 'zstd'),
+    'lz4': ('0.2', 'lz4'),
+}
 """The recorders of :func:`live_recorders`: ``{name: (flush period s, compression)}``. The
 first two are stopped with their signal, the others killed (SIGKILL)."""
 
@@ -275,17 +317,48 @@ def live_recorders(tmp_path_factory) -> dict[str, Ended]:
     procs = {}
     for name, (flush_s, compression) in LIVE_RECORDERS.items():
         (root / name).mkdir()
-        procs[name] = start_node('recorder_node', '-p', f'bag_path:={root / name / "bag"}',
-                                 '-p', f'flush_period_s:={flush_s}', '-p', 'use_sim_time:=true',
-                                 '-p', f'compression:={compression}', env=env,
-                                 log=root / name / 'rec.log')
+        procs[name] = start_node(
+            'recorder_node',
+            '-p',
+            f'bag_path:={root / name / "bag"}',
+            '-p',
+            f'flush_period_s:={flush_s}',
+            '-p',
+            'use_sim_time:=true',
+            '-p',
+            f'compression:={compression}',
+            env=env,
+            log=root / name / 'rec.log',
+        )
     graph = subprocess.Popen(
-        [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'launch', '--duration', '60',
-         '--mode', 'realtime', '--rate-factor', '0.5', '--no-rows', '--log-dir',
-         str(root / 'logs'), '--external-readers', str(len(procs))],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    needs = {name: {'/tractor/twist': 101} if name.startswith('SIG') else
-             {'chunks': 3, '/tractor/twist': 101} for name in procs}
+        [
+            sys.executable,
+            '-m',
+            'tractor_hosm_ros.cli.main',
+            'launch',
+            '--duration',
+            '60',
+            '--mode',
+            'realtime',
+            '--rate-factor',
+            '0.5',
+            '--no-rows',
+            '--log-dir',
+            str(root / 'logs'),
+            '--external-readers',
+            str(len(procs)),
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    needs = {
+        name: {'/tractor/twist': 101}
+        if name.startswith('SIG')
+        else {'chunks': 3, '/tractor/twist': 101}
+        for name in procs
+    }
     ended: dict[str, Ended] = {}
 
     def end_the_ready() -> bool:
@@ -293,8 +366,9 @@ def live_recorders(tmp_path_factory) -> dict[str, Ended]:
         True once all are ended."""
         for name, rec in procs.items():
             bag = root / name / 'bag'
-            if name in ended or not all(flushed_counts(bag).get(k, 0) >= n
-                                        for k, n in needs[name].items()):
+            if name in ended or not all(
+                flushed_counts(bag).get(k, 0) >= n for k, n in needs[name].items()
+            ):
                 continue
             if name.startswith('SIG'):
                 stop(rec, sig=getattr(signal, name))
@@ -303,9 +377,14 @@ def live_recorders(tmp_path_factory) -> dict[str, Ended]:
                 rec.wait()
             ended[name] = Ended(bag, root / name / 'rec.log', rec.returncode)
         return len(ended) == len(procs)
+
     try:
-        wait_for(end_the_ready, 180.0, f'every recorder to flush what its test needs ({needs})',
-                 poll_s=0.3)
+        wait_for(
+            end_the_ready,
+            180.0,
+            f'every recorder to flush what its test needs ({needs})',
+            poll_s=0.3,
+        )
     finally:
         stop(*procs.values())
         stop(graph)
@@ -329,13 +408,16 @@ def flushed_counts(bag) -> dict[str, int]:
     return counts
 
 
-def wait_until_flushed(bag, at_least: dict[str, int], what: str,
-                       timeout_s: float = 120.0) -> None:
+def wait_until_flushed(bag, at_least: dict[str, int], what: str, timeout_s: float = 120.0) -> None:
     """Wait until the flushed part of ``bag`` holds ``at_least`` messages per topic (the key
     ``chunks``: complete chunks). Discovery and start-up take seconds on a busy machine; the
     timeout only guards against a hang."""
-    wait_for(lambda: all(flushed_counts(bag).get(k, 0) >= n for k, n in at_least.items()),
-             timeout_s, f'{what} ({at_least}) in {bag}', poll_s=0.3)
+    wait_for(
+        lambda: all(flushed_counts(bag).get(k, 0) >= n for k, n in at_least.items()),
+        timeout_s,
+        f'{what} ({at_least}) in {bag}',
+        poll_s=0.3,
+    )
 
 
 def recorder_up(log) -> None:
@@ -386,31 +468,70 @@ def test_shadow_mode_reproduces_the_recorded_commands(recorded, tmp_path):
     """Sensor topics of the bag into reference, estimator and controller, no simulator."""
     root, _ = recorded
     env = graph_env()
-    nodes = [start_node(n, '--params-file', CONFIG, '-p', 'use_sim_time:=true', env=env,
-                        log=tmp_path / f'{n}.log')
-             for n in ('reference_node', 'estimator_node', 'controller_node')]
-    rec = start_node('recorder_node', '-p', f'bag_path:={tmp_path / "shadow"}',
-                     '-p', 'use_sim_time:=true', '-p', 'topics:=' + ','.join(COMMANDS),
-                     '-p', 'flush_period_s:=0.2', env=env, log=tmp_path / 'rec.log')
+    nodes = [
+        start_node(
+            n,
+            '--params-file',
+            CONFIG,
+            '-p',
+            'use_sim_time:=true',
+            env=env,
+            log=tmp_path / f'{n}.log',
+        )
+        for n in ('reference_node', 'estimator_node', 'controller_node')
+    ]
+    rec = start_node(
+        'recorder_node',
+        '-p',
+        f'bag_path:={tmp_path / "shadow"}',
+        '-p',
+        'use_sim_time:=true',
+        '-p',
+        'topics:=' + ','.join(COMMANDS),
+        '-p',
+        'flush_period_s:=0.2',
+        env=env,
+        log=tmp_path / 'rec.log',
+    )
     ticks = round(float(DURATION) / 1e-3)
     try:
         out = subprocess.run(
-            [sys.executable, '-m', 'tractor_hosm_ros.nodes.replay_node', '--ros-args',
-             '-p', f'bag_path:={root / "bag"}', '-p', 'topics:=' + ','.join(SENSORS),
-             '-p', 'pace_topic:=/afs/steer_angle_cmd', '-p', 'pace_period_s:=0.001'],
-            env=env, capture_output=True, text=True, timeout=240)
+            [
+                sys.executable,
+                '-m',
+                'tractor_hosm_ros.nodes.replay_node',
+                '--ros-args',
+                '-p',
+                f'bag_path:={root / "bag"}',
+                '-p',
+                'topics:=' + ','.join(SENSORS),
+                '-p',
+                'pace_topic:=/afs/steer_angle_cmd',
+                '-p',
+                'pace_period_s:=0.001',
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
         assert out.returncode == 0, out.stdout + out.stderr
         # the commands answering the last ticks may still be on their way to the recorder
-        wait_until_flushed(tmp_path / 'shadow', dict.fromkeys(COMMANDS, ticks),
-                           'every command of the replayed ticks')
+        wait_until_flushed(
+            tmp_path / 'shadow',
+            dict.fromkeys(COMMANDS, ticks),
+            'every command of the replayed ticks',
+        )
     finally:
         stop(rec)
         stop(*nodes)
     store = bag_io.typestore()
 
     def values(bag, topic):
-        return [bag_io.decode(m.msgtype, m.data, store).data
-                for m in bag_io.iter_messages(bag, {topic})]
+        return [
+            bag_io.decode(m.msgtype, m.data, store).data for m in bag_io.iter_messages(bag, {topic})
+        ]
+
     for topic in COMMANDS:
         recorded_values = values(root / 'bag', topic)
         replayed = values(tmp_path / 'shadow', topic)
@@ -420,27 +541,56 @@ def test_shadow_mode_reproduces_the_recorded_commands(recorded, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize('options, expect', [
-    ({}, 'all'),
-    # 0.5x: the bag holds ~17 000 messages per simulated second; the recorder keeps up with
-    # ~20 000/s without loss (README, Benchmarks), so faster replays may lose messages.
-    ({'rate_factor': '0.5', 'exclude': '/odom,/diagnostics'}, 'all but odom'),
-    ({'start_offset_s': '0.5', 'stop_offset_s': '0.9', 'topics': '/tractor/twist,/hitch_angle'},
-     'window'),
-], ids=['all', 'half-speed-exclude', 'offsets-topics'])
+@pytest.mark.parametrize(
+    'options, expect',
+    [
+        ({}, 'all'),
+        # 0.5x: the bag holds ~17 000 messages per simulated second; the recorder keeps up with
+        # ~20 000/s without loss (README, Benchmarks), so faster replays may lose messages.
+        ({'rate_factor': '0.5', 'exclude': '/odom,/diagnostics'}, 'all but odom'),
+        (
+            {
+                'start_offset_s': '0.5',
+                'stop_offset_s': '0.9',
+                'topics': '/tractor/twist,/hitch_angle',
+            },
+            'window',
+        ),
+    ],
+    ids=['all', 'half-speed-exclude', 'offsets-topics'],
+)
 def test_replay_into_the_recorder_preserves_messages(recorded, tmp_path, options, expect):
     root, _ = recorded
     env = graph_env()
-    rec = start_node('recorder_node', '-p', f'bag_path:={tmp_path / "copy"}',
-                     '-p', 'use_sim_time:=true', '-p', 'exclude:=/rosout,/parameter_events,'
-                     '/diagnostics', env=env, log=tmp_path / 'rec.log')
+    rec = start_node(
+        'recorder_node',
+        '-p',
+        f'bag_path:={tmp_path / "copy"}',
+        '-p',
+        'use_sim_time:=true',
+        '-p',
+        'exclude:=/rosout,/parameter_events,/diagnostics',
+        env=env,
+        log=tmp_path / 'rec.log',
+    )
     args = [f'{k}:={v}' for k, v in options.items()]
     try:
         recorder_up(tmp_path / 'rec.log')  # the player then waits for its subscriptions
         out = subprocess.run(
-            [sys.executable, '-m', 'tractor_hosm_ros.nodes.replay_node', '--ros-args',
-             '-p', f'bag_path:={root / "bag"}', *[x for a in args for x in ('-p', a)]],
-            env=env, capture_output=True, text=True, timeout=240)
+            [
+                sys.executable,
+                '-m',
+                'tractor_hosm_ros.nodes.replay_node',
+                '--ros-args',
+                '-p',
+                f'bag_path:={root / "bag"}',
+                *[x for a in args for x in ('-p', a)],
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
         assert out.returncode == 0, out.stdout + out.stderr
         # The player exits once the recorder acknowledged every message: they are in the
         # recorder's queue, and it takes them all when it closes the bag on SIGINT.
@@ -452,14 +602,15 @@ def test_replay_into_the_recorder_preserves_messages(recorded, tmp_path, options
     if expect == 'window':
         t0 = src[0].log_time_ns
         keep = {'/tractor/twist', '/hitch_angle'}
-        src = [m for m in src if m.topic in keep
-               and t0 + 0.5e9 <= m.log_time_ns <= t0 + 0.9e9]
+        src = [m for m in src if m.topic in keep and t0 + 0.5e9 <= m.log_time_ns <= t0 + 0.9e9]
     else:
         drop = {'/clock', '/diagnostics'} | ({'/odom'} if expect == 'all but odom' else set())
         src = [m for m in src if m.topic not in drop]
     dst = [m for m in dst if m.topic not in ('/clock', '/diagnostics')]
-    by_topic = lambda ms: {t: [m.data for m in ms if m.topic == t]  # noqa: E731
-                           for t in {m.topic for m in ms}}
+
+    def by_topic(ms: list) -> dict:
+        return {t: [m.data for m in ms if m.topic == t] for t in {m.topic for m in ms}}
+
     got, want = by_topic(dst), by_topic(src)
     assert {t: len(v) for t, v in got.items()} == {t: len(v) for t, v in want.items()}
     assert got == want  # every message, in order, byte for byte
@@ -481,8 +632,11 @@ def test_the_player_keeps_a_whole_pass_for_resends(recorded, monkeypatch):
     env = graph_env()
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     ctx = rclpy.Context()
-    rclpy.init(args=['--ros-args', '-p', f'bag_path:={root / "bag"}'], context=ctx,
-               domain_id=int(env['ROS_DOMAIN_ID']))
+    rclpy.init(
+        args=['--ros-args', '-p', f'bag_path:={root / "bag"}'],
+        context=ctx,
+        domain_id=int(env['ROS_DOMAIN_ID']),
+    )
     try:
         node = ReplayNode(context=ctx)
         counts = {t: v['count'] for t, v in bag_io.info(root / 'bag')['topics'].items()}
@@ -508,18 +662,29 @@ def _late_clock_log_time_ns(tmp_path, env, grace: str | None) -> int:
     bag = tmp_path / f'grace_{grace}'
     args = ['--ros-args', '-p', f'bag_path:={bag}', '-p', 'use_sim_time:=true']
     ctx = rclpy.Context()
-    rclpy.init(args=args + (['-p', f'clock_grace_s:={grace}'] if grace else []), context=ctx,
-               domain_id=int(env['ROS_DOMAIN_ID']))
+    rclpy.init(
+        args=args + (['-p', f'clock_grace_s:={grace}'] if grace else []),
+        context=ctx,
+        domain_id=int(env['ROS_DOMAIN_ID']),
+    )
     try:
         node = RecorderNode(context=ctx)  # not spun: the test hands it what it would take
         kind = 'std_msgs/msg/Float64'
-        handle = node.writer.add_topic('/x', kind, message_definition(kind, node.store)[0],
-                                       type_hash(kind, node.store), [])
+        handle = node.writer.add_topic(
+            '/x', kind, message_definition(kind, node.store)[0], type_hash(kind, node.store), []
+        )
         node.counts['/x'] = 0
         ms = 1_000_000
         node.mapper.add_clock(1_000, 1197 * ms)  # source time (ns), simulated time (ns)
-        node.mapper.add(Pending(3_000, 3_100, handle, b'\x00\x01\x00\x00' +
-                                struct.pack('<d', 1.0), time.monotonic() - 2.0))
+        node.mapper.add(
+            Pending(
+                3_000,
+                3_100,
+                handle,
+                b'\x00\x01\x00\x00' + struct.pack('<d', 1.0),
+                time.monotonic() - 2.0,
+            )
+        )
         node.flush()  # 2 s after the message was taken, its /clock still missing
         node.mapper.add_clock(2_000, 1198 * ms)  # the late /clock, published before it
         node.mapper.add_clock(4_000, 1199 * ms)
@@ -542,9 +707,20 @@ def test_a_late_clock_still_gives_the_messages_after_it_their_tick(tmp_path, mon
 
 
 def _replay(bag, env) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.nodes.replay_node', '--ros-args',
-                           '-p', f'bag_path:={bag}'], env=env, capture_output=True, text=True,
-                          timeout=60)
+    return subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'tractor_hosm_ros.nodes.replay_node',
+            '--ros-args',
+            '-p',
+            f'bag_path:={bag}',
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 def test_bad_bags_give_clear_errors(recorded, tmp_path):
@@ -558,10 +734,14 @@ def test_bad_bags_give_clear_errors(recorded, tmp_path):
     shutil.copytree(root / 'bag', truncated)
     mcap = next(truncated.glob('*.mcap'))
     data = mcap.read_bytes()
-    mcap.write_bytes(data[:len(data) // 2])
-    cases = {tmp_path / 'missing': 'no such bag', tmp_path / 'empty': 'not a rosbag2 bag',
-             tmp_path / 'foreign': 'cannot read this bag', tmp_path / 'run.csv':
-             'not a rosbag2 bag', truncated: 'damaged or truncated|cannot read this bag'}
+    mcap.write_bytes(data[: len(data) // 2])
+    cases = {
+        tmp_path / 'missing': 'no such bag',
+        tmp_path / 'empty': 'not a rosbag2 bag',
+        tmp_path / 'foreign': 'cannot read this bag',
+        tmp_path / 'run.csv': 'not a rosbag2 bag',
+        truncated: 'damaged or truncated|cannot read this bag',
+    }
     for bag, message in cases.items():
         out = _replay(bag, env)
         assert out.returncode != 0, bag
@@ -581,8 +761,10 @@ def test_bag_cli_info_and_recover(recorded, tmp_path, capsys):
     assert 'reliable, transient_local' in out
     assert main(['bag', 'recover', str(root / 'bag'), str(tmp_path / 'copy')]) == 0
     assert 'complete' in capsys.readouterr().out
-    assert bag_io.info(tmp_path / 'copy')['message_count'] == \
-        bag_io.info(root / 'bag')['message_count']
+    assert (
+        bag_io.info(tmp_path / 'copy')['message_count']
+        == bag_io.info(root / 'bag')['message_count']
+    )
     assert main(['bag', 'info', str(tmp_path / 'nothing')]) == 2
     assert 'no such bag' in capsys.readouterr().err
 
@@ -593,31 +775,57 @@ def test_replay_loops_and_remaps(recorded, tmp_path):
     root, _ = recorded
     env = graph_env()
     t_before_ns = time.time_ns()
-    rec = start_node('recorder_node', '-p', f'bag_path:={tmp_path / "looped"}',
-                     '-p', 'topics:=/renamed/hitch_angle,/clock', '-p', 'flush_period_s:=0.2',
-                     env=env, log=tmp_path / 'rec.log')
+    rec = start_node(
+        'recorder_node',
+        '-p',
+        f'bag_path:={tmp_path / "looped"}',
+        '-p',
+        'topics:=/renamed/hitch_angle,/clock',
+        '-p',
+        'flush_period_s:=0.2',
+        env=env,
+        log=tmp_path / 'rec.log',
+    )
     n = bag_io.info(root / 'bag')['topics']['/hitch_angle']['count']
     recorder_up(tmp_path / 'rec.log')
-    player = start_node('replay_node', '-p', f'bag_path:={root / "bag"}',
-                        '-p', 'topics:=/hitch_angle', '-p', 'loop:=true', '-p',
-                        'rate_factor:=2.0', '-r', '/hitch_angle:=/renamed/hitch_angle',
-                        env=env, log=tmp_path / 'player.log')
+    player = start_node(
+        'replay_node',
+        '-p',
+        f'bag_path:={root / "bag"}',
+        '-p',
+        'topics:=/hitch_angle',
+        '-p',
+        'loop:=true',
+        '-p',
+        'rate_factor:=2.0',
+        '-r',
+        '/hitch_angle:=/renamed/hitch_angle',
+        env=env,
+        log=tmp_path / 'player.log',
+    )
     try:
-        wait_until_flushed(tmp_path / 'looped', {'/renamed/hitch_angle': 2 * n},
-                           'two passes of the bag')
+        wait_until_flushed(
+            tmp_path / 'looped', {'/renamed/hitch_angle': 2 * n}, 'two passes of the bag'
+        )
     finally:
         stop(player)
         stop(rec)
     store = bag_io.typestore()
-    original = [bag_io.decode(m.msgtype, m.data, store).data
-                for m in bag_io.iter_messages(root / 'bag', {'/hitch_angle'})]
-    looped = [bag_io.decode(m.msgtype, m.data, store).data
-              for m in bag_io.iter_messages(tmp_path / 'looped', {'/renamed/hitch_angle'})]
+    original = [
+        bag_io.decode(m.msgtype, m.data, store).data
+        for m in bag_io.iter_messages(root / 'bag', {'/hitch_angle'})
+    ]
+    looped = [
+        bag_io.decode(m.msgtype, m.data, store).data
+        for m in bag_io.iter_messages(tmp_path / 'looped', {'/renamed/hitch_angle'})
+    ]
     assert len(original) == n
     assert len(looped) >= 2 * n
-    assert looped[:n] == original and looped[n:2 * n] == original
-    clock = [bag_io.decode(m.msgtype, m.data, store).clock
-             for m in bag_io.iter_messages(tmp_path / 'looped', {'/clock'})]
+    assert looped[:n] == original and looped[n : 2 * n] == original
+    clock = [
+        bag_io.decode(m.msgtype, m.data, store).clock
+        for m in bag_io.iter_messages(tmp_path / 'looped', {'/clock'})
+    ]
     t = [c.sec + c.nanosec * 1e-9 for c in clock]
     assert all(b > a for a, b in zip(t, t[1:]))  # the clock never goes back on a loop
     assert t[-1] > 2 * float(DURATION) * 0.9

@@ -42,18 +42,22 @@ def _float(v: float) -> bytes:
 
 def _twist(t_ns: int, vy: float) -> bytes:
     T = STORE.types
-    msg = T[TWIST](header=T['std_msgs/msg/Header'](
-        stamp=T['builtin_interfaces/msg/Time'](sec=t_ns // 10**9, nanosec=t_ns % 10**9),
-        frame_id='base_link'),
-        twist=T['geometry_msgs/msg/Twist'](linear=T['geometry_msgs/msg/Vector3'](x=5.0, y=vy,
-                                                                                  z=0.0),
-                                           angular=T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0,
-                                                                                   z=0.1)))
+    msg = T[TWIST](
+        header=T['std_msgs/msg/Header'](
+            stamp=T['builtin_interfaces/msg/Time'](sec=t_ns // 10**9, nanosec=t_ns % 10**9),
+            frame_id='base_link',
+        ),
+        twist=T['geometry_msgs/msg/Twist'](
+            linear=T['geometry_msgs/msg/Vector3'](x=5.0, y=vy, z=0.0),
+            angular=T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=0.1),
+        ),
+    )
     return bytes(STORE.serialize_cdr(msg, TWIST))
 
 
-def write_bag(path: pathlib.Path, compression: str, close: bool = True,
-              flush_every: int = 0) -> BagWriter:
+def write_bag(
+    path: pathlib.Path, compression: str, close: bool = True, flush_every: int = 0
+) -> BagWriter:
     """N ticks of two topics at 1 ms; small chunks so the file has many."""
     w = BagWriter(path, compression=compression, chunk_size=16 * 1024)
     topics = {}
@@ -87,8 +91,9 @@ def test_every_reader_reads_every_compression(bag):
     assert meta['message_count'] == 2 * N and meta['compression'] == compression
     assert meta['chunks'] > 5
     msgs = list(bag_io.iter_messages(path, {'/hitch_angle'}))
-    assert [bag_io.decode(m.msgtype, m.data, STORE).data for m in msgs] == \
-        [0.5 * k for k in range(N)]
+    assert [bag_io.decode(m.msgtype, m.data, STORE).data for m in msgs] == [
+        0.5 * k for k in range(N)
+    ]
     assert [m.publish_time_ns - m.log_time_ns for m in msgs] == [9] * N
     from rosbags.highlevel import AnyReader
 
@@ -138,10 +143,20 @@ def test_layout_is_rosbag2s(bag, tmp_path):
     on_disk = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert serialized == on_disk
     assert on_disk['ros_distro'] == 'jazzy' and on_disk['version'] == 9
-    assert list(on_disk) == ['version', 'storage_identifier', 'duration', 'starting_time',
-                             'message_count', 'topics_with_message_count',
-                             'compression_format', 'compression_mode', 'relative_file_paths',
-                             'files', 'custom_data', 'ros_distro']
+    assert list(on_disk) == [
+        'version',
+        'storage_identifier',
+        'duration',
+        'starting_time',
+        'message_count',
+        'topics_with_message_count',
+        'compression_format',
+        'compression_mode',
+        'relative_file_paths',
+        'files',
+        'custom_data',
+        'ros_distro',
+    ]
     assert on_disk['relative_file_paths'] == [f'{path.name}_0.mcap']
     assert on_disk['duration']['nanoseconds'] == (N - 1) * 1_000_000
 
@@ -151,8 +166,11 @@ def test_message_definition_is_the_installed_files_as_rosbag2_joins_them():
     sections = text.split(DELIMITER)
     # root first, then dependencies depth first in sorted order, each written once
     assert [s.split('\n', 1)[0] for s in sections[1:]] == [
-        'MSG: geometry_msgs/Twist', 'MSG: geometry_msgs/Vector3', 'MSG: std_msgs/Header',
-        'MSG: builtin_interfaces/Time']
+        'MSG: geometry_msgs/Twist',
+        'MSG: geometry_msgs/Vector3',
+        'MSG: std_msgs/Header',
+        'MSG: builtin_interfaces/Time',
+    ]
     assert 'std_msgs/Header header' in sections[0] and sections[0].startswith('#')
     # every section is a .msg file verbatim (comments kept)
     assert '# This expresses velocity in free space' in sections[1]
@@ -175,8 +193,18 @@ def test_a_flipped_byte_in_a_chunk_is_named_and_dropped(tmp_path, compression, c
     victim = good.chunks[3]
     data = bytearray(f.read_bytes())
     # inside the chunk's records (past its 9-byte record header and its fixed fields)
-    at = victim.offset + 9 + 8 + 8 + 8 + 4 + 4 + len(compression if compression != 'none'
-                                                   else '') + 8 + 40
+    at = (
+        victim.offset
+        + 9
+        + 8
+        + 8
+        + 8
+        + 4
+        + 4
+        + len(compression if compression != 'none' else '')
+        + 8
+        + 40
+    )
     data[at] ^= 0x20
     f.write_bytes(bytes(data))
     result = scan(f)
@@ -296,12 +324,16 @@ def test_messages_get_the_clock_published_before_them_whatever_the_arrival_order
     for msg in msgs[1:3] + msgs[4:8]:
         m.add(msg)
     placed += m.resolve()
-    assert {p[1].data[0]: p[0] for p in placed if p[1] is not early} == \
-        {k: k * period for k in range(5)}
+    assert {p[1].data[0]: p[0] for p in placed if p[1] is not early} == {
+        k: k * period for k in range(5)
+    }
     assert [p[1].data for p in placed[1:]] == [bytes([k]) for k in range(5)]  # published order
     placed = m.resolve(all_pending=True)  # at close: the clock of tick 5 is the last
-    assert [(p[1].data[0], p[0]) for p in placed] == [(5, 5 * period), (6, 5 * period),
-                                                      (7, 5 * period)]
+    assert [(p[1].data[0], p[0]) for p in placed] == [
+        (5, 5 * period),
+        (6, 5 * period),
+        (7, 5 * period),
+    ]
     assert m.placed_without_later_clock == 3
 
 

@@ -18,11 +18,15 @@ def test_rows_are_the_runs_metrics() -> None:
     assert lines[:2] == HEADER.splitlines()
     body = lines[2:]
     assert [line.split(' | ')[:3] for line in body] == [
-        ['| none', '1 ms', 'as configured'], ['| hosm', '2 ms', 'as configured'],
-        ['| none', '1 ms', 'held δ_d, explicit λ=2'], ['| hosm', '2 ms', 'held δ_d, explicit λ=2']]
-    hosm = simulate(with_overrides(cfg, {'controller.mode': 'hosm',
-                                         'controller.period_s': 0.002})).metrics
-    assert body[1].split(' | ')[3] == f"{hosm['rms_e_y_mps']:.1e}"
+        ['| none', '1 ms', 'as configured'],
+        ['| hosm', '2 ms', 'as configured'],
+        ['| none', '1 ms', 'held δ_d, explicit λ=2'],
+        ['| hosm', '2 ms', 'held δ_d, explicit λ=2'],
+    ]
+    hosm = simulate(
+        with_overrides(cfg, {'controller.mode': 'hosm', 'controller.period_s': 0.002})
+    ).metrics
+    assert body[1].split(' | ')[3] == f'{hosm["rms_e_y_mps"]:.1e}'
     assert body[0].split(' | ')[7] == '0.000'  # no correction: no AFS angle
 
 
@@ -33,10 +37,13 @@ def test_bad_override_is_refused_before_any_run(capsys) -> None:
     assert 'simulating' not in err
 
 
-@pytest.mark.parametrize('argv, message', [
-    (['slope-bound', '--reserve', '1.5'], 'each value must be in (0, 1]'),
-    (['slope-bound', '--step-s', '0'], 'outside the range [0.001, 10] s'),
-])
+@pytest.mark.parametrize(
+    'argv, message',
+    [
+        (['slope-bound', '--reserve', '1.5'], 'each value must be in (0, 1]'),
+        (['slope-bound', '--step-s', '0'], 'outside the range [0.001, 10] s'),
+    ],
+)
 def test_slope_bound_refuses_bad_arguments(argv: list[str], message: str, capsys) -> None:
     with pytest.raises(SystemExit) as info:
         main(argv)

@@ -30,8 +30,9 @@ def test_check_names_file_parameter_value_and_range(tmp_path, capsys) -> None:
     assert 'k_p_y: -3.0' in bad.read_text(encoding='utf-8')
     assert main(['config', 'check', '--config', str(bad)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == (f'error: {bad}: controller.k_p_y = -3.0 is outside the allowed range '
-                   '(0, inf] 1/s')
+    assert err == (
+        f'error: {bad}: controller.k_p_y = -3.0 is outside the allowed range (0, inf] 1/s'
+    )
 
 
 def test_schema_and_doc_write_what_the_records_generate(tmp_path, capsys) -> None:

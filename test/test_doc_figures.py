@@ -41,7 +41,8 @@ def test_the_committed_figures_show_the_current_code():
     for name in doc_figures.FIGURES:
         data = doc_figures.embedded_data(DOC / f'{name}.png')
         assert data == doc_figures.canonical(doc_figures.FIGURE_DATA[name]()), (
-            f'doc/{name}.png is out of date: run tractor-hosm doc-figures --out doc')
+            f'doc/{name}.png is out of date: run tractor-hosm doc-figures --out doc'
+        )
 
 
 def test_the_graph_figure_holds_every_node_and_topic_of_the_registry(drawn):
@@ -61,8 +62,7 @@ def test_the_gate_figure_is_the_transition_table(drawn):
     assert data['states'] == [s.value for s in safety.GateState]
     rows = [[r[0].value, r[1], r[2].value] for r in doc_figures.gate_transitions()]
     assert data['transitions'] == rows
-    assert rows == [[r.state.value, r.condition, r.next_state.value]
-                    for r in safety.TRANSITIONS]
+    assert rows == [[r.state.value, r.condition, r.next_state.value] for r in safety.TRANSITIONS]
     # every state has a row for every condition: the machine is complete
     conditions = {r[1] for r in rows}
     for state in safety.GateState:
@@ -74,22 +74,31 @@ def test_the_tick_figure_is_the_order_closed_loop_calls_its_stages():
     driver, sensors (of the plant's true channels), reference, estimator (or observer),
     controller, then the plant's actuators and its step."""
     cfg = doc_figures.paper_config()
-    order = [r'driver\..*', r'sensors\..*', r'reference\..*', r'(estimator|observer)\.update',
-             r'controller\..*']
+    order = [
+        r'driver\..*',
+        r'sensors\..*',
+        r'reference\..*',
+        r'(estimator|observer)\.update',
+        r'controller\..*',
+    ]
     for mode in ('hosm', 'predictive', 'pi'):
         calls = doc_figures.tick_calls(with_overrides(cfg, {'controller.mode': mode}))
         stages = [c['stage'] for c in calls]
-        names = [f"{c['stage']}.{c['method']}" for c in calls]
+        names = [f'{c["stage"]}.{c["method"]}' for c in calls]
         assert all(c['node'] in GRAPH_NODES for c in calls), calls
-        firsts = [next(i for i, s in enumerate(names) if re.fullmatch(p, s))
-                  for p in order if any(re.fullmatch(p, s) for s in names)]
+        firsts = [
+            next(i for i, s in enumerate(names) if re.fullmatch(p, s))
+            for p in order
+            if any(re.fullmatch(p, s) for s in names)
+        ]
         assert firsts == sorted(firsts), (mode, names)
         methods = [(c['stage'], c['method']) for c in calls]
         assert stages[0] == 'driver' and methods[-1] == ('plant', 'advance')
         assert methods.index(('plant', 'actuate')) > methods.index(('controller', 'compute'))
         assert ('observer' in stages) == (mode == 'predictive')
-        assert (['estimator', 'update'] in [[c['stage'], c['method']] for c in calls]) == \
-            (mode == 'hosm')
+        assert (['estimator', 'update'] in [[c['stage'], c['method']] for c in calls]) == (
+            mode == 'hosm'
+        )
 
 
 def test_the_geometry_figure_uses_the_configured_lengths(drawn):
@@ -101,8 +110,10 @@ def test_the_geometry_figure_uses_the_configured_lengths(drawn):
     assert p['hitch'] == [-v.l_p_m, 0.0]
     # θ > 0 (a left turn): the implement trails to the left of the tractor's axis (y > 0)
     assert data['theta_rad'] > 0 and p['implement_axle'][1] > 0
-    length = ((p['implement_axle'][0] - p['hitch'][0]) ** 2
-              + (p['implement_axle'][1] - p['hitch'][1]) ** 2) ** 0.5
+    length = (
+        (p['implement_axle'][0] - p['hitch'][0]) ** 2
+        + (p['implement_axle'][1] - p['hitch'][1]) ** 2
+    ) ** 0.5
     assert length == pytest.approx(v.l_f_i_m + v.l_r_i_m, rel=1e-12)
 
 

@@ -47,8 +47,12 @@ def test_the_checker_catches_a_link_out_and_a_missing_file(tmp_path):
     (tmp_path / 'doc').mkdir()
     (tmp_path / 'doc' / 'a.md').write_text('x')
     page = tmp_path / 'doc' / 'p.md'
-    page.write_text('[ok](a.md) [web](https://example.org/x) [anchor](#here) '
-                    '[out](../../shared/MODEL.md) [gone](b.md#s) `[code](nowhere.md)`\n'
-                    '```\n[block](nowhere.md)\n```\n![fig](a.md)')
-    assert broken(page, tmp_path) == ['p.md: ../../shared/MODEL.md leaves the repository',
-                                      'p.md: b.md#s does not exist']
+    page.write_text(
+        '[ok](a.md) [web](https://example.org/x) [anchor](#here) '
+        '[out](../../shared/MODEL.md) [gone](b.md#s) `[code](nowhere.md)`\n'
+        '```\n[block](nowhere.md)\n```\n![fig](a.md)'
+    )
+    assert broken(page, tmp_path) == [
+        'p.md: ../../shared/MODEL.md leaves the repository',
+        'p.md: b.md#s does not exist',
+    ]

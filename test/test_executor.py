@@ -16,7 +16,7 @@ import textwrap
 import pytest
 from graph_tools import assert_no_orphans, graph_env
 
-SCRIPT = textwrap.dedent('''
+SCRIPT = textwrap.dedent("""
     import sys, time
     import rclpy
     from std_msgs.msg import Float64
@@ -77,7 +77,7 @@ SCRIPT = textwrap.dedent('''
     for where in sys.argv[2:]:
         case(where)
         sys.stdout.flush()
-''')
+""")
 
 
 WHERE = ('timer', 'subscription', 'service', 'finished')
@@ -88,8 +88,13 @@ WHERE = ('timer', 'subscription', 'service', 'finished')
 def test_callback_failure_ends_spin(kind: str) -> None:
     env = graph_env()
     try:
-        out = subprocess.run([sys.executable, '-c', SCRIPT, kind, *WHERE], env=env,
-                             capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            [sys.executable, '-c', SCRIPT, kind, *WHERE],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     finally:
         assert_no_orphans(env)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -100,8 +105,7 @@ def test_callback_failure_ends_spin(kind: str) -> None:
             assert line == 'finished 3; callbacks 1', out.stdout
         else:
             # Raised once, re-raised by spin(); nothing ran after the failure.
-            assert line.startswith(f'caught: fault in a {where} callback; callbacks 1;'), \
-                out.stdout
+            assert line.startswith(f'caught: fault in a {where} callback; callbacks 1;'), out.stdout
     # The executor never saw the exception: it logs none.
     assert 'Exception in' not in out.stderr and 'Traceback' not in out.stderr, out.stderr
 

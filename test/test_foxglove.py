@@ -45,21 +45,26 @@ def _twist(store, t_ns: int, vy: float) -> bytes:
     msg = T['geometry_msgs/msg/TwistStamped'](
         header=T['std_msgs/msg/Header'](
             stamp=T['builtin_interfaces/msg/Time'](sec=t_ns // 10**9, nanosec=t_ns % 10**9),
-            frame_id='base_link'),
+            frame_id='base_link',
+        ),
         twist=T['geometry_msgs/msg/Twist'](
             linear=T['geometry_msgs/msg/Vector3'](x=5.0, y=vy, z=0.0),
-            angular=T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=-vy)))
+            angular=T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=-vy),
+        ),
+    )
     return bytes(store.serialize_cdr(msg, 'geometry_msgs/msg/TwistStamped'))
 
 
 def _float(store, value: float) -> bytes:
-    return bytes(store.serialize_cdr(store.types['std_msgs/msg/Float64'](data=value),
-                                     'std_msgs/msg/Float64'))
+    return bytes(
+        store.serialize_cdr(store.types['std_msgs/msg/Float64'](data=value), 'std_msgs/msg/Float64')
+    )
 
 
 def _string(store, text: str) -> bytes:
-    return bytes(store.serialize_cdr(store.types['std_msgs/msg/String'](data=text),
-                                     'std_msgs/msg/String'))
+    return bytes(
+        store.serialize_cdr(store.types['std_msgs/msg/String'](data=text), 'std_msgs/msg/String')
+    )
 
 
 @pytest.fixture(scope='module')
@@ -70,11 +75,18 @@ def bag(tmp_path_factory):
     path = tmp_path_factory.mktemp('fox') / 'bag'
     w = BagWriter(path, compression='none')
     topics = {}
-    for name, msgtype in (('/tractor/twist', 'geometry_msgs/msg/TwistStamped'),
-                          ('/afs/steer_angle_cmd', 'std_msgs/msg/Float64'),
-                          ('/controller/config', 'std_msgs/msg/String')):
-        topics[name] = w.add_topic(name, msgtype, message_definition(msgtype, store)[0],
-                                   str(store.hash_rihs01(msgtype)), [])
+    for name, msgtype in (
+        ('/tractor/twist', 'geometry_msgs/msg/TwistStamped'),
+        ('/afs/steer_angle_cmd', 'std_msgs/msg/Float64'),
+        ('/controller/config', 'std_msgs/msg/String'),
+    ):
+        topics[name] = w.add_topic(
+            name,
+            msgtype,
+            message_definition(msgtype, store)[0],
+            str(store.hash_rihs01(msgtype)),
+            [],
+        )
     t0 = 100 * 10**9
     w.write(topics['/controller/config'], t0, _string(store, 'controller: {mode: hosm}'), t0)
     for k in range(TICKS):
@@ -86,9 +98,22 @@ def bag(tmp_path_factory):
 
 
 def _client(url: str, out: pathlib.Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, '-m', 'tractor_hosm_ros.bag.foxglove_client',
-                             url, '--json', str(out), '--connect-timeout', '60', *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            'tractor_hosm_ros.bag.foxglove_client',
+            url,
+            '--json',
+            str(out),
+            '--connect-timeout',
+            '60',
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def _play_to_client(bag, tmp_path, rate: str) -> tuple[int, dict]:
@@ -97,9 +122,24 @@ def _play_to_client(bag, tmp_path, rate: str) -> tuple[int, dict]:
     port = free_port()
     seen_path = tmp_path / 'seen.json'
     client = _client(f'ws://127.0.0.1:{port}', seen_path, '--seconds', '60')
-    player = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'bag', 'play',
-                             str(bag), '--foxglove', '--foxglove-port', str(port),
-                             '--rate', rate], capture_output=True, text=True, timeout=120)
+    player = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'tractor_hosm_ros.cli.main',
+            'bag',
+            'play',
+            str(bag),
+            '--foxglove',
+            '--foxglove-port',
+            str(port),
+            '--rate',
+            rate,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     out, _ = client.communicate(timeout=120)
     assert player.returncode == 0, player.stdout + player.stderr
     assert client.returncode == 0, out
@@ -120,8 +160,7 @@ def test_bag_play_streams_the_bag_to_a_websocket_client(bag, tmp_path):
     # Decoded against the advertised schema: the last message of the bag, field by field.
     twist = topics['/tractor/twist']
     last_t = 100 * 10**9 + (TICKS - 1) * TICK_NS
-    assert twist['last']['header']['stamp'] == {'sec': last_t // 10**9,
-                                                'nanosec': last_t % 10**9}
+    assert twist['last']['header']['stamp'] == {'sec': last_t // 10**9, 'nanosec': last_t % 10**9}
     assert twist['last']['twist']['linear']['y'] == pytest.approx(0.001 * (TICKS - 1))
     assert twist['last']['twist']['angular']['z'] == pytest.approx(-0.001 * (TICKS - 1))
     assert topics['/afs/steer_angle_cmd']['last']['data'] == pytest.approx(-0.002 * (TICKS - 1))
@@ -148,12 +187,31 @@ def test_bag_play_follows_the_rate(bag, tmp_path):
 
 def test_a_client_that_leaves_does_not_stop_the_play(bag, tmp_path):
     port = free_port()
-    leaver = _client(f'ws://127.0.0.1:{port}', tmp_path / 'a.json', '--seconds', '60',
-                     '--disconnect-after', '0.6')
+    leaver = _client(
+        f'ws://127.0.0.1:{port}',
+        tmp_path / 'a.json',
+        '--seconds',
+        '60',
+        '--disconnect-after',
+        '0.6',
+    )
     stayer = _client(f'ws://127.0.0.1:{port}', tmp_path / 'b.json', '--seconds', '60')
-    player = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'bag', 'play',
-                             str(bag), '--foxglove', '--foxglove-port', str(port)],
-                            capture_output=True, text=True, timeout=120)
+    player = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'tractor_hosm_ros.cli.main',
+            'bag',
+            'play',
+            str(bag),
+            '--foxglove',
+            '--foxglove-port',
+            str(port),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     leaver.communicate(timeout=60)
     stayer.communicate(timeout=60)
     assert player.returncode == 0, player.stdout + player.stderr
@@ -170,9 +228,20 @@ def _with_taken_port(*args: str) -> tuple[int, subprocess.CompletedProcess]:
         s.bind(('127.0.0.1', 0))
         s.listen()
         port = s.getsockname()[1]
-        out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', *args,
-                              '--foxglove', '--foxglove-port', str(port)],
-                             capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            [
+                sys.executable,
+                '-m',
+                'tractor_hosm_ros.cli.main',
+                *args,
+                '--foxglove',
+                '--foxglove-port',
+                str(port),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     return port, out
 
 
@@ -192,9 +261,21 @@ def test_paper_with_a_taken_port_makes_no_folder(tmp_path):
 
 
 def test_foxglove_options_need_foxglove(bag):
-    out = subprocess.run([sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'bag', 'play',
-                          str(bag), '--foxglove-port', '9999'], capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'tractor_hosm_ros.cli.main',
+            'bag',
+            'play',
+            str(bag),
+            '--foxglove-port',
+            '9999',
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2 and 'need --foxglove' in out.stderr
 
 
@@ -204,12 +285,15 @@ def test_stamps_and_stamped_types():
     assert fx.stamp_ns(data) == 12 * 10**9 + 345
     big_endian = data[:1] + b'\x00' + data[2:4] + struct.pack('>iI', 3, 7) + data[12:]
     assert fx.stamp_ns(big_endian) == 3 * 10**9 + 7
-    for msgtype, stamped in (('geometry_msgs/msg/TwistStamped', True),
-                             ('nav_msgs/msg/Odometry', True),
-                             ('rosgraph_msgs/msg/Clock', True),
-                             ('diagnostic_msgs/msg/DiagnosticArray', True),
-                             ('std_msgs/msg/Float64', False), ('std_msgs/msg/String', False),
-                             ('std_msgs/msg/Bool', False)):
+    for msgtype, stamped in (
+        ('geometry_msgs/msg/TwistStamped', True),
+        ('nav_msgs/msg/Odometry', True),
+        ('rosgraph_msgs/msg/Clock', True),
+        ('diagnostic_msgs/msg/DiagnosticArray', True),
+        ('std_msgs/msg/Float64', False),
+        ('std_msgs/msg/String', False),
+        ('std_msgs/msg/Bool', False),
+    ):
         assert fx.starts_with_stamp(message_definition(msgtype, store)[0]) is stamped, msgtype
 
 
@@ -217,8 +301,10 @@ def test_thinning_keeps_events_whole():
     view = fx.FoxgloveView(port=0)
     try:
         store = typestore()
-        for name, msgtype in (('/tractor/twist', 'geometry_msgs/msg/TwistStamped'),
-                              ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')):
+        for name, msgtype in (
+            ('/tractor/twist', 'geometry_msgs/msg/TwistStamped'),
+            ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'),
+        ):
             view.add_topic(name, msgtype, message_definition(msgtype, store)[0])
         data = _twist(store, 0, 0.0)
         sent = [view.log('/tractor/twist', data, k * TICK_NS, k * TICK_NS) for k in range(100)]
@@ -258,8 +344,11 @@ def _layout_topics(node) -> set[str]:
     found = set()
     if isinstance(node, dict):
         for key, value in node.items():
-            if key in ('value', 'topicPath', 'path') and isinstance(value, str) and \
-                    value.startswith('/'):
+            if (
+                key in ('value', 'topicPath', 'path')
+                and isinstance(value, str)
+                and value.startswith('/')
+            ):
                 found.add(value.split('.')[0].split('{')[0])
             else:
                 found |= _layout_topics(value)
@@ -274,13 +363,22 @@ def test_shipped_layout_shows_what_a_tuner_watches():
     topics = _layout_topics(layout['configById'])
     known = {'/' + t.lstrip('/') for t in TOPIC_TYPES} | {DIAGNOSTICS}
     assert topics <= known, topics - known
-    must = {'/controller/tracking_error', '/afs/steer_angle_cmd', '/rtv/yaw_moment_cmd',
-            '/diagnostics', '/estimator/chi2', '/ground_truth/delta', '/odom',
-            '/ground_truth/reference'}
+    must = {
+        '/controller/tracking_error',
+        '/afs/steer_angle_cmd',
+        '/rtv/yaw_moment_cmd',
+        '/diagnostics',
+        '/estimator/chi2',
+        '/ground_truth/delta',
+        '/odom',
+        '/ground_truth/reference',
+    }
     assert must <= topics, must - topics
     text = LAYOUT.read_text()
-    for path in ('/controller/tracking_error.twist.linear.y',
-                 '/controller/tracking_error.twist.angular.z'):
+    for path in (
+        '/controller/tracking_error.twist.linear.y',
+        '/controller/tracking_error.twist.angular.z',
+    ):
         assert path in text
 
 
@@ -288,8 +386,9 @@ def test_a_missing_sdk_is_one_clear_error(monkeypatch):
     import importlib.util
 
     real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, 'find_spec',
-                        lambda name, *a: None if name == 'foxglove' else real(name, *a))
+    monkeypatch.setattr(
+        importlib.util, 'find_spec', lambda name, *a: None if name == 'foxglove' else real(name, *a)
+    )
     with pytest.raises(fx.InputError, match=r'needs the foxglove-sdk package.*\[live\]'):
         fx.check_view(None, None)
 
@@ -305,12 +404,16 @@ def test_shipped_layout_uses_the_panels_config_keys():
     import dataclasses
 
     fl = pytest.importorskip('foxglove.layouts')
-    models = {'Plot': (fl.PlotConfig, fl.PlotSeries), 'Gauge': (fl.GaugeConfig, None),
-              'StateTransitions': (fl.StateTransitionsConfig, fl.StateTransitionsSeries),
-              'RawMessages': (fl.RawMessagesConfig, None)}
+    models = {
+        'Plot': (fl.PlotConfig, fl.PlotSeries),
+        'Gauge': (fl.GaugeConfig, None),
+        'StateTransitions': (fl.StateTransitionsConfig, fl.StateTransitionsSeries),
+        'RawMessages': (fl.RawMessagesConfig, None),
+    }
 
     def keys(model) -> set[str]:
         return {_camel(f.name) for f in dataclasses.fields(model)}
+
     layout = json.loads(LAYOUT.read_text())
     assert layout['configById']
     for panel_id, config in layout['configById'].items():
@@ -320,6 +423,10 @@ def test_shipped_layout_uses_the_panels_config_keys():
         for series in config.get('paths', []):
             assert set(series) <= keys(series_model), panel_id
             assert series.get('timestampMethod', 'receiveTime') in (
-                'receiveTime', 'publishTime', 'headerStamp', 'customField')
+                'receiveTime',
+                'publishTime',
+                'headerStamp',
+                'customField',
+            )
     mosaic = json.dumps(layout['layout'])
     assert all(f'"{panel_id}"' in mosaic for panel_id in layout['configById'])

@@ -37,14 +37,29 @@ def free_port() -> int:
 
 
 def _client(url: str, out, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, '-m', 'tractor_hosm_ros.bag.foxglove_client',
-                             url, '--json', str(out), '--connect-timeout', '120',
-                             '--seconds', '600', *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            'tractor_hosm_ros.bag.foxglove_client',
+            url,
+            '--json',
+            str(out),
+            '--connect-timeout',
+            '120',
+            '--seconds',
+            '600',
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
-def _launch_with_clients(tmp_path, env, *args: str) -> tuple[subprocess.CompletedProcess,
-                                                                dict, dict]:
+def _launch_with_clients(
+    tmp_path, env, *args: str
+) -> tuple[subprocess.CompletedProcess, dict, dict]:
     port = free_port()
     url = f'ws://127.0.0.1:{port}'
     stayer = _client(url, tmp_path / 'all.json')
@@ -67,25 +82,33 @@ def _launch_with_clients(tmp_path, env, *args: str) -> tuple[subprocess.Complete
 def test_live_view_of_a_simulated_run(tmp_path):
     env = graph_env()
     csv_path = tmp_path / 'graph.csv'
-    out, seen, left = _launch_with_clients(tmp_path, env, '--duration', DURATION,
-                                           '--csv', str(csv_path))
+    out, seen, left = _launch_with_clients(
+        tmp_path, env, '--duration', DURATION, '--csv', str(csv_path)
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     assert_no_orphans(env)
     assert 'Foxglove: open a connection to ws://127.0.0.1:' in out.stdout
     # The run with the server on, two clients, one leaving early, equals the offline run.
-    cfg = with_overrides(load_config(config_path('double_step.yaml')),
-                         {'scenario.duration_s': float(DURATION)})
+    cfg = with_overrides(
+        load_config(config_path('double_step.yaml')), {'scenario.duration_s': float(DURATION)}
+    )
     offline = simulate(cfg)
     graph = read_csv(csv_path)
     for name in COLUMNS:
-        np.testing.assert_allclose(graph[name], offline[name], rtol=0, atol=1e-9,
-                                   err_msg=name)
+        np.testing.assert_allclose(graph[name], offline[name], rtol=0, atol=1e-9, err_msg=name)
     assert not left['closed_by_server']  # it left on its own, during the run
     assert seen['closed_by_server']  # the stayer saw the server stop at the end
     topics = seen['topics']
-    for name in ('/tractor/twist', '/controller/tracking_error', '/afs/steer_angle_cmd',
-                 '/rtv/yaw_moment_cmd', '/estimator/chi2', '/ground_truth/delta', '/odom',
-                 '/clock'):
+    for name in (
+        '/tractor/twist',
+        '/controller/tracking_error',
+        '/afs/steer_angle_cmd',
+        '/rtv/yaw_moment_cmd',
+        '/estimator/chi2',
+        '/ground_truth/delta',
+        '/odom',
+        '/clock',
+    ):
         t = topics[name]
         assert (t['encoding'], t['schema_encoding']) == ('cdr', 'ros2msg'), name
         assert t['count'] > 0 and t['errors'] == 0, name
@@ -102,8 +125,10 @@ def test_live_view_of_a_simulated_run(tmp_path):
     # Thinned: 1600 ticks, at most 50 per wall second of the run and the latched config.
     assert twist['count'] <= 50 * seen['wall_s'] + 5
     assert twist['count'] < 1600
-    assert topics['/controller/config']['last']['data'].startswith('#') or \
-        'controller' in topics['/controller/config']['last']['data']
+    assert (
+        topics['/controller/config']['last']['data'].startswith('#')
+        or 'controller' in topics['/controller/config']['last']['data']
+    )
 
 
 @pytest.mark.slow
@@ -130,8 +155,15 @@ def test_port_in_use_starts_nothing(tmp_path):
         s.bind(('127.0.0.1', 0))
         s.listen()
         port = s.getsockname()[1]
-        out = launch('--foxglove', '--foxglove-port', str(port), '--log-dir',
-                     str(tmp_path / 'logs'), env=env, timeout=120)
+        out = launch(
+            '--foxglove',
+            '--foxglove-port',
+            str(port),
+            '--log-dir',
+            str(tmp_path / 'logs'),
+            env=env,
+            timeout=120,
+        )
     assert out.returncode == 2, out.stdout + out.stderr
     assert out.stderr.strip().count('\n') == 0 and 'is in use' in out.stderr, out.stderr
     assert out.stdout == ''

@@ -21,13 +21,19 @@ from tractor_hosm_ros.launcher.gate_report import GateReport, GateSnapshot, Trac
 
 H = 0.01
 START = 5  # the first commands go out before any input has arrived
-GOOD = {'tractor_twist': (1.944, 0.0, 0.0), 'implement_twist': (1.944, 0.0, 0.0),
-        'hitch_angle': (0.0,), 'road_wheel_angle': (0.02,), 'reference': (0.0, 0.0, 0.0, 0.0)}
+GOOD = {
+    'tractor_twist': (1.944, 0.0, 0.0),
+    'implement_twist': (1.944, 0.0, 0.0),
+    'hitch_angle': (0.0,),
+    'road_wheel_angle': (0.02,),
+    'reference': (0.0, 0.0, 0.0, 0.0),
+}
 
 
 # The shipped by-wire file's gate with the sampled law: the channels these tests feed (the
 # default, predictive, also needs the observer's estimate).
 SAMPLED = with_overrides(load_config(config_path('by_wire.yaml')), {'controller.mode': 'sampled'})
+
 
 def drive(report: GateReport, silent: range, nan_at: int, n: int = 600):
     """Tick a gate at 100 Hz, the inputs arriving from tick START on; the road-wheel angle
@@ -60,19 +66,31 @@ def drive(report: GateReport, silent: range, nan_at: int, n: int = 600):
 def test_the_report_tells_what_the_gate_did():
     report = GateReport()
     gate, states, lines = drive(report, silent=range(300, 340), nan_at=150)
-    assert [line.split()[1] for line in lines] == ['FAULT', 'ARMING', 'ENGAGED', 'FAULT',
-                                                   'ARMING', 'ENGAGED']
+    assert [line.split()[1] for line in lines] == [
+        'FAULT',
+        'ARMING',
+        'ENGAGED',
+        'FAULT',
+        'ARMING',
+        'ENGAGED',
+    ]
     assert 'no valid sample yet' in lines[0]
     assert 'stale input: road_wheel_angle' in lines[3]
     # engaged time: the ENGAGED commands times the period, to one period per entry
     engaged_ticks = sum(s is GateState.ENGAGED for s in states)
-    entries = sum(1 for a, b in zip(states, states[1:]) if b is GateState.ENGAGED and
-                  a is not GateState.ENGAGED)
+    entries = sum(
+        1
+        for a, b in zip(states, states[1:])
+        if b is GateState.ENGAGED and a is not GateState.ENGAGED
+    )
     assert abs(report.time_engaged_s() - engaged_ticks * H) <= entries * H + 1e-9
     assert gate.status().ticks_engaged == engaged_ticks
     # faults: every entry into FAULT, the first at start-up
-    fault_entries = sum(1 for a, b in zip([None] + states, states) if b is GateState.FAULT and
-                        a is not GateState.FAULT)
+    fault_entries = sum(
+        1
+        for a, b in zip([None] + states, states)
+        if b is GateState.FAULT and a is not GateState.FAULT
+    )
     assert len(report.faults) == fault_entries == 2
     assert [f.startup for f in report.faults] == [True, False]
     text = '\n'.join(report.summary())
@@ -84,8 +102,9 @@ def test_the_report_tells_what_the_gate_did():
     assert st.rejected['hitch_angle']['non_finite'] == 1
     assert 'hitch_angle' in text and '(non_finite 1)' in text
     line = report.status_line()
-    assert line.startswith('gate ENGAGED +5.99 s | input ages ms: twist 0, impl 0, hitch 0, '
-                           'wheel 0, ref 0 |')
+    assert line.startswith(
+        'gate ENGAGED +5.99 s | input ages ms: twist 0, impl 0, hitch 0, wheel 0, ref 0 |'
+    )
 
 
 def test_a_report_that_missed_the_fault_would_disagree():
@@ -118,8 +137,11 @@ def test_snapshot_reads_every_key_of_a_gate_status():
         for r in REASONS:
             assert snap.rejected[ch][r] == st.rejected[ch][r]
         age = st.ages_s[ch]
-        assert (math.isnan(snap.ages_s[ch]) if age is None else
-                snap.ages_s[ch] == pytest.approx(age, abs=1e-6))
+        assert (
+            math.isnan(snap.ages_s[ch])
+            if age is None
+            else snap.ages_s[ch] == pytest.approx(age, abs=1e-6)
+        )
     assert snap.rejected['hitch_angle']['out_of_range'] == 1
 
 

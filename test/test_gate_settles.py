@@ -52,9 +52,12 @@ BUS_INPUTS = {'tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_ang
 def controller_of(mode: str) -> ByWireController:
     cfg = with_overrides(CFG, {'controller.mode': mode})
     v_x = cfg.scenario.v_x_mps
-    law = Controller(cfg.controller, PlantModel(cfg.vehicle, v_x),
-                     ReferenceModel(cfg.vehicle, cfg.reference, v_x),
-                     predictive=predictive_law(cfg))
+    law = Controller(
+        cfg.controller,
+        PlantModel(cfg.vehicle, v_x),
+        ReferenceModel(cfg.vehicle, cfg.reference, v_x),
+        predictive=predictive_law(cfg),
+    )
     return ByWireController(cfg, law)
 
 
@@ -65,13 +68,15 @@ class Graph:
         self.mode = mode
         self.env = graph_env()
         self.ctl = controller_of(mode)
-        names = ['reference_node'] + (['estimator_node'] if self.ctl.estimated else []) + \
-            ['controller_node']
+        names = (
+            ['reference_node']
+            + (['estimator_node'] if self.ctl.estimated else [])
+            + ['controller_node']
+        )
         args = ('--params-file', str(CONFIG), '-p', f'controller.mode:={mode}')
         self.logs = {n: tmp_path / f'{mode}_{n}.log' for n in names}
         self.nodes = [start_node(n, *args, env=self.env, log=self.logs[n]) for n in names]
-        self.bus = FakeTractor(int(self.env['ROS_DOMAIN_ID']), road_wheel_rad=0.0,
-                               accel=True)
+        self.bus = FakeTractor(int(self.env['ROS_DOMAIN_ID']), road_wheel_rad=0.0, accel=True)
         self.bus.accel_on = False  # the first test: a law input that never arrived
         self.t_start = time.monotonic()
 
@@ -99,20 +104,27 @@ class Graph:
                 out.append(st['state'])
         return out
 
-    def wait_state(self, state: str, since: float, timeout_s: float = 30.0,
-                   also=lambda st: True) -> dict[str, str]:
+    def wait_state(
+        self, state: str, since: float, timeout_s: float = 30.0, also=lambda st: True
+    ) -> dict[str, str]:
         """The first status in ``state`` (and ``also``) published after ``since``."""
+
         def found():
-            return next((st for st in self.statuses(since)
-                         if st['state'] == state and also(st)), None)
+            return next(
+                (st for st in self.statuses(since) if st['state'] == state and also(st)), None
+            )
+
         self.bus.wait_for(found, timeout_s, f'{self.mode}: gate {state}')
         return found()
 
     def operate(self, seconds: float) -> None:
         """Wait until the controller has issued commands ``seconds`` past now (its clock)."""
         t = time.monotonic() + seconds
-        self.bus.wait_for(lambda: self.bus.stamped_since(t), seconds + 10.0,
-                          f'{self.mode}: commands {seconds:g} s on')
+        self.bus.wait_for(
+            lambda: self.bus.stamped_since(t),
+            seconds + 10.0,
+            f'{self.mode}: commands {seconds:g} s on',
+        )
 
     def ready(self) -> float:
         """Every input good, the gate ENGAGED (re-engaged if a test left it latched)."""
@@ -136,8 +148,10 @@ class Graph:
         return PERIOD_S + jit.latency_max_s + jit.lateness_max_s + input_lag_s
 
     def restarts_logged(self) -> bool:
-        return any('restarted on its own' in log.read_text(encoding='utf-8', errors='replace')
-                   for log in self.logs.values())
+        return any(
+            'restarted on its own' in log.read_text(encoding='utf-8', errors='replace')
+            for log in self.logs.values()
+        )
 
 
 @pytest.fixture(scope='module', params=MODES)
@@ -158,13 +172,15 @@ def test_a_law_input_that_never_arrives_is_named_in_one_state(graph) -> None:
         assert 'tractor_accel' not in graph.statuses(graph.t_start)[-1]['stale_channels']
         return
     # (the start-up status may be published before this process hears the controller)
-    first = graph.wait_state('FAULT', graph.t_start,
-                             also=lambda st: st['stale_channels'] == 'tractor_accel')
+    first = graph.wait_state(
+        'FAULT', graph.t_start, also=lambda st: st['stale_channels'] == 'tractor_accel'
+    )
     t0 = time.monotonic()
     graph.operate(1.5)
     later = graph.statuses(t0)
-    assert later and all(st['state'] == 'FAULT' and st['stale_channels'] == 'tractor_accel'
-                         for st in later), later[-1]
+    assert later and all(
+        st['state'] == 'FAULT' and st['stale_channels'] == 'tractor_accel' for st in later
+    ), later[-1]
     assert 'tractor_accel (no valid sample yet: the law needs it)' in first['message']
     assert all(st['counted_faults'] == '0' for st in later)
     t_on = time.monotonic()
@@ -172,15 +188,16 @@ def test_a_law_input_that_never_arrives_is_named_in_one_state(graph) -> None:
     st = graph.wait_state('ENGAGED', t_on)
     t_on = bus.first_frame_since(t_on)
     assert float(st['t_s']) - t_on <= graph.ctl.recovery_bound_s('sensor') + graph.slack_s(t0)
-    assert graph.states(t_on) == ['FAULT', 'ARMING', 'ENGAGED'][-len(graph.states(t_on)):]
+    assert graph.states(t_on) == ['FAULT', 'ARMING', 'ENGAGED'][-len(graph.states(t_on)) :]
 
 
 def test_one_rejected_frame_changes_nothing(graph) -> None:
     bus = graph.ready()
     t0 = time.monotonic()
+
     def rejected() -> bool:
-        return any(st['tractor_twist.rejected.out_of_range'] != '0'
-                   for st in graph.statuses(t0))
+        return any(st['tractor_twist.rejected.out_of_range'] != '0' for st in graph.statuses(t0))
+
     for _ in range(5):  # the bus is best effort: a frame the controller never got is lost
         graph.bus.inject_once('tractor_twist', (V_X, 1e9, 0.0))
         try:
@@ -223,9 +240,12 @@ def test_no_sensor_fault_re_engages_within_hold_and_two_periods(graph, cause) ->
     bound = graph.ctl.recovery_bound_s(cause)
     assert bound == pytest.approx(P.hold_s + 2 * PERIOD_S)
     slack = graph.slack_s(t0, lag)
-    print(f'[figure] {graph.mode} {cause}: ENGAGED {took * 1e3:.0f} ms after the cause ended '
-          f'(bound {bound * 1e3:.0f} ms + measured slack {slack * 1e3:.0f} ms, of which '
-          f'{lag * 1e3:.0f} ms the change reaching the gate)', flush=True)
+    print(
+        f'[figure] {graph.mode} {cause}: ENGAGED {took * 1e3:.0f} ms after the cause ended '
+        f'(bound {bound * 1e3:.0f} ms + measured slack {slack * 1e3:.0f} ms, of which '
+        f'{lag * 1e3:.0f} ms the change reaching the gate)',
+        flush=True,
+    )
     assert took <= bound + slack
     assert graph.states(t0) == ['ENGAGED', 'DISENGAGED', 'ARMING', 'ENGAGED']
     assert all(s['counted_faults'] == '0' for s in graph.statuses(t0))
@@ -251,15 +271,17 @@ def test_repeated_faults_latch_until_the_engage_service(graph) -> None:
     assert 'implausible input: tractor_twist' in st['message']
     graph.operate(1.5)  # good inputs: it stays off
     states = graph.states(t0)
-    assert states == ['ENGAGED'] + ['FAULT', 'ARMING', 'ENGAGED'] * (P.latch_faults - 1) + \
-        ['FAULT', 'DISENGAGED'], states
+    assert states == ['ENGAGED'] + ['FAULT', 'ARMING', 'ENGAGED'] * (P.latch_faults - 1) + [
+        'FAULT',
+        'DISENGAGED',
+    ], states
     t_req = time.monotonic()
     assert 'latch is released' in bus.request_engaged(True)
     round_trip = time.monotonic() - t_req  # the request reached the gate within it
     st = graph.wait_state('ENGAGED', t_req)
-    assert float(st['t_s']) - t_req <= graph.ctl.recovery_bound_s('request') + \
-        graph.slack_s(t0, round_trip), [(x['state'], round(float(x['t_s']) - t_req, 3))
-                                        for x in graph.statuses(t_req - 0.5)]
+    assert float(st['t_s']) - t_req <= graph.ctl.recovery_bound_s('request') + graph.slack_s(
+        t0, round_trip
+    ), [(x['state'], round(float(x['t_s']) - t_req, 3)) for x in graph.statuses(t_req - 0.5)]
     assert st['latched'] == 'false' and st['counted_faults'] == '0'
 
 
@@ -281,8 +303,11 @@ def test_sensors_inconsistent_with_the_model_give_one_fault_naming_them(graph) -
     st = graph.wait_state('ENGAGED', t_good, timeout_s=60.0)
     took = float(st['t_s']) - bus.first_frame_since(t_good)
     bound = graph.ctl.recovery_bound_s('inconsistent')
-    print(f'[figure] predictive inconsistent: ENGAGED {took:.2f} s after the sensors agreed '
-          f'again (bound {bound:.2f} s)', flush=True)
+    print(
+        f'[figure] predictive inconsistent: ENGAGED {took:.2f} s after the sensors agreed '
+        f'again (bound {bound:.2f} s)',
+        flush=True,
+    )
     assert took <= bound + graph.slack_s(t0)
     assert graph.states(t0) == ['ENGAGED', 'FAULT', 'ARMING', 'ENGAGED'], graph.states(t0)
     assert graph.statuses(t_good)[-1]['counted_faults'] == '1'

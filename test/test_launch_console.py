@@ -36,29 +36,41 @@ from tractor_hosm_ros.bag import io as bag_io
 
 BIN = pathlib.Path(sys.executable).parent
 TRACTOR_HOSM = str(BIN / 'tractor-hosm')
-STATUS = re.compile(r'^(?:tractor t = .* \| )?gate (FAULT|DISENGAGED|ARMING|ENGAGED) '
-                    r'\+(\d+\.\d+) s \| input ages ms: ')
+STATUS = re.compile(
+    r'^(?:tractor t = .* \| )?gate (FAULT|DISENGAGED|ARMING|ENGAGED) '
+    r'\+(\d+\.\d+) s \| input ages ms: '
+)
 
 
 # Input timeouts that ride out the scheduling stalls of a shared 2-core machine (the gate's
 # reactions are under test in test_by_wire.py; here, what the console says about them).
-SLACK = [x for ch in ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle',
-                      'reference') for x in ('--set', f'safety.{ch}_timeout_s=0.5')]
+SLACK = [
+    x
+    for ch in ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle', 'reference')
+    for x in ('--set', f'safety.{ch}_timeout_s=0.5')
+]
 
 
-def run(*args: str, env: dict[str, str], cwd: pathlib.Path | None = None,
-        timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([TRACTOR_HOSM, *args], capture_output=True, text=True, env=env,
-                          cwd=cwd, timeout=timeout)
+def run(
+    *args: str, env: dict[str, str], cwd: pathlib.Path | None = None, timeout: float = 600
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [TRACTOR_HOSM, *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=timeout
+    )
 
 
 class Live:
     """A command whose merged output is read line by line as it comes, with arrival times."""
 
     def __init__(self, *args: str, env: dict[str, str]) -> None:
-        self.proc = subprocess.Popen([TRACTOR_HOSM, *args], env=env, text=True,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            [TRACTOR_HOSM, *args],
+            env=env,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         self.lines: list[tuple[float, str]] = []
         self.lock = threading.Lock()
         self.thread = threading.Thread(target=self._read, daemon=True)
@@ -78,12 +90,14 @@ class Live:
                 for i in range(after, len(self.lines)):
                     if re.search(pattern, self.lines[i][1]):
                         return i
-            if time.monotonic() >= deadline or \
-                    (self.proc.poll() is not None and not self.thread.is_alive()):
+            if time.monotonic() >= deadline or (
+                self.proc.poll() is not None and not self.thread.is_alive()
+            ):
                 break
             time.sleep(0.05)
-        raise AssertionError(f'no line matching {pattern!r} within {timeout_s:g} s:\n'
-                             + self.text[-4000:])
+        raise AssertionError(
+            f'no line matching {pattern!r} within {timeout_s:g} s:\n' + self.text[-4000:]
+        )
 
     @property
     def text(self) -> str:
@@ -108,13 +122,18 @@ class Live:
 
 def summary_inputs(text: str) -> dict[str, tuple[int, int]]:
     """``{channel: (accepted, rejected)}`` of the summary's input table."""
-    return {m.group(1): (int(m.group(2)), int(m.group(3))) for m in re.finditer(
-        r'^    (\w+)\s+(\d+) / (\d+)', text, re.M)}
+    return {
+        m.group(1): (int(m.group(2)), int(m.group(3)))
+        for m in re.finditer(r'^    (\w+)\s+(\d+) / (\d+)', text, re.M)
+    }
 
 
 def summary_span_and_engaged(text: str) -> tuple[float, float]:
-    m = re.search(r'safety gate over ([\d.]+) s of operation \(from the first command\): '
-                  r'engaged ([\d.]+) s', text)
+    m = re.search(
+        r'safety gate over ([\d.]+) s of operation \(from the first command\): '
+        r'engaged ([\d.]+) s',
+        text,
+    )
     assert m, text[-3000:]
     return float(m.group(1)), float(m.group(2))
 
@@ -139,8 +158,16 @@ def test_by_wire_console_reports_every_gate_change_a_status_line_and_a_summary(t
     bus = FakeTractor(int(env['ROS_DOMAIN_ID']))
     for ch in bus.mode:  # the tractor starts talking once the launcher hears the gate
         bus.mode[ch] = 'silent'
-    live = Live('launch', '--by-wire', '--controller', 'sampled', '--log-dir',
-                str(tmp_path / 'logs'), *SLACK, env=env)  # the fake tractor stands still
+    live = Live(
+        'launch',
+        '--by-wire',
+        '--controller',
+        'sampled',
+        '--log-dir',
+        str(tmp_path / 'logs'),
+        *SLACK,
+        env=env,
+    )  # the fake tractor stands still
     try:
         live.wait_for(r"^running: controller_node's first command", 90.0)
         for ch in bus.mode:
@@ -148,11 +175,18 @@ def test_by_wire_console_reports_every_gate_change_a_status_line_and_a_summary(t
         i = live.wait_for(r'^gate ENGAGED at \+', 30.0)
         bus.wait_for(lambda: bus.state() == 'ENGAGED', 10.0, 'ENGAGED on the bus')
         bus.inject_once('hitch_angle', (math.nan,))
-        bus.wait_for(lambda: (bus.last_status() or (0, 0, '', {}))[3].get(
-            'hitch_angle.rejected.non_finite') == '1', 10.0, 'the NaN rejected')
+        bus.wait_for(
+            lambda: (
+                (bus.last_status() or (0, 0, '', {}))[3].get('hitch_angle.rejected.non_finite')
+                == '1'
+            ),
+            10.0,
+            'the NaN rejected',
+        )
         bus.mode['road_wheel_angle'] = 'silent'
-        j = live.wait_for(r'^gate FAULT at \+[\d.]+ s: .*stale input: road_wheel_angle', 10.0,
-                          after=i)
+        j = live.wait_for(
+            r'^gate FAULT at \+[\d.]+ s: .*stale input: road_wheel_angle', 10.0, after=i
+        )
         bus.mode['road_wheel_angle'] = 'good'
         k = live.wait_for(r'^gate ENGAGED at \+', 20.0, after=j)
         live.wait_for(r'^gate ENGAGED \+[\d.]+ s \| input ages ms: ', 10.0, after=k)
@@ -167,11 +201,13 @@ def test_by_wire_console_reports_every_gate_change_a_status_line_and_a_summary(t
     states = [line.split()[1] for line in events]
     entered = [s for n, s in enumerate(states) if n == 0 or s != states[n - 1]]
     assert entered[:3] == ['FAULT', 'ARMING', 'ENGAGED'], events  # a change of the stale
-    assert 'no valid sample yet' in events[0]                    # inputs is printed too
-    assert any('stale input: road_wheel_angle' in line for line in events
-               if line.startswith('gate FAULT')), events
-    status = [(float(STATUS.match(line).group(2)), line) for _, line in live.lines
-              if STATUS.match(line)]
+    assert 'no valid sample yet' in events[0]  # inputs is printed too
+    assert any(
+        'stale input: road_wheel_angle' in line for line in events if line.startswith('gate FAULT')
+    ), events
+    status = [
+        (float(STATUS.match(line).group(2)), line) for _, line in live.lines if STATUS.match(line)
+    ]
     assert len(status) >= 3, text
     for _, line in status:
         for short in ('twist ', 'impl ', 'hitch ', 'wheel ', 'ref '):
@@ -184,16 +220,13 @@ def test_by_wire_console_reports_every_gate_change_a_status_line_and_a_summary(t
     assert 0.0 < engaged < span
     # every entry into FAULT on the console is a fault of the summary, the first at start-up
     # (a stall of the shared machine longer than the timeouts would add one: both counts)
-    m = re.search(r'^  faults: (\d+) \(1 at start-up, before every input had arrived\)', text,
-                  re.M)
+    m = re.search(r'^  faults: (\d+) \(1 at start-up, before every input had arrived\)', text, re.M)
     assert m, text[-3000:]
     assert int(m.group(1)) == entered.count('FAULT') >= 2, (m.group(0), entered)
     inputs = summary_inputs(text)
     last = bus.last_status()[3]
-    for ch in ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle',
-               'reference'):
-        rejected = sum(int(v) for key, v in last.items()
-                       if key.startswith(f'{ch}.rejected.'))
+    for ch in ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle', 'reference'):
+        rejected = sum(int(v) for key, v in last.items() if key.startswith(f'{ch}.rejected.'))
         assert inputs[ch] == (int(last[f'{ch}.accepted']), rejected), (ch, inputs, last)
     assert inputs['hitch_angle'][1] == 1
     assert re.search(r'^    hitch_angle\s+\d+ / 1\s+\(non_finite 1\)$', text, re.M)
@@ -208,15 +241,29 @@ def test_by_wire_without_a_tractor_says_why_and_stops_at_the_wall_limit(tmp_path
     """No tractor: the FAULT and its reason, the --remap hint, then it stops by itself."""
     env = graph_env()
     t0 = time.monotonic()
-    out = run('launch', '--by-wire', '--duration-wall', '3', '--log-dir',
-              str(tmp_path / 'logs'), env=env, timeout=120)
+    out = run(
+        'launch',
+        '--by-wire',
+        '--duration-wall',
+        '3',
+        '--log-dir',
+        str(tmp_path / 'logs'),
+        env=env,
+        timeout=120,
+    )
     took = time.monotonic() - t0
     assert out.returncode == 0, out.stdout + out.stderr
     text = out.stdout + out.stderr
-    assert re.search(r'^gate FAULT at \+0\.00 s: .*stale input: tractor_twist \(no valid '
-                     r'sample yet\)', out.stdout, re.M), text
-    assert 'no input received yet on /tractor/twist, /implement/twist, /hitch_angle, ' \
-           '/driver/road_wheel_angle, /tractor/accel (--remap' in out.stderr  # predictive
+    assert re.search(
+        r'^gate FAULT at \+0\.00 s: .*stale input: tractor_twist \(no valid '
+        r'sample yet\)',
+        out.stdout,
+        re.M,
+    ), text
+    assert (
+        'no input received yet on /tractor/twist, /implement/twist, /hitch_angle, '
+        '/driver/road_wheel_angle, /tractor/accel (--remap' in out.stderr
+    )  # predictive
     assert 'stopping: --duration-wall 3 s of operation reached' in out.stdout
     span, engaged = summary_span_and_engaged(out.stdout)
     assert span >= 3.0 and engaged == 0.0  # the wall time counted from the first command
@@ -233,17 +280,27 @@ def test_stand_in_honours_the_wall_limit_and_reports_its_tracking(tmp_path):
     gate's summary and the tracking of the simulated tractor (true motion against the ideal
     tractor of the true inputs, and the error the controller measured)."""
     env = graph_env()
-    out = run('launch', '--stand-in', '--duration-wall', '5', '--log-dir',
-              str(tmp_path / 'logs'), env=env, timeout=180)
+    out = run(
+        'launch',
+        '--stand-in',
+        '--duration-wall',
+        '5',
+        '--log-dir',
+        str(tmp_path / 'logs'),
+        env=env,
+        timeout=180,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     assert 'stopping: --duration-wall 5 s of operation reached' in out.stdout
-    m = re.search(r'^stand-in tracking over ([\d.]+) s simulated \((\d+) ticks', out.stdout,
-                  re.M)
+    m = re.search(r'^stand-in tracking over ([\d.]+) s simulated \((\d+) ticks', out.stdout, re.M)
     assert m, out.stdout
     simulated = float(m.group(1))
     assert 1.0 <= simulated < 35.0 - 5.0, simulated  # stopped, long before the scenario ends
-    for what in ('lateral velocity error  RMS', 'yaw rate error          RMS',
-                 'error the controller measured'):
+    for what in (
+        'lateral velocity error  RMS',
+        'yaw rate error          RMS',
+        'error the controller measured',
+    ):
         assert what in out.stdout
     rms = [float(v) for v in re.findall(r'RMS ([\d.e+-]+) (?:m/s|rad/s)', out.stdout)]
     assert rms and all(math.isfinite(v) for v in rms)
@@ -262,8 +319,16 @@ def test_a_lockstep_run_stops_at_the_wall_limit_and_reports_the_ticks_it_made(tm
     (what it waits for), then it stops 4 s of wall time after the first tick, prints the
     metrics of the ticks it made and writes exactly those to the CSV."""
     env = graph_env()
-    live = Live('launch', '--duration-wall', '4', '--csv', str(tmp_path / 'run.csv'),
-                '--log-dir', str(tmp_path / 'logs'), env=env)
+    live = Live(
+        'launch',
+        '--duration-wall',
+        '4',
+        '--csv',
+        str(tmp_path / 'run.csv'),
+        '--log-dir',
+        str(tmp_path / 'logs'),
+        env=env,
+    )
     try:
         code = live.finish(300)
     finally:
@@ -308,8 +373,7 @@ def test_the_recorder_reports_after_the_metrics_without_its_table(recorded):
     assert not re.search(r'^\s+\d+\s+/tractor/twist$', text, re.M)  # the table is bag info's
 
 
-def test_shadow_recomputes_the_recorded_commands_and_leaves_nothing_running(recorded,
-                                                                              tmp_path):
+def test_shadow_recomputes_the_recorded_commands_and_leaves_nothing_running(recorded, tmp_path):
     root, _ = recorded
     env = graph_env()
     out = run('shadow', str(root / 'bag'), '--out', str(tmp_path / 'shadow'), env=env)
@@ -334,8 +398,15 @@ def test_shadow_with_a_changed_gain_shows_the_difference(recorded, tmp_path):
     """The same drive with twice the yaw-rate gain: the comparison must see the change."""
     root, _ = recorded
     env = graph_env()
-    out = run('shadow', str(root / 'bag'), '--out', str(tmp_path / 'shadow'), '--set',
-              'controller.k_p_z=20', env=env)
+    out = run(
+        'shadow',
+        str(root / 'bag'),
+        '--out',
+        str(tmp_path / 'shadow'),
+        '--set',
+        'controller.k_p_z=20',
+        env=env,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     assert_no_orphans(env)
     line = next(line for line in out.stdout.splitlines() if '/rtv/yaw_moment_cmd:' in line)
@@ -358,13 +429,16 @@ def _fake_bag(path: pathlib.Path, stamp_s: float, by_wire: bool) -> pathlib.Path
     store = bag_io.typestore()
     T = store.types
     qos = [qos_dict('keep_last', 10, 'reliable', 'volatile', 0, 0, 'automatic', 0, False)]
-    kinds = {'/tractor/twist': 'geometry_msgs/msg/TwistStamped',
-             '/implement/twist': 'geometry_msgs/msg/TwistStamped',
-             '/hitch_angle': 'std_msgs/msg/Float64',
-             '/driver/road_wheel_angle': 'std_msgs/msg/Float64',
-             '/afs/steer_angle_cmd': 'std_msgs/msg/Float64',
-             '/rtv/yaw_moment_cmd': 'std_msgs/msg/Float64',
-             '/controller/config': 'std_msgs/msg/String', '/clock': 'rosgraph_msgs/msg/Clock'}
+    kinds = {
+        '/tractor/twist': 'geometry_msgs/msg/TwistStamped',
+        '/implement/twist': 'geometry_msgs/msg/TwistStamped',
+        '/hitch_angle': 'std_msgs/msg/Float64',
+        '/driver/road_wheel_angle': 'std_msgs/msg/Float64',
+        '/afs/steer_angle_cmd': 'std_msgs/msg/Float64',
+        '/rtv/yaw_moment_cmd': 'std_msgs/msg/Float64',
+        '/controller/config': 'std_msgs/msg/String',
+        '/clock': 'rosgraph_msgs/msg/Clock',
+    }
     if by_wire:
         kinds['/controller/command_stamped'] = 'geometry_msgs/msg/Vector3Stamped'
     with BagWriter(path) as w:
@@ -375,39 +449,61 @@ def _fake_bag(path: pathlib.Path, stamp_s: float, by_wire: bool) -> pathlib.Path
 
         def put(name: str, msg: object, t_ns: int) -> None:
             w.write(topics[name], t_ns, bytes(store.serialize_cdr(msg, kinds[name])))
-        put('/controller/config', T['std_msgs/msg/String'](
-            data=yaml.safe_dump(to_mapping(Config()))), 0)
+
+        put(
+            '/controller/config',
+            T['std_msgs/msg/String'](data=yaml.safe_dump(to_mapping(Config()))),
+            0,
+        )
         for k in range(10):
             t = stamp_s + k * 0.001
             t_ns = int(round(t * 1e9))
-            time_msg = T['builtin_interfaces/msg/Time'](sec=t_ns // 10**9,
-                                                        nanosec=t_ns % 10**9)
+            time_msg = T['builtin_interfaces/msg/Time'](sec=t_ns // 10**9, nanosec=t_ns % 10**9)
             header = T['std_msgs/msg/Header'](stamp=time_msg, frame_id='base_link')
             v3 = T['geometry_msgs/msg/Vector3']
             twist = T['geometry_msgs/msg/TwistStamped'](
-                header=header, twist=T['geometry_msgs/msg/Twist'](
-                    linear=v3(x=1.9, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=0.0)))
+                header=header,
+                twist=T['geometry_msgs/msg/Twist'](
+                    linear=v3(x=1.9, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=0.0)
+                ),
+            )
             put('/clock', T['rosgraph_msgs/msg/Clock'](clock=time_msg), t_ns)
             for name in ('/tractor/twist', '/implement/twist'):
                 put(name, twist, t_ns)
-            for name in ('/hitch_angle', '/driver/road_wheel_angle', '/afs/steer_angle_cmd',
-                         '/rtv/yaw_moment_cmd'):
+            for name in (
+                '/hitch_angle',
+                '/driver/road_wheel_angle',
+                '/afs/steer_angle_cmd',
+                '/rtv/yaw_moment_cmd',
+            ):
                 put(name, T['std_msgs/msg/Float64'](data=0.0), t_ns)
             if by_wire:
-                put('/controller/command_stamped', T['geometry_msgs/msg/Vector3Stamped'](
-                    header=header, vector=v3(x=0.0, y=0.0, z=0.0)), t_ns)
+                put(
+                    '/controller/command_stamped',
+                    T['geometry_msgs/msg/Vector3Stamped'](
+                        header=header, vector=v3(x=0.0, y=0.0, z=0.0)
+                    ),
+                    t_ns,
+                )
     return path
 
 
-@pytest.mark.parametrize('case, needle', [
-    ('missing', 'no such bag'),
-    ('wall_clock', 'not a lockstep run: message 0 of /tractor/twist is stamped 1700000000'),
-    ('by_wire', 'a by-wire run (it has /controller/command_stamped)'),
-    ('set_typo', 'command line (--set): unknown parameter estimator.lamda2_z; did you mean '
-                 'estimator.lambda2_z?'),
-])
-def test_shadow_refuses_what_it_cannot_replay_before_starting_anything(case, needle, tmp_path,
-                                                                      recorded):
+@pytest.mark.parametrize(
+    'case, needle',
+    [
+        ('missing', 'no such bag'),
+        ('wall_clock', 'not a lockstep run: message 0 of /tractor/twist is stamped 1700000000'),
+        ('by_wire', 'a by-wire run (it has /controller/command_stamped)'),
+        (
+            'set_typo',
+            'command line (--set): unknown parameter estimator.lamda2_z; did you mean '
+            'estimator.lambda2_z?',
+        ),
+    ],
+)
+def test_shadow_refuses_what_it_cannot_replay_before_starting_anything(
+    case, needle, tmp_path, recorded
+):
     env = graph_env()
     extra: list[str] = []
     if case == 'missing':
@@ -416,10 +512,10 @@ def test_shadow_refuses_what_it_cannot_replay_before_starting_anything(case, nee
         bag = recorded[0] / 'bag'
         extra = ['--set', 'estimator.lamda2_z=5']
     else:
-        bag = _fake_bag(tmp_path / case, 1.7e9 if case == 'wall_clock' else 0.0,
-                        by_wire=case == 'by_wire')
-    out = run('shadow', str(bag), '--out', str(tmp_path / 'out'), *extra, env=env,
-              timeout=120)
+        bag = _fake_bag(
+            tmp_path / case, 1.7e9 if case == 'wall_clock' else 0.0, by_wire=case == 'by_wire'
+        )
+    out = run('shadow', str(bag), '--out', str(tmp_path / 'out'), *extra, env=env, timeout=120)
     assert out.returncode == 2, out.stdout + out.stderr
     assert out.stderr.startswith('error: ') and needle in out.stderr, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and 'Traceback' not in out.stderr

@@ -35,8 +35,7 @@ SHARE = '/opt/share/' + PACKAGE  # what $(find-pkg-share) stands for here
 def _substitute(text: str, args: dict[str, str]) -> str:
     """``$(var)``, ``$(find-pkg-share)`` and ``$(eval)`` of the launch frontend."""
     text = re.sub(r'\$\(var ([a-z_]+)\)', lambda m: args[m.group(1)], text)
-    text = re.sub(r'\$\(find-pkg-share ([a-z_]+)\)', lambda m: f'/opt/share/{m.group(1)}',
-                  text)
+    text = re.sub(r'\$\(find-pkg-share ([a-z_]+)\)', lambda m: f'/opt/share/{m.group(1)}', text)
     m = re.fullmatch(r'\$\(eval "(.*)"\)', text)
     return str(eval(m.group(1), {}, {})) if m else text  # the file's own, trusted text
 
@@ -69,16 +68,29 @@ def read_launch(overrides: dict[str, str] | None = None) -> dict[str, dict[str, 
             if child.tag == 'group':
                 walk(child)
             elif child.tag == 'node':
-                params = {p.attrib['name']: _substitute(p.attrib['value'], args)
-                          for p in child.iter('param') if 'name' in p.attrib}
-                files = [_substitute(p.attrib['from'], args) for p in child.iter('param')
-                         if 'from' in p.attrib]
-                remaps = {r.attrib['from']: _substitute(r.attrib['to'], args)
-                          for r in child.iter('remap')}
+                params = {
+                    p.attrib['name']: _substitute(p.attrib['value'], args)
+                    for p in child.iter('param')
+                    if 'name' in p.attrib
+                }
+                files = [
+                    _substitute(p.attrib['from'], args)
+                    for p in child.iter('param')
+                    if 'from' in p.attrib
+                ]
+                remaps = {
+                    r.attrib['from']: _substitute(r.attrib['to'], args) for r in child.iter('remap')
+                }
                 name = child.attrib['name']
                 assert name not in nodes, f'{name} started twice'
-                nodes[name] = {'pkg': child.attrib['pkg'], 'exec': child.attrib['exec'],
-                               'files': files, 'params': params, 'remaps': remaps}
+                nodes[name] = {
+                    'pkg': child.attrib['pkg'],
+                    'exec': child.attrib['exec'],
+                    'files': files,
+                    'params': params,
+                    'remaps': remaps,
+                }
+
     walk(root)
     return nodes
 
@@ -100,31 +112,52 @@ def launcher_nodes(opt: LaunchOptions) -> dict[str, dict[str, Any]]:
     module_to_node = {info.module: name for name, info in NODES.items()}
     out = {}
     if opt.foxglove:  # in the launcher's own process, with these options
-        out['foxglove_node'] = {'exec': 'foxglove_node', 'files': [], 'remaps': {},
-                                'params': launch.foxglove_parameters(),
-                                'config': launch.opt.config}
+        out['foxglove_node'] = {
+            'exec': 'foxglove_node',
+            'files': [],
+            'remaps': {},
+            'params': launch.foxglove_parameters(),
+            'config': launch.opt.config,
+        }
     for name, argv in launch.commands():
         module = argv[argv.index('-m') + 1]
-        ros = argv[argv.index('--ros-args') + 1:]
+        ros = argv[argv.index('--ros-args') + 1 :]
         files = [ros[i + 1] for i, a in enumerate(ros) if a == '--params-file']
         params = dict(ros[i + 1].split(':=', 1) for i, a in enumerate(ros) if a == '-p')
         remaps = dict(ros[i + 1].split(':=', 1) for i, a in enumerate(ros) if a == '-r')
-        out[name] = {'exec': module_to_node[module], 'files': files, 'params': params,
-                     'remaps': remaps, 'config': launch.opt.config}
+        out[name] = {
+            'exec': module_to_node[module],
+            'files': files,
+            'params': params,
+            'remaps': remaps,
+            'config': launch.opt.config,
+        }
     return out
 
 
 MODES = {
     'simulated': ({}, {}),
     'simulated, no estimator': ({'estimator': 'false'}, {'controller': 'pi'}),
-    'simulated, foxglove': ({'foxglove': 'true', 'foxglove_port': '9001'},
-                            {'foxglove': True, 'foxglove_port': 9001}),
+    'simulated, foxglove': (
+        {'foxglove': 'true', 'foxglove_port': '9001'},
+        {'foxglove': True, 'foxglove_port': 9001},
+    ),
     'by wire': ({'by_wire': 'true'}, {'by_wire': True}),
     'by wire, remapped, foxglove': (
-        {'by_wire': 'true', 'tractor_twist': '/bus/twist', 'hitch_angle': '/bus/hitch',
-         'foxglove': 'true', 'foxglove_host': '0.0.0.0'},
-        {'by_wire': True, 'remap': ['tractor/twist:=/bus/twist', 'hitch_angle:=/bus/hitch'],
-         'foxglove': True, 'foxglove_host': '0.0.0.0'}),
+        {
+            'by_wire': 'true',
+            'tractor_twist': '/bus/twist',
+            'hitch_angle': '/bus/hitch',
+            'foxglove': 'true',
+            'foxglove_host': '0.0.0.0',
+        },
+        {
+            'by_wire': True,
+            'remap': ['tractor/twist:=/bus/twist', 'hitch_angle:=/bus/hitch'],
+            'foxglove': True,
+            'foxglove_host': '0.0.0.0',
+        },
+    ),
 }
 
 
@@ -147,8 +180,9 @@ def test_launch_file_starts_what_the_launcher_starts(mode, tmp_path, monkeypatch
             assert [pathlib.Path(f).name for f in node['files']] == [mine['config']], name
             assert node['files'] == [f'{SHARE}/config/{mine["config"]}'], name
         # Node options, value for value.
-        assert {k: _normal(v) for k, v in node['params'].items()} == \
-            {k: _normal(v) for k, v in mine['params'].items()}, name
+        assert {k: _normal(v) for k, v in node['params'].items()} == {
+            k: _normal(v) for k, v in mine['params'].items()
+        }, name
         # Remappings: the launcher passes its own to every node; the file maps the by-wire
         # inputs (identity by default).
         if name in BY_WIRE_NODES and xml_args.get('by_wire') == 'true':
@@ -164,12 +198,15 @@ def test_launch_file_modes_cover_the_registry():
     assert set(read_launch({'by_wire': 'true'})) == set(BY_WIRE_NODES)
     assert {'foxglove_node'} == set(read_launch({'foxglove': 'true'})) - set(read_launch())
     assert read_launch({'foxglove': 'true'})['foxglove_node']['params']['sim_time'] == 'True'
-    assert read_launch({'foxglove': 'true', 'by_wire': 'true'})['foxglove_node'][
-        'params']['sim_time'] == 'False'
+    assert (
+        read_launch({'foxglove': 'true', 'by_wire': 'true'})['foxglove_node']['params']['sim_time']
+        == 'False'
+    )
     # The shipped defaults are the launcher's.
     assert read_launch()['sim_node']['files'] == [f'{SHARE}/config/{DEFAULT_CONFIG}']
-    assert read_launch({'by_wire': 'true'})['controller_node']['files'] == \
-        [f'{SHARE}/config/{BY_WIRE_CONFIG}']
+    assert read_launch({'by_wire': 'true'})['controller_node']['files'] == [
+        f'{SHARE}/config/{BY_WIRE_CONFIG}'
+    ]
 
 
 def test_setup_installs_the_launch_file_and_the_layout(monkeypatch):
@@ -200,6 +237,7 @@ def test_launch_file_runs_with_launch_ros(tmp_path):
     if ros2 is None:
         pytest.skip('no ros2 command on PATH')
     from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
     try:
         get_package_share_directory(PACKAGE)
     except PackageNotFoundError:
@@ -209,11 +247,19 @@ def test_launch_file_runs_with_launch_ros(tmp_path):
     env = graph_env()
     log = tmp_path / 'launch.log'
     with log.open('w') as out:
-        proc = subprocess.Popen([ros2, 'launch', str(LAUNCH_FILE)], env=env, stdout=out,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            [ros2, 'launch', str(LAUNCH_FILE)],
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
     try:
-        wait_for(lambda: 'scenario done' in log.read_text() or proc.poll() is not None,
-                 600.0, 'sim_node to end the scenario')
+        wait_for(
+            lambda: 'scenario done' in log.read_text() or proc.poll() is not None,
+            600.0,
+            'sim_node to end the scenario',
+        )
         assert 'scenario done' in log.read_text(), log.read_text()[-3000:]
     finally:
         os.killpg(proc.pid, 2)

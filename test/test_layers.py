@@ -25,9 +25,20 @@ PACKAGE = 'tractor_hosm_ros'
 
 LAYER = {'core': 0, 'bag': 1, 'ros': 1, 'analysis': 2, 'nodes': 2, 'launcher': 3, 'cli': 4}
 ROS_FREE = ('core', 'bag', 'analysis', 'cli')
-ROS_PACKAGES = frozenset({'rclpy', 'std_msgs', 'geometry_msgs', 'nav_msgs', 'rosgraph_msgs',
-                          'diagnostic_msgs', 'builtin_interfaces', 'rcl_interfaces',
-                          'std_srvs', 'sensor_msgs'})
+ROS_PACKAGES = frozenset(
+    {
+        'rclpy',
+        'std_msgs',
+        'geometry_msgs',
+        'nav_msgs',
+        'rosgraph_msgs',
+        'diagnostic_msgs',
+        'builtin_interfaces',
+        'rcl_interfaces',
+        'std_srvs',
+        'sensor_msgs',
+    }
+)
 
 
 def _module_name(path: pathlib.Path, root: pathlib.Path) -> str:
@@ -37,8 +48,9 @@ def _module_name(path: pathlib.Path, root: pathlib.Path) -> str:
     return '.'.join(parts)
 
 
-def _imports(tree: ast.AST, module: str, is_package: bool
-             ) -> list[tuple[str, tuple[str, ...], int]]:
+def _imports(
+    tree: ast.AST, module: str, is_package: bool
+) -> list[tuple[str, tuple[str, ...], int]]:
     """``(imported module, names taken from it, line)`` of every import in ``tree``."""
     out = []
     for node in ast.walk(tree):
@@ -47,7 +59,7 @@ def _imports(tree: ast.AST, module: str, is_package: bool
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = module.split('.') if is_package else module.split('.')[:-1]
-                base = base[:len(base) - (node.level - 1)]
+                base = base[: len(base) - (node.level - 1)]
                 target = '.'.join(base + ([node.module] if node.module else []))
             else:
                 target = node.module or ''
@@ -97,8 +109,10 @@ def violations(mods: dict[str, list[tuple[str, tuple[str, ...], int]]]) -> list[
             if there == 'cli' and here != 'cli':
                 found.append(f'{mod}:{line}: imports the CLI layer ({target})')
             elif there != here and LAYER[there] >= LAYER[here]:
-                found.append(f'{mod}:{line}: {here} (layer {LAYER[here]}) imports {target} '
-                             f'({there}, layer {LAYER[there]}): not a lower layer')
+                found.append(
+                    f'{mod}:{line}: {here} (layer {LAYER[here]}) imports {target} '
+                    f'({there}, layer {LAYER[there]}): not a lower layer'
+                )
             for n in names:
                 if n.startswith('_') and not n.startswith('__'):
                     found.append(f'{mod}:{line}: imports the private name {n} from {target}')
@@ -139,6 +153,7 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
                     break
             if len(comp) > 1:
                 out.append(sorted(comp) + [sorted(comp)[0]])
+
     for v in sorted(graph):
         if v not in index:
             visit(v)
@@ -158,31 +173,51 @@ def test_imports_only_point_down():
 
 def _plant(tmp_path: pathlib.Path, files: dict[str, str]) -> pathlib.Path:
     root = tmp_path / PACKAGE
-    for rel, text in {'__init__.py': '', **{f'{p}/__init__.py': '' for p in LAYER},
-                      **files}.items():
+    for rel, text in {
+        '__init__.py': '',
+        **{f'{p}/__init__.py': '' for p in LAYER},
+        **files,
+    }.items():
         path = root / rel
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)
     return root
 
 
-@pytest.mark.parametrize('files, expected', [
-    ({'core/plant.py': 'from ..nodes import sim_node\n', 'nodes/sim_node.py': ''},
-     'core (layer 0) imports tractor_hosm_ros.nodes (nodes, layer 2)'),
-    ({'core/plant.py': 'def f():\n    import rclpy\n'}, 'imports rclpy (ROS)'),
-    ({'analysis/figures.py': 'from geometry_msgs.msg import Twist\n'},
-     'the analysis layer imports geometry_msgs.msg'),
-    ({'launcher/launch.py': 'from ..cli import args\n', 'cli/args.py': ''},
-     'imports the CLI layer'),
-    ({'nodes/a.py': 'from ..analysis import figures\n', 'analysis/figures.py': ''},
-     'nodes (layer 2) imports tractor_hosm_ros.analysis (analysis, layer 2)'),
-    ({'core/a.py': 'from .b import _helper\n', 'core/b.py': 'def _helper(): pass\n'},
-     'private name _helper'),
-    ({'core/a.py': 'from . import b\n', 'core/b.py': 'def f():\n    from . import a\n'},
-     'import cycle: tractor_hosm_ros.core.a -> tractor_hosm_ros.core.b'),
-    ({'extra/tools.py': 'import os\n', 'extra/__init__.py': ''},
-     'tractor_hosm_ros.extra.tools: module outside the layers'),
-])
+@pytest.mark.parametrize(
+    'files, expected',
+    [
+        (
+            {'core/plant.py': 'from ..nodes import sim_node\n', 'nodes/sim_node.py': ''},
+            'core (layer 0) imports tractor_hosm_ros.nodes (nodes, layer 2)',
+        ),
+        ({'core/plant.py': 'def f():\n    import rclpy\n'}, 'imports rclpy (ROS)'),
+        (
+            {'analysis/figures.py': 'from geometry_msgs.msg import Twist\n'},
+            'the analysis layer imports geometry_msgs.msg',
+        ),
+        (
+            {'launcher/launch.py': 'from ..cli import args\n', 'cli/args.py': ''},
+            'imports the CLI layer',
+        ),
+        (
+            {'nodes/a.py': 'from ..analysis import figures\n', 'analysis/figures.py': ''},
+            'nodes (layer 2) imports tractor_hosm_ros.analysis (analysis, layer 2)',
+        ),
+        (
+            {'core/a.py': 'from .b import _helper\n', 'core/b.py': 'def _helper(): pass\n'},
+            'private name _helper',
+        ),
+        (
+            {'core/a.py': 'from . import b\n', 'core/b.py': 'def f():\n    from . import a\n'},
+            'import cycle: tractor_hosm_ros.core.a -> tractor_hosm_ros.core.b',
+        ),
+        (
+            {'extra/tools.py': 'import os\n', 'extra/__init__.py': ''},
+            'tractor_hosm_ros.extra.tools: module outside the layers',
+        ),
+    ],
+)
 def test_the_rules_catch_a_planted_violation(tmp_path, files, expected):
     root = _plant(tmp_path, files)
     found = violations(scan(root))
@@ -190,8 +225,14 @@ def test_the_rules_catch_a_planted_violation(tmp_path, files, expected):
 
 
 def test_a_clean_tree_has_no_violation(tmp_path):
-    root = _plant(tmp_path, {'core/a.py': 'import math\nfrom . import b\n', 'core/b.py': '',
-                             'nodes/n.py': 'import rclpy\nfrom ..core import a\n',
-                             'cli/main.py': 'from ..launcher import launch\n',
-                             'launcher/launch.py': 'from ..nodes import n\n'})
+    root = _plant(
+        tmp_path,
+        {
+            'core/a.py': 'import math\nfrom . import b\n',
+            'core/b.py': '',
+            'nodes/n.py': 'import rclpy\nfrom ..core import a\n',
+            'cli/main.py': 'from ..launcher import launch\n',
+            'launcher/launch.py': 'from ..nodes import n\n',
+        },
+    )
     assert violations(scan(root)) == []

@@ -32,16 +32,25 @@ def command(name: str) -> list[str]:
     return [str(exe)]
 
 
-def run(*args: str, env: dict[str, str] | None = None, cwd: pathlib.Path | None = None,
-        timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([*command('tractor-hosm'), *args], capture_output=True, text=True,
-                          env=env, cwd=cwd, timeout=timeout)
+def run(
+    *args: str,
+    env: dict[str, str] | None = None,
+    cwd: pathlib.Path | None = None,
+    timeout: float = 600,
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*command('tractor-hosm'), *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=timeout,
+    )
 
 
 # --- plain-text help -----------------------------------------------------------------------
 
-RST = re.compile(r'``|:(?:class|func|mod|meth|attr|data|ref|doc):`|`[^`\n]+`_|^\.\. \w+::',
-                 re.M)
+RST = re.compile(r'``|:(?:class|func|mod|meth|attr|data|ref|doc):`|`[^`\n]+`_|^\.\. \w+::', re.M)
 
 
 def rst_markup(text: str) -> list[str]:
@@ -52,8 +61,11 @@ def rst_markup(text: str) -> list[str]:
 
 def test_the_markup_check_catches_restructuredtext():
     assert rst_markup('``tractor-hosm paper``: the main job') == ['``', '``']
-    assert rst_markup('see :class:`Launch` and `the docs`_\n.. note:: x') == \
-        [':class:`', '`the docs`_', '.. note::']
+    assert rst_markup('see :class:`Launch` and `the docs`_\n.. note:: x') == [
+        ':class:`',
+        '`the docs`_',
+        '.. note::',
+    ]
     assert rst_markup('plain: tractor-hosm paper, --set NAME=VALUE, 0.5 s, "quoted"') == []
 
 
@@ -84,6 +96,7 @@ def test_every_command_is_listed_with_its_help_line():
 
 
 # --- every node's --help lists its own parameters -------------------------------------------
+
 
 def _declared(name: str, tmp_path: pathlib.Path) -> set[str]:
     """The parameters the node really declares (instantiated in-process, never spun)."""
@@ -117,9 +130,13 @@ def _tiny_bag(path: pathlib.Path) -> pathlib.Path:
     kind = 'std_msgs/msg/Float64'
     with BagWriter(path) as w:
         text, _ = message_definition(kind, store)
-        topic = w.add_topic('/hitch_angle', kind, text, type_hash(kind, store),
-                            [qos_dict('keep_last', 10, 'reliable', 'volatile', 0, 0,
-                                      'automatic', 0, False)])
+        topic = w.add_topic(
+            '/hitch_angle',
+            kind,
+            text,
+            type_hash(kind, store),
+            [qos_dict('keep_last', 10, 'reliable', 'volatile', 0, 0, 'automatic', 0, False)],
+        )
         data = store.serialize_cdr(store.types[kind](data=0.0), kind)
         w.write(topic, 0, bytes(data), publish_time_ns=0)
     return path
@@ -148,8 +165,7 @@ ROS_OWN = {'use_sim_time', 'start_type_description_service'}
 
 @pytest.mark.parametrize('name', list(NODES))
 def test_node_help_lists_every_parameter_it_declares(name, tmp_path):
-    out = subprocess.run([*command(name), '--help'], capture_output=True, text=True,
-                         timeout=120)
+    out = subprocess.run([*command(name), '--help'], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     text = out.stdout
     assert rst_markup(text) == [], text
@@ -161,8 +177,11 @@ def test_node_help_lists_every_parameter_it_declares(name, tmp_path):
     for key in own:
         assert key in cls.OPTIONS, f'{name} declares {key}, which its OPTIONS (--help) lack'
         default = cls.OPTIONS[key][0]
-        shown = str(default).lower() if isinstance(default, bool) else \
-            (default if default != '' else "''")
+        shown = (
+            str(default).lower()
+            if isinstance(default, bool)
+            else (default if default != '' else "''")
+        )
         assert key in entries, (key, text)
         assert entries[key][0] == str(shown), (key, entries[key])  # with its default
         assert len(entries[key][1]) > 10, key  # and what it means
@@ -175,29 +194,46 @@ def test_node_help_lists_every_parameter_it_declares(name, tmp_path):
         assert declared >= CORE
         assert f'{len(CORE)} of them' in text and '--help-parameters' in text
         assert 'doc/model.md' in text and 'doc/graph.md' in text
-        listed = subprocess.run([*command(name), '--help-parameters'], capture_output=True,
-                                text=True, timeout=120)
+        listed = subprocess.run(
+            [*command(name), '--help-parameters'], capture_output=True, text=True, timeout=120
+        )
         assert listed.returncode == 0, listed.stderr
         lines = listed.stdout.splitlines()
         for key, default, meta in parameter_specs():
-            line = next((line for line in lines if line.split()[:1] and
-                         line.split()[0].startswith(f'{key}:=')), None)
+            line = next(
+                (
+                    line
+                    for line in lines
+                    if line.split()[:1] and line.split()[0].startswith(f'{key}:=')
+                ),
+                None,
+            )
             assert line is not None, key
             assert f' {meta["unit"] or "-"} ' in line, (key, line)
 
 
 # --- override errors name where the mistake is ---------------------------------------------
 
-@pytest.mark.parametrize('cmd', [('simulate', '--quiet'), ('montecarlo', '--samples', '2'),
-                                 ('launch',), ('launch', '--by-wire')],
-                         ids=['simulate', 'montecarlo', 'launch', 'launch-by-wire'])
+
+@pytest.mark.parametrize(
+    'cmd',
+    [
+        ('simulate', '--quiet'),
+        ('montecarlo', '--samples', '2'),
+        ('launch',),
+        ('launch', '--by-wire'),
+    ],
+    ids=['simulate', 'montecarlo', 'launch', 'launch-by-wire'],
+)
 def test_a_set_typo_names_the_command_line_and_the_closest_parameter(cmd, tmp_path):
     env = graph_env()
     out = run(*cmd, '--set', 'estimator.lamda2_z=5', env=env, cwd=tmp_path, timeout=120)
     assert out.returncode == 2, out.stdout + out.stderr
     lines = out.stderr.strip().splitlines()
-    assert lines == ['error: command line (--set): unknown parameter estimator.lamda2_z; did '
-                     'you mean estimator.lambda2_z?'], out.stderr
+    assert lines == [
+        'error: command line (--set): unknown parameter estimator.lamda2_z; did '
+        'you mean estimator.lambda2_z?'
+    ], out.stderr
     assert out.stdout == ''  # nothing ran
     assert_no_orphans(env)
 
@@ -216,32 +252,39 @@ def test_a_yaml_key_typo_names_the_file_and_the_closest_parameter(tmp_path):
     bad.write_text(text.replace('    lambda2_z:', '    lamda2_z:', 1))
     out = run('simulate', '--config', str(bad), '--quiet', cwd=tmp_path)
     assert out.returncode == 2
-    assert out.stderr.startswith(f'error: {bad}: unknown parameter(s) estimator.lamda2_z; did '
-                                 'you mean estimator.lambda2_z?'), out.stderr
+    assert out.stderr.startswith(
+        f'error: {bad}: unknown parameter(s) estimator.lamda2_z; did you mean estimator.lambda2_z?'
+    ), out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
     scenario = tmp_path / 'mine_scenario.yaml'
     scenario.write_text('description: a typo\nparameters:\n  estimator.lamda2_z: 5\n')
     out = run('simulate', '--scenario', str(scenario), '--quiet', cwd=tmp_path)
     assert out.returncode == 2
-    assert out.stderr.strip() == (f'error: {scenario}: unknown parameter estimator.lamda2_z; '
-                                  'did you mean estimator.lambda2_z?'), out.stderr
+    assert out.stderr.strip() == (
+        f'error: {scenario}: unknown parameter estimator.lamda2_z; '
+        'did you mean estimator.lambda2_z?'
+    ), out.stderr
 
 
 # --- launch options that do not apply are refused, never ignored ---------------------------
 
-@pytest.mark.parametrize('args, needle', [
-    (('--stand-in', '--mode', 'lockstep'), '--mode: --stand-in fixes the mode'),
-    (('--by-wire', '--duration', '5'), '--duration: simulated time, but --by-wire'),
-    (('--by-wire', '--csv', 'x.csv'), '--csv/--json: --by-wire assembles no per-tick rows'),
-    (('--stand-in', '--single-process'), '--single-process: not with --stand-in'),
-    (('--by-wire', '--plant', 'nominal'), '--plant: --by-wire runs no simulated plant'),
-    (('--rate-factor', '2'), '--rate-factor: applies to --mode realtime only'),
-    (('--record-topics', '/odom'), '--record-topics: needs --record DIR'),
-    (('--record-flush', '0.5'), '--record-flush: needs --record DIR'),
-    (('--no-rows', '--csv', 'x.csv'), '--csv/--json: --no-rows assembles no rows'),
-], ids=lambda v: ' '.join(v) if isinstance(v, tuple) else None)
-def test_an_option_that_does_not_apply_is_refused_before_anything_starts(args, needle,
-                                                                         tmp_path):
+
+@pytest.mark.parametrize(
+    'args, needle',
+    [
+        (('--stand-in', '--mode', 'lockstep'), '--mode: --stand-in fixes the mode'),
+        (('--by-wire', '--duration', '5'), '--duration: simulated time, but --by-wire'),
+        (('--by-wire', '--csv', 'x.csv'), '--csv/--json: --by-wire assembles no per-tick rows'),
+        (('--stand-in', '--single-process'), '--single-process: not with --stand-in'),
+        (('--by-wire', '--plant', 'nominal'), '--plant: --by-wire runs no simulated plant'),
+        (('--rate-factor', '2'), '--rate-factor: applies to --mode realtime only'),
+        (('--record-topics', '/odom'), '--record-topics: needs --record DIR'),
+        (('--record-flush', '0.5'), '--record-flush: needs --record DIR'),
+        (('--no-rows', '--csv', 'x.csv'), '--csv/--json: --no-rows assembles no rows'),
+    ],
+    ids=lambda v: ' '.join(v) if isinstance(v, tuple) else None,
+)
+def test_an_option_that_does_not_apply_is_refused_before_anything_starts(args, needle, tmp_path):
     env = graph_env()
     out = run('launch', *args, env=env, cwd=tmp_path, timeout=120)
     assert out.returncode == 2, out.stdout + out.stderr
@@ -251,6 +294,7 @@ def test_an_option_that_does_not_apply_is_refused_before_anything_starts(args, n
 
 
 # --- the quick start, as written -----------------------------------------------------------
+
 
 def quickstart_steps() -> list[tuple[str, str]]:
     """``(command, what you get)`` of the step table of doc/quickstart.md, in order."""
@@ -263,8 +307,14 @@ def test_the_quick_start_steps_run_as_written(tmp_path):
     """Every command of the step table, in order, in a fresh folder: each succeeds and makes
     what the table says."""
     steps = quickstart_steps()
-    assert [c.split()[1] for c, _ in steps] == ['simulate', 'analyze', 'launch', 'bag',
-                                                'analyze', 'shadow']
+    assert [c.split()[1] for c, _ in steps] == [
+        'simulate',
+        'analyze',
+        'launch',
+        'bag',
+        'analyze',
+        'shadow',
+    ]
     env = graph_env()
     for cmd, got in steps:
         argv = shlex.split(cmd)

@@ -32,8 +32,10 @@ def test_uncorrected_equilibrium_matches_the_simulated_run(case: Case) -> None:
     case = copy.copy(case)
     case.index = case.index[1:]
     z, k = case.columns, case.index
-    simulated = (float(np.sqrt(np.mean((np.asarray(z['v_y_mps'])[k] - case.r_y[k]) ** 2))),
-                 float(np.sqrt(np.mean((np.asarray(z['yaw_rate_rps'])[k] - case.r_z[k]) ** 2))))
+    simulated = (
+        float(np.sqrt(np.mean((np.asarray(z['v_y_mps'])[k] - case.r_y[k]) ** 2))),
+        float(np.sqrt(np.mean((np.asarray(z['yaw_rate_rps'])[k] - case.r_z[k]) ** 2))),
+    )
     quasi_static = uncorrected_check(case)
     assert quasi_static == pytest.approx(simulated, rel=0.05)
 

@@ -34,12 +34,32 @@ pytestmark = [pytest.mark.cluster, pytest.mark.slow]
 DEADLINE_S = 300.0
 """Guards every wait against a hang; the conditions are met in seconds."""
 
-SMALL = ('--scenario', 'paper_rtk,mu_drop', '--controller', 'none,pi', '--seeds', '2',
-         '--chunk', '1', '--set', 'scenario.duration_s=1.2')
+SMALL = (
+    '--scenario',
+    'paper_rtk,mu_drop',
+    '--controller',
+    'none,pi',
+    '--seeds',
+    '2',
+    '--chunk',
+    '1',
+    '--set',
+    'scenario.duration_s=1.2',
+)
 """4 cells of 2 runs, 8 tasks of a fraction of a second."""
 
-LONGER = ('--scenario', 'paper_rtk,mu_drop', '--controller', 'none,pi', '--seeds', '2',
-          '--chunk', '1', '--set', 'scenario.duration_s=2.5')
+LONGER = (
+    '--scenario',
+    'paper_rtk,mu_drop',
+    '--controller',
+    'none,pi',
+    '--seeds',
+    '2',
+    '--chunk',
+    '1',
+    '--set',
+    'scenario.duration_s=2.5',
+)
 """4 cells of 2 runs, 8 tasks of a second or two: a fault lands while tasks are unfinished."""
 
 
@@ -79,15 +99,33 @@ def dask_processes(tmp_path: pathlib.Path) -> Iterator[DaskProcesses]:
     def start(name: str, *argv: str) -> subprocess.Popen[bytes]:
         log = open(tmp_path / f'{name}.log', 'wb')
         logs.append(log)
-        return subprocess.Popen([sys.executable, '-m', 'dask', *argv], stdout=log,
-                                stderr=subprocess.STDOUT, env=env)
-    procs = [start('scheduler', 'scheduler', '--host', '127.0.0.1', '--port', str(port),
-                   '--no-dashboard')]
+        return subprocess.Popen(
+            [sys.executable, '-m', 'dask', *argv], stdout=log, stderr=subprocess.STDOUT, env=env
+        )
+
+    procs = [
+        start(
+            'scheduler', 'scheduler', '--host', '127.0.0.1', '--port', str(port), '--no-dashboard'
+        )
+    ]
     client = None
     try:
-        workers = {name: start(name, 'worker', address, '--nthreads', '1', '--no-nanny',
-                               '--no-dashboard', '--host', '127.0.0.1', '--name', name)
-                   for name in ('w1', 'w2')}
+        workers = {
+            name: start(
+                name,
+                'worker',
+                address,
+                '--nthreads',
+                '1',
+                '--no-nanny',
+                '--no-dashboard',
+                '--host',
+                '127.0.0.1',
+                '--name',
+                name,
+            )
+            for name in ('w1', 'w2')
+        }
         procs += workers.values()
         client = Client(address, timeout=60)
         client.wait_for_workers(2, timeout=DEADLINE_S)
@@ -102,13 +140,29 @@ def dask_processes(tmp_path: pathlib.Path) -> Iterator[DaskProcesses]:
             log.close()
 
 
-def study(tmp_path: pathlib.Path, name: str, *args: str,
-          new_session: bool = False) -> subprocess.Popen[str]:
+def study(
+    tmp_path: pathlib.Path, name: str, *args: str, new_session: bool = False
+) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, '-m', 'tractor_hosm_ros.cli.main', 'study', *args,
-         '--cells', str(tmp_path / f'{name}_cells'), '--json', str(tmp_path / f'{name}.json'),
-         '--markdown', str(tmp_path / f'{name}.md'), '--no-png'],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=new_session)
+        [
+            sys.executable,
+            '-m',
+            'tractor_hosm_ros.cli.main',
+            'study',
+            *args,
+            '--cells',
+            str(tmp_path / f'{name}_cells'),
+            '--json',
+            str(tmp_path / f'{name}.json'),
+            '--markdown',
+            str(tmp_path / f'{name}.md'),
+            '--no-png',
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=new_session,
+    )
 
 
 def finish(proc: subprocess.Popen[str]) -> tuple[int, str, str]:
@@ -119,8 +173,9 @@ def finish(proc: subprocess.Popen[str]) -> tuple[int, str, str]:
 def without_timings(doc: Any) -> Any:
     """The document with every timing (``wall_time_s``, ``cpu_time_s``) left out."""
     if isinstance(doc, dict):
-        return {k: without_timings(v) for k, v in doc.items()
-                if k not in ('wall_time_s', 'cpu_time_s')}
+        return {
+            k: without_timings(v) for k, v in doc.items() if k not in ('wall_time_s', 'cpu_time_s')
+        }
     if isinstance(doc, list):
         return [without_timings(v) for v in doc]
     return doc
@@ -148,37 +203,53 @@ def last_line(err: str) -> str:
 
 
 def test_the_table_is_the_same_on_one_two_workers_and_a_cluster(
-        tmp_path: pathlib.Path, dask_processes: DaskProcesses) -> None:
-    runs = {'one': study(tmp_path, 'one', *SMALL, '--workers', '1'),
-            'two': study(tmp_path, 'two', *SMALL, '--workers', '2'),
-            'cluster': study(tmp_path, 'cluster', *SMALL, '--cluster', dask_processes.address)}
+    tmp_path: pathlib.Path, dask_processes: DaskProcesses
+) -> None:
+    runs = {
+        'one': study(tmp_path, 'one', *SMALL, '--workers', '1'),
+        'two': study(tmp_path, 'two', *SMALL, '--workers', '2'),
+        'cluster': study(tmp_path, 'cluster', *SMALL, '--cluster', dask_processes.address),
+    }
     for name, proc in runs.items():
         code, out, err = finish(proc)
         assert code == 0, (name, err)
         assert 'reused 0 of 8 cells' in out and 'Traceback' not in err
-    assert table(tmp_path, 'one') == table(tmp_path, 'two') == table(tmp_path, 'cluster') \
+    assert (
+        table(tmp_path, 'one')
+        == table(tmp_path, 'two')
+        == table(tmp_path, 'cluster')
         == reference(*SMALL)
+    )
     # The cluster's workers ran the tasks.
-    counts = dask_processes.client.run(
-        lambda dask_worker: len(dask_worker.state.log))
+    counts = dask_processes.client.run(lambda dask_worker: len(dask_worker.state.log))
     assert all(n > 0 for n in counts.values()), counts
 
 
 def test_a_killed_worker_s_tasks_run_on_the_other_and_the_table_holds(
-        tmp_path: pathlib.Path, dask_processes: DaskProcesses) -> None:
+    tmp_path: pathlib.Path, dask_processes: DaskProcesses
+) -> None:
     client = dask_processes.client
     proc = study(tmp_path, 'killed', *LONGER, '--cluster', dask_processes.address)
     names = {addr: w['name'] for addr, w in client.scheduler_info()['workers'].items()}
 
     def both_busy() -> dict[str, list[str]] | None:
-        held = {names[a]: [k for k in keys if str(k).startswith('study-')]
-                for a, keys in client.processing().items() if a in names}
+        held = {
+            names[a]: [k for k in keys if str(k).startswith('study-')]
+            for a, keys in client.processing().items()
+            if a in names
+        }
         return held if len(held) == 2 and all(held.values()) else None
+
     held = wait_for(both_busy, 'both workers holding study tasks')
     victim = 'w1'
     # The worker holds unfinished tasks when it is killed: they must run elsewhere.
-    held_now = [k for a, keys in client.processing().items() if names.get(a) == victim
-                for k in keys if str(k).startswith('study-')]
+    held_now = [
+        k
+        for a, keys in client.processing().items()
+        if names.get(a) == victim
+        for k in keys
+        if str(k).startswith('study-')
+    ]
     assert held[victim] and held_now
     dask_processes.workers[victim].send_signal(signal.SIGKILL)
     dask_processes.workers[victim].wait()
@@ -198,7 +269,8 @@ def test_no_scheduler_at_the_address_is_one_line_and_exit_1(tmp_path: pathlib.Pa
 
 
 def test_a_lost_scheduler_is_one_line_exit_1_and_the_finished_cells_stay(
-        tmp_path: pathlib.Path, dask_processes: DaskProcesses) -> None:
+    tmp_path: pathlib.Path, dask_processes: DaskProcesses
+) -> None:
     cells = tmp_path / 'lost_cells'
     proc = study(tmp_path, 'lost', *LONGER, '--cluster', dask_processes.address, '--quiet')
     wait_for(lambda: stored_cells(cells, *LONGER), 'a finished cell')
@@ -207,8 +279,7 @@ def test_a_lost_scheduler_is_one_line_exit_1_and_the_finished_cells_stay(
     kept = {p.name for p in cells.glob('*.npz')}
     code, out, err = finish(proc)
     assert code == 1, err
-    assert last_line(err).startswith(
-        f'error: lost the Dask scheduler at {dask_processes.address}')
+    assert last_line(err).startswith(f'error: lost the Dask scheduler at {dask_processes.address}')
     assert 'Traceback' not in err
     assert kept and kept <= {p.name for p in cells.glob('*.npz')}
     assert 0 < stored_cells(cells, *LONGER) < 8  # the study's own cells, a rerun reuses them

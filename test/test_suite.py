@@ -39,11 +39,28 @@ def test_a_hung_test_fails_with_a_traceback_and_the_run_goes_on(tmp_path) -> Non
         'def test_hangs():\n'
         '    threading.Event().wait()  # never set\n\n\n'
         'def test_after():\n'
-        '    assert True\n')
-    out = subprocess.run([sys.executable, '-m', 'pytest', '-c', str(ROOT / 'pyproject.toml'),
-                          '--rootdir', str(tmp_path), '-p', 'no:cacheprovider',
-                          '-o', 'timeout=2', str(tmp_path / 'test_hang.py')],
-                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        '    assert True\n'
+    )
+    out = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'pytest',
+            '-c',
+            str(ROOT / 'pyproject.toml'),
+            '--rootdir',
+            str(tmp_path),
+            '-p',
+            'no:cacheprovider',
+            '-o',
+            'timeout=2',
+            str(tmp_path / 'test_hang.py'),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     text = out.stdout + out.stderr
     assert out.returncode == 1, text
     assert 'Failed: Timeout' in text and '>2.0s' in text, text
@@ -74,15 +91,18 @@ def module_level_origins(tree: ast.Module) -> tuple[set[str], set[str]]:
 def _marked_ros(node: ast.AST) -> bool:
     """Whether ``node`` is a function decorated ``@pytest.mark.ros``."""
     return isinstance(node, ast.FunctionDef) and any(
-        ast.unparse(d) == 'pytest.mark.ros' for d in node.decorator_list)
+        ast.unparse(d) == 'pytest.mark.ros' for d in node.decorator_list
+    )
 
 
 def unmarked_ros_use(path: pathlib.Path) -> str | None:
     """Why ``path`` uses ROS where test/conftest.py would not see it, or None."""
     top, nested = module_level_origins(ast.parse(path.read_text(encoding='utf-8')))
     if nested and not top:
-        return (f'{path.name} imports {", ".join(sorted(nested))} only inside a function: '
-                'conftest cannot mark it ros (import it at module level)')
+        return (
+            f'{path.name} imports {", ".join(sorted(nested))} only inside a function: '
+            'conftest cannot mark it ros (import it at module level)'
+        )
     return None
 
 
@@ -110,17 +130,34 @@ def test_the_marker_rule_and_its_check_catch_what_they_must(tmp_path) -> None:
     eager.write_text('import rclpy\n\n\ndef test_x():\n    from graph_tools import graph_env\n')
     assert unmarked_ros_use(eager) is None
     by_hand = tmp_path / 'test_by_hand.py'
-    by_hand.write_text('import pytest\n\n\n@pytest.mark.ros\ndef test_x():\n'
-                       '    from graph_tools import graph_env\n')
+    by_hand.write_text(
+        'import pytest\n\n\n@pytest.mark.ros\ndef test_x():\n'
+        '    from graph_tools import graph_env\n'
+    )
     assert unmarked_ros_use(by_hand) is None
 
 
 def test_markers_select_the_subsets() -> None:
     """Through pytest itself: ``-m "not ros"`` leaves out a graph module, keeps the core."""
     files = [str(TESTS / 'test_executor.py'), str(TESTS / 'core' / 'test_tires.py')]
-    out = subprocess.run([sys.executable, '-m', 'pytest', '--collect-only', '-q',
-                          '-p', 'no:cacheprovider', '-m', 'not ros', *files],
-                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    out = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'pytest',
+            '--collect-only',
+            '-q',
+            '-p',
+            'no:cacheprovider',
+            '-m',
+            'not ros',
+            *files,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     ids = [line for line in out.stdout.splitlines() if '::' in line]
     assert ids and all(line.startswith('test/core/test_tires.py') for line in ids), ids

@@ -36,8 +36,9 @@ def test_the_configuration_catches_a_type_error(tmp_path) -> None:
     """The same configuration on a function with a wrong return type and an unannotated
     one (strict): both reported, status 1."""
     bad = tmp_path / 'bad.py'
-    bad.write_text('def half(x: float) -> int:\n    return x / 2\n\n\n'
-                   'def untyped(x):\n    return x\n')
+    bad.write_text(
+        'def half(x: float) -> int:\n    return x / 2\n\n\ndef untyped(x):\n    return x\n'
+    )
     out, status = run_mypy(str(bad))
     assert status == 1, out
     assert 'bad.py:2: error: Incompatible return value type' in out, out

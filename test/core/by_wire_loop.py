@@ -29,15 +29,28 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from tractor_hosm_ros.core.by_wire import (ByWireController, ByWireEstimator, ByWireObserver,
-                                           ByWireReference, Issued)
+from tractor_hosm_ros.core.by_wire import (
+    ByWireController,
+    ByWireEstimator,
+    ByWireObserver,
+    ByWireReference,
+    Issued,
+)
 from tractor_hosm_ros.core.control import ESTIMATOR_MODES, Controller
 from tractor_hosm_ros.core.maneuvers import SteerGenerator
 from tractor_hosm_ros.core.params import Config
 from tractor_hosm_ros.core.reference import ReferenceModel
-from tractor_hosm_ros.core.safety import (DEG, ESTIMATE, HITCH_ANGLE, IMPLEMENT_TWIST,
-                                          REFERENCE, ROAD_WHEEL_ANGLE, TRACTOR_ACCEL,
-                                          TRACTOR_TWIST, InputCheck)
+from tractor_hosm_ros.core.safety import (
+    DEG,
+    ESTIMATE,
+    HITCH_ANGLE,
+    IMPLEMENT_TWIST,
+    REFERENCE,
+    ROAD_WHEEL_ANGLE,
+    TRACTOR_ACCEL,
+    TRACTOR_TWIST,
+    InputCheck,
+)
 from tractor_hosm_ros.core.tick import PlantStage, predictive_law
 
 BUS_CHANNELS = (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL_ANGLE)
@@ -72,8 +85,12 @@ class BusLoop:
         The estimator stage (a test substitutes a defective one to show a check fails).
     """
 
-    def __init__(self, cfg: Config, compute_delay_s: Callable[[int], float] = lambda k: 0.0,
-                 estimator_class: type[ByWireEstimator] = ByWireEstimator):
+    def __init__(
+        self,
+        cfg: Config,
+        compute_delay_s: Callable[[int], float] = lambda k: 0.0,
+        estimator_class: type[ByWireEstimator] = ByWireEstimator,
+    ):
         self.cfg = cfg
         self.estimator_class = estimator_class
         self.h = cfg.controller.period_s
@@ -84,10 +101,15 @@ class BusLoop:
         v_x = cfg.scenario.v_x_mps
         self.v_x = v_x
         self.plant = PlantStage(cfg)
-        law = Controller(cfg.controller, self.plant.nominal,
-                         ReferenceModel(cfg.vehicle, cfg.reference, v_x), cfg.plant.form,
-                         cfg.plant.max_step_s, cfg.plant.steer_hold == 'first_order',
-                         predictive=predictive_law(cfg))
+        law = Controller(
+            cfg.controller,
+            self.plant.nominal,
+            ReferenceModel(cfg.vehicle, cfg.reference, v_x),
+            cfg.plant.form,
+            cfg.plant.max_step_s,
+            cfg.plant.steer_hold == 'first_order',
+            predictive=predictive_law(cfg),
+        )
         self.law_inputs: list[tuple[Any, ...]] = []
         compute = law.compute
 
@@ -97,6 +119,7 @@ class BusLoop:
             self.law_inputs.append((m, delta_d, r, r_dot, (*chi2, d_i)))
             self._computing = True
             return compute(m, delta_d, r, r_dot, chi2, observer)
+
         law.compute = spy_compute  # type: ignore[method-assign]
         self.ctl = ByWireController(cfg, law)
         self.ref = ByWireReference(cfg, self.check)
@@ -110,6 +133,7 @@ class BusLoop:
         def spy_output(delta):
             self.ref_inputs.append(delta)
             return output(delta)
+
         self.ref.stage.advance = spy_advance  # type: ignore[method-assign]
         self.ref.stage.output = spy_output  # type: ignore[method-assign]
         self.estimator_inputs: list[tuple[float, float, tuple[float, float]]] = []
@@ -137,6 +161,7 @@ class BusLoop:
             def spy_observer(measured, arrived=None):
                 self.observer_inputs.append(measured)
                 return obs_update(measured, arrived)
+
             obs.stage.update = spy_observer  # type: ignore[method-assign]
             self.est = obs
             if getattr(self, 'active_flag', None) is not None:
@@ -150,6 +175,7 @@ class BusLoop:
         def spy_update(e_y, e_z, h_s):
             self.estimator_inputs.append((e_y, e_z, est.stage.nu))
             return update(e_y, e_z, h_s)
+
         est.stage.update = spy_update  # type: ignore[method-assign]
         self.est = est
         if getattr(self, 'active_flag', None) is not None:
@@ -202,11 +228,13 @@ class BusLoop:
         self._delta_d = self.steer.sample(self.k * h).road_wheel_rad
         v_x = 0.5 if self.faults.get(TRACTOR_TWIST) == 'slow' else self.v_x
         truth = self.plant.truth(self._delta_d)
-        frames = {TRACTOR_TWIST: (v_x, x.v_y_mps, x.yaw_rate_rps),
-                  IMPLEMENT_TWIST: (self.v_x, truth.implement_v_y, x.implement_yaw_rate_rps),
-                  HITCH_ANGLE: (x.hitch_angle_rad,),
-                  ROAD_WHEEL_ANGLE: (self._delta_d,),
-                  TRACTOR_ACCEL: (truth.tractor_a_y,)}
+        frames = {
+            TRACTOR_TWIST: (v_x, x.v_y_mps, x.yaw_rate_rps),
+            IMPLEMENT_TWIST: (self.v_x, truth.implement_v_y, x.implement_yaw_rate_rps),
+            HITCH_ANGLE: (x.hitch_angle_rad,),
+            ROAD_WHEEL_ANGLE: (self._delta_d,),
+            TRACTOR_ACCEL: (truth.tractor_a_y,),
+        }
         law_due = False
         for i, ch in enumerate(OBSERVED if self.predictive else BUS_CHANNELS):
             values = self._deliver(ch, frames[ch], i)
@@ -248,12 +276,18 @@ class BusLoop:
             return due
         if self.predictive:  # state and uncertainty first, then χ₂ (the trigger)
             e = est.estimate
-            ctl.on_observer((est.v_x_mps, float(e.v_y[0]), float(e.yaw_rate[0])),
-                            (float(e.nis[0]), float(e.sigma_d_y[0]), float(est.consistent),
-                             float(e.sigma_d_z[0]), float(e.sigma_d_i[0])),
-                            self._at(t + 1.5e-5))
-            chi2 = self._deliver('estimate', (float(e.d_y[0]), float(e.d_z[0]),
-                                              float(e.d_i[0])))
+            ctl.on_observer(
+                (est.v_x_mps, float(e.v_y[0]), float(e.yaw_rate[0])),
+                (
+                    float(e.nis[0]),
+                    float(e.sigma_d_y[0]),
+                    float(est.consistent),
+                    float(e.sigma_d_z[0]),
+                    float(e.sigma_d_i[0]),
+                ),
+                self._at(t + 1.5e-5),
+            )
+            chi2 = self._deliver('estimate', (float(e.d_y[0]), float(e.d_z[0]), float(e.d_i[0])))
         else:
             chi2 = self._deliver('estimate', (est.chi2_y, est.chi2_z, 0.0))
         if chi2 is None:
@@ -285,10 +319,8 @@ class BusLoop:
         for delta in self.ref_inputs:
             assert c.accepts(ROAD_WHEEL_ANGLE, (delta,)), delta
         for m in self.observer_inputs:  # only accepted samples reach the observer
-            assert c.accepts(TRACTOR_TWIST, (m.tractor_v_x, m.tractor_v_y,
-                                             m.tractor_yaw_rate)), m
-            assert c.accepts(IMPLEMENT_TWIST, (self.v_x, m.implement_v_y,
-                                               m.implement_yaw_rate)), m
+            assert c.accepts(TRACTOR_TWIST, (m.tractor_v_x, m.tractor_v_y, m.tractor_yaw_rate)), m
+            assert c.accepts(IMPLEMENT_TWIST, (self.v_x, m.implement_v_y, m.implement_yaw_rate)), m
             assert c.accepts(HITCH_ANGLE, (m.hitch_angle,)), m
             assert c.accepts(ROAD_WHEEL_ANGLE, (m.road_wheel_angle,)), m
             assert c.accepts(TRACTOR_ACCEL, (m.tractor_a_y,)), m
@@ -296,8 +328,10 @@ class BusLoop:
     def assert_commands_safe(self) -> None:
         """Finite, within the magnitude limits, within rate x (time between the commands)."""
         lim = self.cfg.safety.limits
-        limits = ((lim.afs_angle_max_deg * DEG, lim.afs_rate_max_deg_s * DEG),
-                  (lim.yaw_moment_max_nm, lim.yaw_moment_rate_max_nm_s))
+        limits = (
+            (lim.afs_angle_max_deg * DEG, lim.afs_rate_max_deg_s * DEG),
+            (lim.yaw_moment_max_nm, lim.yaw_moment_rate_max_nm_s),
+        )
         prev_t, prev = None, (0.0, 0.0)
         for cmd in self.issued:
             out = (cmd.afs_angle_rad, cmd.yaw_moment_nm)

@@ -55,13 +55,17 @@ def test_lag_is_linear_a_sequence_of_steps_is_a_sum_of_step_responses() -> None:
     commands = [2.0] * 150 + [-0.5] * 200 + [0.25] * 150
     got = _outputs(Actuator(tau, 0.0, 0.0, 100.0, DT_S), commands)
     i = np.arange(got.size)
-    want = (2.0 * _step_response(i, tau) - 2.5 * _step_response(i - 150, tau)
-            + 0.75 * _step_response(i - 350, tau))
+    want = (
+        2.0 * _step_response(i, tau)
+        - 2.5 * _step_response(i - 150, tau)
+        + 0.75 * _step_response(i - 350, tau)
+    )
     np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-13)
 
 
-@pytest.mark.parametrize('dead_time_s, shift', [(0.0237, 24), (0.0234, 23), (0.1, 100),
-                                                (0.0004, 0)])
+@pytest.mark.parametrize(
+    'dead_time_s, shift', [(0.0237, 24), (0.0234, 23), (0.1, 100), (0.0004, 0)]
+)
 def test_dead_time_is_an_exact_shift(dead_time_s: float, shift: int) -> None:
     act = Actuator(0.0, dead_time_s, 0.0, 100.0, DT_S)
     assert act.dead_time_substeps == shift
@@ -72,15 +76,17 @@ def test_dead_time_is_an_exact_shift(dead_time_s: float, shift: int) -> None:
     act = Actuator(0.0, dead_time_s, 0.0, 100.0, DT_S)
     got = _outputs(act, commands[:80], n_sub=5)
     per_substep = np.repeat(commands[:80], 5)
-    np.testing.assert_array_equal(got, np.concatenate([np.zeros(shift),
-                                                       per_substep])[:per_substep.size])
+    np.testing.assert_array_equal(
+        got, np.concatenate([np.zeros(shift), per_substep])[: per_substep.size]
+    )
 
 
 def test_dead_time_then_lag() -> None:
     tau, shift = 0.1, 100
     got = _outputs(Actuator(tau, shift * DT_S, 0.0, 100.0, DT_S), [1.0] * 600)
-    np.testing.assert_allclose(got, _step_response(np.arange(600) - shift, tau),
-                               rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(
+        got, _step_response(np.arange(600) - shift, tau), rtol=1e-12, atol=1e-15
+    )
 
 
 def test_dead_band_removes_b_from_the_magnitude() -> None:
@@ -95,7 +101,8 @@ def test_limit_after_dead_band() -> None:
     u = np.linspace(-3.0, 3.0, 301)
     got = _outputs(Actuator(0.0, 0.0, b, limit, DT_S), list(u))
     np.testing.assert_array_equal(
-        got, np.clip(np.sign(u) * np.maximum(np.abs(u) - b, 0.0), -limit, limit))
+        got, np.clip(np.sign(u) * np.maximum(np.abs(u) - b, 0.0), -limit, limit)
+    )
     got = _outputs(Actuator(0.0, 0.0, 0.0, limit, DT_S), list(u))
     np.testing.assert_array_equal(got, np.clip(u, -limit, limit))
 
@@ -105,15 +112,16 @@ def test_limit_acts_on_the_output_not_on_the_lag_state() -> None:
     keeps commands inside it, so in the closed loop the clip is a guard)."""
     tau, limit = 0.05, 1.0
     act = Actuator(tau, 0.0, 0.0, limit, DT_S)
-    _outputs(act, [10.0] * 2000)                     # lag state at 10 (to 1e-17)
+    _outputs(act, [10.0] * 2000)  # lag state at 10 (to 1e-17)
     got = _outputs(act, [0.0] * 300)
     i = np.arange(300)
-    np.testing.assert_allclose(got, np.minimum(10.0 * np.exp(-(i + 1) * DT_S / tau), limit),
-                               rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(
+        got, np.minimum(10.0 * np.exp(-(i + 1) * DT_S / tau), limit), rtol=1e-9, atol=1e-15
+    )
 
 
 def test_ideal_actuator_is_the_identity() -> None:
-    act = Actuator(0.0, 0.0004, 0.0, 2.0, DT_S)      # dead time rounds to zero substeps
+    act = Actuator(0.0, 0.0004, 0.0, 2.0, DT_S)  # dead time rounds to zero substeps
     assert act.ideal
     for u in np.random.default_rng(2).uniform(-1.9, 1.9, size=50):
         out = act.substeps(float(u), 3)
@@ -146,10 +154,16 @@ def test_retired_sample_restarts_from_rest() -> None:
 
 def test_plant_stage_applies_the_configured_actuators() -> None:
     """Wiring: each actuator runs at the plant substep; the AFS dead band is in degrees."""
-    cfg = with_overrides(Config(), {
-        'controller.period_s': 0.005, 'plant.max_step_s': 0.001,
-        'actuators.rtv.lag_s': 0.1, 'actuators.rtv.dead_time_s': 0.1,
-        'actuators.afs.dead_band_deg': 0.05})
+    cfg = with_overrides(
+        Config(),
+        {
+            'controller.period_s': 0.005,
+            'plant.max_step_s': 0.001,
+            'actuators.rtv.lag_s': 0.1,
+            'actuators.rtv.dead_time_s': 0.1,
+            'actuators.afs.dead_band_deg': 0.05,
+        },
+    )
     stage = PlantStage(cfg)
     assert stage.n_sub == 5 and not stage.ideal_actuators
     mz, dc_small, dc_large = [], [], []
@@ -159,8 +173,9 @@ def test_plant_stage_applies_the_configured_actuators() -> None:
         dc_small.extend(applied.afs_angle_rad)
     for _ in range(2):
         dc_large.extend(stage.actuate(0.3 * DEG, 0.0, 1000.0).afs_angle_rad)
-    np.testing.assert_allclose(mz, 1000.0 * _step_response(np.arange(500) - 100, 0.1),
-                               rtol=1e-12, atol=1e-10)
+    np.testing.assert_allclose(
+        mz, 1000.0 * _step_response(np.arange(500) - 100, 0.1), rtol=1e-12, atol=1e-10
+    )
     assert dc_small == [0.0] * 500
     np.testing.assert_allclose(dc_large, (0.3 - 0.05) * DEG, rtol=1e-12)
     assert math.isclose(stage.rtv.substep_s, 0.001)

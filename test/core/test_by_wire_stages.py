@@ -13,24 +13,40 @@ import os
 import random
 
 import pytest
-from hypothesis import HealthCheck, event, given, settings
-from hypothesis import strategies as st
-
 from by_wire_loop import BUS_CHANNELS, FAULT_KINDS, INTERNAL, T0_S, BusLoop
-from tractor_hosm_ros.core.by_wire import (QUARANTINE_TIMEOUTS, WATCHDOG_PERIODS,
-                                           ByWireController, ByWireEstimator, ByWireReference)
+from hypothesis import HealthCheck, event, given, settings, strategies as st
+
+from tractor_hosm_ros.core.by_wire import (
+    QUARANTINE_TIMEOUTS,
+    WATCHDOG_PERIODS,
+    ByWireController,
+    ByWireEstimator,
+    ByWireReference,
+)
 from tractor_hosm_ros.core.control import Controller
 from tractor_hosm_ros.core.estimator import HosmEstimator
 from tractor_hosm_ros.core.params import load_config, with_overrides
 from tractor_hosm_ros.core.plant import PlantModel
 from tractor_hosm_ros.core.reference import ReferenceModel
-from tractor_hosm_ros.core.safety import (CHANNEL_VALUES, CHANNELS, DEG, ESTIMATE,
-                                          HITCH_ANGLE, IMPLEMENT_TWIST, REFERENCE,
-                                          ROAD_WHEEL_ANGLE, TRACTOR_ACCEL, TRACTOR_TWIST,
-                                          GateError,
-                                          GateState, InputCheck, Level, SafetyGate)
-from tractor_hosm_ros.core.tick import ReferenceStage, predictive_law
 from tractor_hosm_ros.core.resources import config_path
+from tractor_hosm_ros.core.safety import (
+    CHANNEL_VALUES,
+    CHANNELS,
+    DEG,
+    ESTIMATE,
+    HITCH_ANGLE,
+    IMPLEMENT_TWIST,
+    REFERENCE,
+    ROAD_WHEEL_ANGLE,
+    TRACTOR_ACCEL,
+    TRACTOR_TWIST,
+    GateError,
+    GateState,
+    InputCheck,
+    Level,
+    SafetyGate,
+)
+from tractor_hosm_ros.core.tick import ReferenceStage, predictive_law
 
 # The shipped by-wire file with the sampled law, the mode of the tests that name none.
 CFG = with_overrides(load_config(config_path('by_wire.yaml')), {'controller.mode': 'sampled'})
@@ -45,16 +61,24 @@ def cfg_of(mode: str):
 
 def law_of(cfg) -> Controller:
     v_x = cfg.scenario.v_x_mps
-    return Controller(cfg.controller, PlantModel(cfg.vehicle, v_x),
-                      ReferenceModel(cfg.vehicle, cfg.reference, v_x), cfg.plant.form,
-                      cfg.plant.max_step_s, cfg.plant.steer_hold == 'first_order',
-                      predictive=predictive_law(cfg))
+    return Controller(
+        cfg.controller,
+        PlantModel(cfg.vehicle, v_x),
+        ReferenceModel(cfg.vehicle, cfg.reference, v_x),
+        cfg.plant.form,
+        cfg.plant.max_step_s,
+        cfg.plant.steer_hold == 'first_order',
+        predictive=predictive_law(cfg),
+    )
 
 
 # --- the plausibility contract --------------------------------------------------------------
 
-VALUE = st.one_of(st.floats(-30.0, 30.0), st.sampled_from([math.nan, math.inf, -1e9, 1e9]),
-                  st.floats(allow_nan=True, allow_infinity=True))
+VALUE = st.one_of(
+    st.floats(-30.0, 30.0),
+    st.sampled_from([math.nan, math.inf, -1e9, 1e9]),
+    st.floats(allow_nan=True, allow_infinity=True),
+)
 
 
 @settings(max_examples=300, deadline=None)
@@ -140,8 +164,7 @@ def test_reference_withholds_what_the_gate_would_reject() -> None:
 TWIST = (1.944, 0.01, 0.02)
 
 
-def feed_estimator(est: ByWireEstimator, t: float, twist=TWIST, ref=(0.0, 0.0),
-                   nu=(0.1, -0.05)):
+def feed_estimator(est: ByWireEstimator, t: float, twist=TWIST, ref=(0.0, 0.0), nu=(0.1, -0.05)):
     """One period: tractor twist (None: lost), ν, then the reference; returns the output."""
     if twist is not None:
         est.on_tractor_twist(twist, t)
@@ -169,8 +192,10 @@ def test_active_estimator_is_the_super_twisting_estimator() -> None:
     assert est.restarts == {'no_usable_input': 0, 'implausible_state': 0}
 
 
-@pytest.mark.parametrize('bad', [(2.0, 1e9, 0.0), (2.0, math.nan, 0.0), (2.0, 0.0, -math.inf),
-                                 (2.0, 0.0), (30.0, 0.0, 0.0)])
+@pytest.mark.parametrize(
+    'bad',
+    [(2.0, 1e9, 0.0), (2.0, math.nan, 0.0), (2.0, 0.0, -math.inf), (2.0, 0.0), (30.0, 0.0, 0.0)],
+)
 def test_a_corrupted_tractor_frame_never_reaches_the_estimator(bad) -> None:
     cfg = cfg_of('hosm')
     with_bad, without = ByWireEstimator(cfg), ByWireEstimator(cfg)
@@ -222,8 +247,12 @@ def test_estimator_state_leaving_the_plausible_range_restarts_it_unpublished() -
             break
     assert est.restarts['implausible_state'] == 1
     assert outs[-1] is None and len(outs) > 5
-    assert all(o is not None and check.accepts(ESTIMATE, (o[1], o[3], 0.0))
-               and check.error_plausible(o[0], o[2]) for o in outs[:-1])
+    assert all(
+        o is not None
+        and check.accepts(ESTIMATE, (o[1], o[3], 0.0))
+        and check.error_plausible(o[0], o[2])
+        for o in outs[:-1]
+    )
     assert est.stage.estimator.estimate[1::2] == (0.0, 0.0)
     # never told inactive: the quarantine ends after its own limit (a net for a lost message)
     k0 = k
@@ -249,12 +278,17 @@ class FakeClock:
         return self.t
 
 
-GOOD = {TRACTOR_TWIST: (1.944, 0.0, 0.0), IMPLEMENT_TWIST: (1.944, 0.0, 0.0),
-        HITCH_ANGLE: (0.0,), ROAD_WHEEL_ANGLE: (0.05,)}
+GOOD = {
+    TRACTOR_TWIST: (1.944, 0.0, 0.0),
+    IMPLEMENT_TWIST: (1.944, 0.0, 0.0),
+    HITCH_ANGLE: (0.0,),
+    ROAD_WHEEL_ANGLE: (0.05,),
+}
 
 
-def feed_controller(ctl: ByWireController, t: float, skip=(), ref=(0.01, 0.02, 0.0, 0.0),
-                    estimate=(0.0, 0.0, 0.0)) -> bool:
+def feed_controller(
+    ctl: ByWireController, t: float, skip=(), ref=(0.01, 0.02, 0.0, 0.0), estimate=(0.0, 0.0, 0.0)
+) -> bool:
     due = False
     for ch, values in GOOD.items():
         if ch not in skip:
@@ -266,8 +300,7 @@ def feed_controller(ctl: ByWireController, t: float, skip=(), ref=(0.01, 0.02, 0
         due |= ctl.on_sample(TRACTOR_ACCEL, (0.0,), t)
     if ctl.estimated and ESTIMATE not in skip:
         if ctl.predictive:  # the observer's state and uncertainty come first
-            ctl.on_observer((GOOD[TRACTOR_TWIST][0], ref[0], ref[1]),
-                            (1.0, 0.1, 1.0, 0.1, 0.1), t)
+            ctl.on_observer((GOOD[TRACTOR_TWIST][0], ref[0], ref[1]), (1.0, 0.1, 1.0, 0.1, 0.1), t)
         due |= ctl.on_sample(ESTIMATE, estimate, t)
     return due
 
@@ -282,6 +315,7 @@ def test_the_command_is_timed_after_the_law(mode) -> None:
     def slow_compute(*args):
         clock.t += 0.004  # the law takes 4 ms
         return compute(*args)
+
     law.compute = slow_compute
     ctl = ByWireController(cfg, law)
     for k in range(80):
@@ -358,7 +392,7 @@ def test_diagnostics_at_once_on_every_change_naming_every_stale_input() -> None:
     stale_seen = []
     for j in range(1, 60):
         tj = t_stop + j * H
-        silent = BUS_CHANNELS[:min(4, j)]  # one more input stops each period
+        silent = BUS_CHANNELS[: min(4, j)]  # one more input stops each period
         feed_controller(ctl, tj, skip=silent + (REFERENCE,))
         # one input goes stale at each of these commands
         follow = ctl.follow_up(ctl.issue(lambda: tj, law=False))
@@ -413,15 +447,24 @@ def test_stop_ramps_to_exact_zero_at_the_rate_limits(mode) -> None:
 
 # --- the stages wired together: properties ----------------------------------------------------
 
-SEGMENT = st.tuples(st.sampled_from(BUS_CHANNELS + INTERNAL), st.sampled_from(FAULT_KINDS),
-                    st.integers(0, 149), st.integers(1, 60))
-EVENTS = st.lists(st.one_of(
-    st.tuples(st.just('kill'), st.integers(0, 149), st.integers(1, 80)),
-    st.tuples(st.just('request'), st.integers(0, 149), st.booleans())), max_size=3)
+SEGMENT = st.tuples(
+    st.sampled_from(BUS_CHANNELS + INTERNAL),
+    st.sampled_from(FAULT_KINDS),
+    st.integers(0, 149),
+    st.integers(1, 60),
+)
+EVENTS = st.lists(
+    st.one_of(
+        st.tuples(st.just('kill'), st.integers(0, 149), st.integers(1, 80)),
+        st.tuples(st.just('request'), st.integers(0, 149), st.booleans()),
+    ),
+    max_size=3,
+)
 
 
-def run_faulty_then_good(mode: str, segments, events, n_fault: int, delays: random.Random,
-                         max_delay_s: float) -> tuple[BusLoop, float]:
+def run_faulty_then_good(
+    mode: str, segments, events, n_fault: int, delays: random.Random, max_delay_s: float
+) -> tuple[BusLoop, float]:
     """``n_fault`` periods with the faults, then good inputs; returns (loop, t_good)."""
     loop = BusLoop(cfg_of(mode), lambda k: delays.uniform(0.0, max_delay_s))
     kills = {}
@@ -450,14 +493,24 @@ def run_faulty_then_good(mode: str, segments, events, n_fault: int, delays: rand
 
 @pytest.mark.slow
 @pytest.mark.parametrize('mode', MODES)
-@settings(max_examples=int(os.environ.get('BY_WIRE_EXAMPLES', '25')), deadline=None,
-          suppress_health_check=[HealthCheck.too_slow])
-@given(segments=st.lists(SEGMENT, max_size=8), events=EVENTS, n_fault=st.integers(0, 150),
-       seed=st.integers(0, 2**32 - 1), max_delay_s=st.sampled_from([0.0, 0.001, 0.004]))
+@settings(
+    max_examples=int(os.environ.get('BY_WIRE_EXAMPLES', '25')),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(
+    segments=st.lists(SEGMENT, max_size=8),
+    events=EVENTS,
+    n_fault=st.integers(0, 150),
+    seed=st.integers(0, 2**32 - 1),
+    max_delay_s=st.sampled_from([0.0, 0.001, 0.004]),
+)
 def test_random_faults_never_break_the_contract_nor_latch_the_controller(
-        mode, segments, events, n_fault, seed, max_delay_s) -> None:
-    loop, t_good = run_faulty_then_good(mode, segments, events, n_fault, random.Random(seed),
-                                        max_delay_s)
+    mode, segments, events, n_fault, seed, max_delay_s
+) -> None:
+    loop, t_good = run_faulty_then_good(
+        mode, segments, events, n_fault, random.Random(seed), max_delay_s
+    )
     bound = loop.ctl.recovery_bound_s('inconsistent') + max_delay_s  # the worst cause
     n_good = math.ceil((bound + 0.3) / H)
     for _ in range(n_good):
@@ -465,11 +518,16 @@ def test_random_faults_never_break_the_contract_nor_latch_the_controller(
     loop.assert_contract()
     loop.assert_commands_safe()
     late = [c for c in loop.issued if c.t_s >= t_good + bound]
-    assert late and all(c.state is GateState.ENGAGED for c in late), (
-        [(round(c.t_s - t_good, 4), c.state.value) for c in loop.issued if c.t_s >= t_good])
-    first = next(c.t_s for c in loop.issued if c.t_s >= t_good and
-                 c.state is GateState.ENGAGED and all(
-                     d.state is GateState.ENGAGED for d in loop.issued if d.t_s >= c.t_s))
+    assert late and all(c.state is GateState.ENGAGED for c in late), [
+        (round(c.t_s - t_good, 4), c.state.value) for c in loop.issued if c.t_s >= t_good
+    ]
+    first = next(
+        c.t_s
+        for c in loop.issued
+        if c.t_s >= t_good
+        and c.state is GateState.ENGAGED
+        and all(d.state is GateState.ENGAGED for d in loop.issued if d.t_s >= c.t_s)
+    )
     event(f'{mode}: recovered within {math.ceil((first - t_good) / H)} periods')
     if loop.est is not None and any(loop.est.restarts.values()):
         event('the estimator restarted on its own')
@@ -493,8 +551,16 @@ def test_a_single_corrupted_frame_changes_nothing(mode) -> None:
     assert a.ctl.gate.status().rejected[TRACTOR_TWIST]['out_of_range'] == 1
 
 
-@pytest.mark.parametrize('fault', ['estimate_rejected', 'estimator_killed', 'frames_corrupted',
-                                   'nu_lost', 'estimator_state_implausible'])
+@pytest.mark.parametrize(
+    'fault',
+    [
+        'estimate_rejected',
+        'estimator_killed',
+        'frames_corrupted',
+        'nu_lost',
+        'estimator_state_implausible',
+    ],
+)
 @pytest.mark.parametrize('mode', ['sampled', 'hosm', 'predictive'])
 def test_fault_then_recovery(mode, fault) -> None:
     """FAULT (hosm, and predictive where its observer's estimate is lost; sampled does not
@@ -529,8 +595,11 @@ def test_fault_then_recovery(mode, fault) -> None:
     if fault == 'estimator_state_implausible' and mode == 'hosm':
         assert loop.est.restarts['implausible_state'] == 1
     # The sampled law needs no estimate; the predictive law's observer does not use ν.
-    if mode == 'hosm' or fault == 'frames_corrupted' or (
-            mode == 'predictive' and fault in ('estimate_rejected', 'estimator_killed')):
+    if (
+        mode == 'hosm'
+        or fault == 'frames_corrupted'
+        or (mode == 'predictive' and fault in ('estimate_rejected', 'estimator_killed'))
+    ):
         assert GateState.FAULT in states
     else:
         assert states == {GateState.ENGAGED}
@@ -572,7 +641,6 @@ def test_the_recovery_check_fails_with_a_frozen_estimator() -> None:
         for _ in range(50 + math.ceil((loop.ctl.recovery_bound_s() + 0.3) / H)):
             loop.period()
         assert (loop.issued[-1].state is GateState.FAULT) == latched, estimator
-
 
 
 # --- the gate settles: causes, recovery per cause, the latch, the observer's verdict ----------
@@ -682,6 +750,7 @@ def with_nis(loop: BusLoop, nis_of_period) -> None:
         nis = float(nis_of_period(loop.k))
         limit = loop.cfg.observer.health_limit
         return est._replace(nis=np.asarray([nis]), healthy=np.asarray([nis <= limit]))
+
     loop.est.stage.update = forced
 
 
@@ -694,8 +763,9 @@ def test_the_observer_verdict_has_hysteresis_and_faults_the_gate_once() -> None:
     assert clear == pytest.approx(P.health_clear_ratio * loop.cfg.observer.health_limit)
     k0, n0 = loop.k, len(loop.issued)
     # 5 above the limit for 0.1 s, then alternating 3.9 / 3.1 for 1 s, then 1
-    with_nis(loop, lambda k: 5.0 if k < k0 + 10 else
-             (3.9 if k % 2 else 3.1) if k < k0 + 110 else 1.0)
+    with_nis(
+        loop, lambda k: 5.0 if k < k0 + 10 else (3.9 if k % 2 else 3.1) if k < k0 + 110 else 1.0
+    )
     for _ in range(110):
         loop.period()
     states = run_states(loop, n0)
@@ -720,8 +790,9 @@ def test_recovery_bounds_per_cause() -> None:
         ctl = BusLoop(cfg_of(mode)).ctl
         quick = P.hold_s + 2 * H
         assert ctl.recovery_bound_s('speed') == ctl.recovery_bound_s('request') == quick
-        sensor = quick if mode in ('none', 'pi', 'sampled') else \
-            P.estimate_timeout_s + P.hold_s + 3 * H
+        sensor = (
+            quick if mode in ('none', 'pi', 'sampled') else P.estimate_timeout_s + P.hold_s + 3 * H
+        )
         assert ctl.recovery_bound_s('sensor') == pytest.approx(sensor)
         assert (ctl.recovery_bound_s('inconsistent') > sensor) == (mode == 'predictive')
         if mode == 'predictive':  # two health windows (2 s each), the hold, three periods

@@ -8,10 +8,24 @@ import subprocess
 import sys
 
 CORE_DIR = pathlib.Path(__file__).resolve().parents[2] / 'tractor_hosm_ros' / 'core'
-FORBIDDEN = frozenset({
-    'rclpy', 'std_msgs', 'geometry_msgs', 'nav_msgs', 'rosgraph_msgs', 'diagnostic_msgs',
-    'builtin_interfaces', 'rosbags', 'mcap', 'sensor_msgs', 'rcl_interfaces', 'rosbag2_py',
-    'launch', 'launch_ros'})
+FORBIDDEN = frozenset(
+    {
+        'rclpy',
+        'std_msgs',
+        'geometry_msgs',
+        'nav_msgs',
+        'rosgraph_msgs',
+        'diagnostic_msgs',
+        'builtin_interfaces',
+        'rosbags',
+        'mcap',
+        'sensor_msgs',
+        'rcl_interfaces',
+        'rosbag2_py',
+        'launch',
+        'launch_ros',
+    }
+)
 
 
 def _core_files() -> list[pathlib.Path]:
@@ -37,11 +51,16 @@ def _imported_top_levels(tree: ast.AST) -> set[str]:
             found.update(alias.name.split('.')[0] for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             found.add(node.module.split('.')[0])
-        elif (isinstance(node, ast.Call) and node.args
-              and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)
-              and ((isinstance(node.func, ast.Name) and node.func.id == '__import__')
-                   or (isinstance(node.func, ast.Attribute)
-                       and node.func.attr == 'import_module'))):
+        elif (
+            isinstance(node, ast.Call)
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+            and (
+                (isinstance(node.func, ast.Name) and node.func.id == '__import__')
+                or (isinstance(node.func, ast.Attribute) and node.func.attr == 'import_module')
+            )
+        ):
             found.add(node.args[0].value.split('.')[0])
     return found
 
@@ -49,19 +68,37 @@ def _imported_top_levels(tree: ast.AST) -> set[str]:
 def test_core_has_the_expected_modules() -> None:
     # Guards against scanning an empty or wrong directory.
     modules = set(_core_modules())
-    for name in ('tires', 'params', 'plant', 'reference', 'maneuvers', 'estimator', 'control',
-                 'tick', 'simulate', 'errors', 'safety'):
+    for name in (
+        'tires',
+        'params',
+        'plant',
+        'reference',
+        'maneuvers',
+        'estimator',
+        'control',
+        'tick',
+        'simulate',
+        'errors',
+        'safety',
+    ):
         assert f'tractor_hosm_ros.core.{name}' in modules
 
 
 def test_scanner_detects_forbidden_imports() -> None:
     # The checker itself must be able to fail.
-    src = ('import os\nimport rclpy.node\nfrom std_msgs.msg import Header\n'
-           'def f():\n    from geometry_msgs import msg\n'
-           '    importlib.import_module("mcap.reader")\n    __import__("rosbags")\n'
-           'from . import tires\n')
+    src = (
+        'import os\nimport rclpy.node\nfrom std_msgs.msg import Header\n'
+        'def f():\n    from geometry_msgs import msg\n'
+        '    importlib.import_module("mcap.reader")\n    __import__("rosbags")\n'
+        'from . import tires\n'
+    )
     assert _imported_top_levels(ast.parse(src)) & FORBIDDEN == {
-        'rclpy', 'std_msgs', 'geometry_msgs', 'mcap', 'rosbags'}
+        'rclpy',
+        'std_msgs',
+        'geometry_msgs',
+        'mcap',
+        'rosbags',
+    }
 
 
 def test_no_forbidden_import_in_core_sources() -> None:
@@ -83,9 +120,15 @@ def _import_check(extra: str = '') -> subprocess.CompletedProcess[str]:
         + f'bad = sorted(m for m in sys.modules if m.split(".")[0] in {sorted(FORBIDDEN)!r})\n'
         + 'assert not bad, bad\n'
         + "assert 'rclpy' not in sys.modules\n"
-        + 'print("ok")\n')
-    return subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                          timeout=60, cwd=str(CORE_DIR.parent.parent))
+        + 'print("ok")\n'
+    )
+    return subprocess.run(
+        [sys.executable, '-c', code],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=str(CORE_DIR.parent.parent),
+    )
 
 
 def test_importing_the_whole_core_loads_no_ros_package() -> None:
@@ -97,9 +140,11 @@ def test_importing_the_whole_core_loads_no_ros_package() -> None:
 def test_import_check_detects_a_ros_import() -> None:
     # The same check with a message package pulled in must fail (a stand-in module is used
     # where the real one is not installed).
-    extra = ('import types\n'
-             'try:\n    import std_msgs.msg\nexcept ImportError:\n'
-             '    sys.modules["std_msgs"] = types.ModuleType("std_msgs")\n')
+    extra = (
+        'import types\n'
+        'try:\n    import std_msgs.msg\nexcept ImportError:\n'
+        '    sys.modules["std_msgs"] = types.ModuleType("std_msgs")\n'
+    )
     proc = _import_check(extra)
     assert proc.returncode != 0
     assert 'std_msgs' in proc.stderr

@@ -13,14 +13,23 @@ from tractor_hosm_ros.core.resources import config_path, scenario_names
 from tractor_hosm_ros.core.scenarios import resolve
 from tractor_hosm_ros.core.simulate import COLUMNS, CsvWriter, read_csv, simulate
 
-STATES = ('v_y_mps', 'yaw_rate_rps', 'implement_yaw_rate_rps', 'hitch_angle_rad',
-          'heading_rad', 'x_m', 'y_m')
+STATES = (
+    'v_y_mps',
+    'yaw_rate_rps',
+    'implement_yaw_rate_rps',
+    'hitch_angle_rad',
+    'heading_rad',
+    'x_m',
+    'y_m',
+)
 
 
 @pytest.fixture(scope='module')
 def paper():
-    return with_overrides(load_config(config_path('double_step.yaml')),
-                          {'controller.mode': 'hosm', 'controller.period_s': 0.001})
+    return with_overrides(
+        load_config(config_path('double_step.yaml')),
+        {'controller.mode': 'hosm', 'controller.period_s': 0.001},
+    )
 
 
 @pytest.fixture(scope='module')
@@ -60,16 +69,23 @@ def test_compiled_and_uncompiled_kernels_agree_to_round_off(runs):
 
 @pytest.mark.slow
 @pytest.mark.parametrize('mode', ['none', 'pi', 'hosm', 'sampled'])
-@pytest.mark.parametrize('overrides', [
-    {'plant.form': 'force'},
-    {'plant.steer_hold': 'zero_order', 'controller.period_s': 0.01},
-    {'terrain.slope_deg': 8.0, 'terrain.friction_factor': 0.7},
-    {'scenario.speed_profile': 'ramp', 'scenario.v_x_end_kmh': 12.0,
-     'scenario.ramp_start_s': 2.0, 'scenario.ramp_end_s': 8.0},
-], ids=['force', 'zoh-10ms', 'slope-wet', 'speed-ramp'])
+@pytest.mark.parametrize(
+    'overrides',
+    [
+        {'plant.form': 'force'},
+        {'plant.steer_hold': 'zero_order', 'controller.period_s': 0.01},
+        {'terrain.slope_deg': 8.0, 'terrain.friction_factor': 0.7},
+        {
+            'scenario.speed_profile': 'ramp',
+            'scenario.v_x_end_kmh': 12.0,
+            'scenario.ramp_start_s': 2.0,
+            'scenario.ramp_end_s': 8.0,
+        },
+    ],
+    ids=['force', 'zoh-10ms', 'slope-wet', 'speed-ramp'],
+)
 def test_kernels_equal_the_stage_classes_off_the_paper_world(paper, mode, overrides):
-    cfg = with_overrides(paper, {'controller.mode': mode, 'scenario.duration_s': 10.0,
-                                 **overrides})
+    cfg = with_overrides(paper, {'controller.mode': mode, 'scenario.duration_s': 10.0, **overrides})
     assert unsupported(cfg) is None
     a, b = simulate(cfg, engine='compiled'), simulate(cfg, engine='stages')
     assert (a.success, a.message) == (b.success, b.message)
@@ -92,8 +108,12 @@ def test_running_sums_equal_the_metrics_of_the_columns(paper):
 def test_csv_in_blocks_round_trips_exactly(tmp_path, paper):
     path = tmp_path / 'run.csv'
     with CsvWriter(path) as w:
-        simulate(with_overrides(paper, {'scenario.duration_s': 20.0}), engine='compiled',
-                 keep_columns=False, on_rows=w.write)
+        simulate(
+            with_overrides(paper, {'scenario.duration_s': 20.0}),
+            engine='compiled',
+            keep_columns=False,
+            on_rows=w.write,
+        )
     back = read_csv(path)
     assert list(back) == list(COLUMNS)
     full = simulate(paper, engine='compiled')
@@ -105,9 +125,14 @@ def test_csv_in_blocks_round_trips_exactly(tmp_path, paper):
 
 @pytest.mark.slow
 def test_divergence_is_reported_by_the_kernels(paper):
-    cfg = with_overrides(paper, {'controller.mode': 'pi',
-                                 'controller.limits.yaw_moment_max_nm': 1.0e6,
-                                 'controller.limits.yaw_moment_rate_max_nm_s': 1.0e9})
+    cfg = with_overrides(
+        paper,
+        {
+            'controller.mode': 'pi',
+            'controller.limits.yaw_moment_max_nm': 1.0e6,
+            'controller.limits.yaw_moment_rate_max_nm_s': 1.0e9,
+        },
+    )
     a, b = simulate(cfg, engine='compiled'), simulate(cfg, engine='stages')
     assert a.success == b.success
     assert a.message == b.message
@@ -129,8 +154,9 @@ def test_engine_choice(paper):
 def test_kernels_equal_the_stage_classes_on_every_shipped_scenario(scenario):
     """Sensor and actuator models, speed profiles and ground included: the same random
     streams, every column to 1e-9 of its scale, the RMS figures to 4 significant digits."""
-    cfg = with_overrides(resolve('double_step.yaml', scenario, {}).cfg,
-                         {'scenario.duration_s': 8.0})
+    cfg = with_overrides(
+        resolve('double_step.yaml', scenario, {}).cfg, {'scenario.duration_s': 8.0}
+    )
     a, b = simulate(cfg, engine='compiled'), simulate(cfg, engine='stages')
     assert (a.success, a.message) == (b.success, b.message)
     assert a.columns['t_s'].size == b.columns['t_s'].size

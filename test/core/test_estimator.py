@@ -27,7 +27,7 @@ H = 0.001
 # e_δ = a1 sin(w1 t) + a2 cos(w2 t)  ⇒  δ = a1 w1 cos(w1 t) − a2 w2 sin(w2 t),
 # |δ̇| ≤ a1 w1² + a2 w2² = L.
 A1, W1, A2, W2 = 0.5, 1.0, 0.1, 3.0
-L = A1 * W1 ** 2 + A2 * W2 ** 2
+L = A1 * W1**2 + A2 * W2**2
 SAFETY = 2.0
 LAMBDA1 = 1.5 * math.sqrt(SAFETY * L)
 LAMBDA2 = 1.1 * SAFETY * L
@@ -77,8 +77,11 @@ def _run(implicit: bool, duration_s: float = 10.0) -> dict[str, np.ndarray]:
         chi1[i], chi2[i] = st.update(e(float(tk)), nu(float(tk) - H), H)
     # The time χ₁ refers to (module docstring).
     t_chi1 = t if implicit else t + H
-    return {'t': t, 'chi1_err': chi1 - np.array([e(float(s)) for s in t_chi1]),
-            'chi2_err': chi2 - np.array([delta(float(s)) for s in t])}
+    return {
+        't': t,
+        'chi1_err': chi1 - np.array([e(float(s)) for s in t_chi1]),
+        'chi2_err': chi2 - np.array([delta(float(s)) for s in t]),
+    }
 
 
 @pytest.mark.parametrize('implicit', [True, False], ids=['implicit', 'explicit'])
@@ -182,7 +185,8 @@ def test_single_step_solves_its_euler_equations(implicit: bool) -> None:
             s = chi1 - y
             sign = (s > 0) - (s < 0)
             assert new1 == pytest.approx(
-                chi1 + h * (-l1 * math.sqrt(abs(s)) * sign + chi2 + n), abs=1e-12)
+                chi1 + h * (-l1 * math.sqrt(abs(s)) * sign + chi2 + n), abs=1e-12
+            )
             assert new2 == pytest.approx(chi2 - h * l2 * sign, abs=1e-15)
     if implicit:
         assert 100 < sliding < 1900  # both branches of the update were exercised
@@ -207,8 +211,9 @@ def test_refuses_bad_gains(l1: float, l2: float) -> None:
 
 
 def _params(discretisation: str = 'implicit') -> EstimatorParams:
-    return EstimatorParams(discretisation=discretisation, lambda1_y=1.1, lambda2_y=2.2,
-                           lambda1_z=3.3, lambda2_z=4.4)
+    return EstimatorParams(
+        discretisation=discretisation, lambda1_y=1.1, lambda2_y=2.2, lambda1_z=3.3, lambda2_z=4.4
+    )
 
 
 def test_first_update_initialises_at_the_measurement() -> None:

@@ -45,8 +45,9 @@ class Run:
         self.k = 0
         self.states: list[GateState] = []
 
-    def tick(self, skip: tuple[str, ...] = (), bad: tuple[str, ...] = (), v_x: float = 2.0,
-             n: int = 1) -> None:
+    def tick(
+        self, skip: tuple[str, ...] = (), bad: tuple[str, ...] = (), v_x: float = 2.0, n: int = 1
+    ) -> None:
         for _ in range(n):
             t = self.k * H
             for ch in self.gate.required:
@@ -70,8 +71,9 @@ class Run:
         raise AssertionError(f'not {state.value} within {limit} ticks: {self.states[-5:]}')
 
     def entries(self, state: GateState) -> int:
-        return sum(1 for a, b in zip([None] + self.states, self.states)
-                   if b is state and a is not state)
+        return sum(
+            1 for a, b in zip([None] + self.states, self.states) if b is state and a is not state
+        )
 
 
 def engaged(params: SafetyParams | None = None, **kw) -> Run:
@@ -115,8 +117,11 @@ def test_the_decision_is_the_table(monkeypatch: pytest.MonkeyPatch) -> None:
     # a different table, a different gate: the code has no second copy of the rules
     run = engaged()
     row = decide(GateState.ENGAGED, 'fault')
-    monkeypatch.setitem(safety._NEXT, (GateState.ENGAGED, 'fault'),
-                        row._replace(next_state=GateState.DISENGAGED, counts=False))
+    monkeypatch.setitem(
+        safety._NEXT,
+        (GateState.ENGAGED, 'fault'),
+        row._replace(next_state=GateState.DISENGAGED, counts=False),
+    )
     run.tick(skip=BUS, n=20)
     after = [s for s in run.states[-20:] if s is not GateState.ENGAGED]
     assert after[0] is GateState.DISENGAGED  # the patched row; then FAULT's own row
@@ -142,7 +147,7 @@ def test_repeated_implausible_input_latches_disengaged_until_re_engaged() -> Non
     run.tick(bad=(TRACTOR_TWIST,), n=20)
     run.tick(n=200)  # good inputs for 3 s: it stays off
     st = run.gate.status()
-    assert run.states[-200 + 20:] == [GateState.DISENGAGED] * 180
+    assert run.states[-200 + 20 :] == [GateState.DISENGAGED] * 180
     assert st.latched and st.level is Level.WARN and not st.requested
     assert st.counted_faults == p.latch_faults
     assert 'latched' in st.message and 'implausible input: tractor_twist' in st.message
@@ -184,8 +189,11 @@ def test_every_counted_cause_latches(cause: str) -> None:
         run.tick(n=60)
     st = gate.status()
     assert st.latched and run.states[-1] is GateState.DISENGAGED, st.message
-    expected = {'inconsistent': 'sensors inconsistent with the model',
-                'estimate_lost': 'estimate lost', 'law_fault': 'control law request'}[cause]
+    expected = {
+        'inconsistent': 'sensors inconsistent with the model',
+        'estimate_lost': 'estimate lost',
+        'law_fault': 'control law request',
+    }[cause]
     assert expected in st.last_counted
 
 
@@ -251,8 +259,10 @@ def test_predictive_requires_tractor_accel_and_names_it_while_it_never_arrives()
     gate = SafetyGate.from_config(cfg)
     assert TRACTOR_ACCEL in gate.required and ESTIMATE in gate.required
     for mode in ('none', 'pi', 'sampled', 'hosm'):
-        assert TRACTOR_ACCEL not in SafetyGate.from_config(
-            with_overrides(cfg, {'controller.mode': mode})).required
+        assert (
+            TRACTOR_ACCEL
+            not in SafetyGate.from_config(with_overrides(cfg, {'controller.mode': mode})).required
+        )
         assert TRACTOR_ACCEL not in required_channels(mode)
     run = Run(gate)
     run.tick(skip=(TRACTOR_ACCEL,), n=300)
@@ -270,10 +280,24 @@ def test_predictive_requires_tractor_accel_and_names_it_while_it_never_arrives()
 def test_speed_range_has_hysteresis_at_both_ends() -> None:
     p = SafetyParams(max_speed_mps=12.5)
     rng = SpeedRange(p)
-    verdicts = [rng.update(v) for v in (1.1, 1.2, 1.05, 0.99, 1.1, 1.19, 1.2,
-                                        12.4, 12.51, 12.4, 12.3, 12.29)]
-    assert verdicts == [False, True, True, False, False, False, True,
-                        True, False, False, True, True]
+    verdicts = [
+        rng.update(v)
+        for v in (1.1, 1.2, 1.05, 0.99, 1.1, 1.19, 1.2, 12.4, 12.51, 12.4, 12.3, 12.29)
+    ]
+    assert verdicts == [
+        False,
+        True,
+        True,
+        False,
+        False,
+        False,
+        True,
+        True,
+        False,
+        False,
+        True,
+        True,
+    ]
 
 
 def test_back_at_speed_the_gate_engages_after_the_hold_exactly() -> None:

@@ -77,7 +77,8 @@ def test_rate_limiter_at_irregular_times() -> None:
             assert values[k] == targets[k - 1]
         else:
             assert abs(values[k] - values[k - 1]) == pytest.approx(
-                rate * (times[k] - times[k - 1]), rel=1e-9)
+                rate * (times[k] - times[k - 1]), rel=1e-9
+            )
 
 
 def test_rate_limiter_holds_when_time_does_not_advance() -> None:
@@ -136,7 +137,8 @@ def test_double_step_levels(double_step: tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def test_double_step_rate_and_road_wheel(
-        double_step: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    double_step: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
     t, wheel, road = double_step
     rates = np.abs(np.diff(wheel)) / np.diff(t)
     assert rates.max() <= 400.0 * (1.0 + 1e-9)
@@ -150,8 +152,16 @@ def test_double_step_rate_and_road_wheel(
 def test_double_step_target_is_unlimited() -> None:
     f = target_function(ManeuverParams())
     a = 50.0 * DEG
-    for t, expected in [(0.0, 0.0), (0.999, 0.0), (1.0, a), (12.499, a), (12.5, -a),
-                        (24.999, -a), (25.0, 0.0), (35.0, 0.0)]:
+    for t, expected in [
+        (0.0, 0.0),
+        (0.999, 0.0),
+        (1.0, a),
+        (12.499, a),
+        (12.5, -a),
+        (24.999, -a),
+        (25.0, 0.0),
+        (35.0, 0.0),
+    ]:
         assert f(t) == pytest.approx(expected, abs=1e-15), t
 
 
@@ -176,8 +186,9 @@ def test_step_shape() -> None:
 
 @pytest.mark.parametrize('rate_deg_s', [10.0, -25.0])
 def test_ramp_shape(rate_deg_s: float) -> None:
-    f = target_function(ManeuverParams(kind='ramp', amplitude_deg=40.0, t_start_s=1.0,
-                                       ramp_rate_deg_s=rate_deg_s))
+    f = target_function(
+        ManeuverParams(kind='ramp', amplitude_deg=40.0, t_start_s=1.0, ramp_rate_deg_s=rate_deg_s)
+    )
     sign = math.copysign(1.0, rate_deg_s)
     t_full = 1.0 + 40.0 / abs(rate_deg_s)
     assert f(0.5) == 0.0
@@ -189,8 +200,9 @@ def test_ramp_shape(rate_deg_s: float) -> None:
 
 
 def test_sine_shape() -> None:
-    p = ManeuverParams(kind='sine', amplitude_deg=20.0, frequency_hz=0.5, t_start_s=1.0,
-                       t_end_s=9.0)
+    p = ManeuverParams(
+        kind='sine', amplitude_deg=20.0, frequency_hz=0.5, t_start_s=1.0, t_end_s=9.0
+    )
     f = target_function(p)
     a = 20.0 * DEG
     assert f(0.99) == 0.0
@@ -215,8 +227,14 @@ def _crossings(t: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def test_chirp_shape_and_frequency_sweep() -> None:
     f0, f1, t0, t1 = 0.2, 1.0, 1.0, 25.0
-    p = ManeuverParams(kind='chirp', amplitude_deg=10.0, frequency_hz=f0,
-                       frequency_end_hz=f1, t_start_s=t0, t_end_s=t1)
+    p = ManeuverParams(
+        kind='chirp',
+        amplitude_deg=10.0,
+        frequency_hz=f0,
+        frequency_end_hz=f1,
+        t_start_s=t0,
+        t_end_s=t1,
+    )
     f = target_function(p)
     assert f(0.5) == 0.0
     assert f(t1) == 0.0
@@ -263,8 +281,17 @@ def test_csv_radians_and_extra_columns(tmp_path: pathlib.Path) -> None:
 def test_csv_interpolation_and_clamping(tmp_path: pathlib.Path) -> None:
     path = _csv(tmp_path, 't_s,steer_wheel_deg\n1,10\n2,30\n4,-10\n')
     f = target_function(ManeuverParams(kind='csv', csv_path=str(path)))
-    for t, deg in [(0.0, 10.0), (1.0, 10.0), (1.25, 15.0), (1.5, 20.0), (2.0, 30.0),
-                   (3.0, 10.0), (3.5, 0.0), (4.0, -10.0), (100.0, -10.0)]:
+    for t, deg in [
+        (0.0, 10.0),
+        (1.0, 10.0),
+        (1.25, 15.0),
+        (1.5, 20.0),
+        (2.0, 30.0),
+        (3.0, 10.0),
+        (3.5, 0.0),
+        (4.0, -10.0),
+        (100.0, -10.0),
+    ]:
         assert f(t) == pytest.approx(deg * DEG, abs=1e-15), t
 
 
@@ -274,9 +301,12 @@ def test_csv_maneuver_through_config(tmp_path: pathlib.Path) -> None:
     sub.mkdir()
     _csv(sub, 't_s,steer_wheel_deg\n0,0\n1,160\n', name='steer.csv')
     cfg_path = sub / 'csv.yaml'
-    cfg_path.write_text('/**:\n  ros__parameters:\n    maneuver:\n      kind: csv\n'
-                        '      csv_path: steer.csv\n      steering_ratio: 16.0\n'
-                        '      rate_limit_deg_s: 400.0\n', encoding='utf-8')
+    cfg_path.write_text(
+        '/**:\n  ros__parameters:\n    maneuver:\n      kind: csv\n'
+        '      csv_path: steer.csv\n      steering_ratio: 16.0\n'
+        '      rate_limit_deg_s: 400.0\n',
+        encoding='utf-8',
+    )
     cfg = load_config(cfg_path)
     assert pathlib.Path(cfg.maneuver.csv_path) == (sub / 'steer.csv').resolve()
     gen = SteerGenerator(cfg.maneuver)
@@ -285,20 +315,37 @@ def test_csv_maneuver_through_config(tmp_path: pathlib.Path) -> None:
     assert samples[-1].road_wheel_rad == pytest.approx(10.0 * DEG, rel=1e-12)
 
 
-@pytest.mark.parametrize('text, pattern', [
-    ('time,steer_wheel_deg\n0,0\n', r'need columns t_s and steer_wheel_deg or steer_wheel_rad, '
-                                    r'found time, steer_wheel_deg'),
-    ('t_s,angle\n0,0\n', r'found t_s, angle'),
-    ('', r'need columns .* found none'),
-    ('t_s,steer_wheel_deg\n0,0\n1,abc\n', r'profile\.csv:3: not a number'),
-    ('t_s,steer_wheel_deg\n0,0\nx,1\n', r'profile\.csv:3: not a number'),
-    ('t_s,steer_wheel_deg\n0,0\n1\n', r'profile\.csv:3: not a number'),
-    ('t_s,steer_wheel_deg\n0,0\n1,nan\n', r'profile\.csv:3: non-finite'),
-    ('t_s,steer_wheel_deg\n0,0\n1,2\n0.5,3\n', r'profile\.csv:4: t_s = 0\.5 does not increase'),
-    ('t_s,steer_wheel_deg\n0,0\n1,2\n1,3\n', r'profile\.csv:4: t_s = 1 does not increase'),
-    ('t_s,steer_wheel_deg\n', r'profile\.csv: steering profile has no rows'),
-], ids=['missing_t_s', 'missing_angle', 'empty_file', 'non_numeric_angle', 'non_numeric_time',
-        'short_row', 'nan', 'decreasing', 'repeated_time', 'header_only'])
+@pytest.mark.parametrize(
+    'text, pattern',
+    [
+        (
+            'time,steer_wheel_deg\n0,0\n',
+            r'need columns t_s and steer_wheel_deg or steer_wheel_rad, '
+            r'found time, steer_wheel_deg',
+        ),
+        ('t_s,angle\n0,0\n', r'found t_s, angle'),
+        ('', r'need columns .* found none'),
+        ('t_s,steer_wheel_deg\n0,0\n1,abc\n', r'profile\.csv:3: not a number'),
+        ('t_s,steer_wheel_deg\n0,0\nx,1\n', r'profile\.csv:3: not a number'),
+        ('t_s,steer_wheel_deg\n0,0\n1\n', r'profile\.csv:3: not a number'),
+        ('t_s,steer_wheel_deg\n0,0\n1,nan\n', r'profile\.csv:3: non-finite'),
+        ('t_s,steer_wheel_deg\n0,0\n1,2\n0.5,3\n', r'profile\.csv:4: t_s = 0\.5 does not increase'),
+        ('t_s,steer_wheel_deg\n0,0\n1,2\n1,3\n', r'profile\.csv:4: t_s = 1 does not increase'),
+        ('t_s,steer_wheel_deg\n', r'profile\.csv: steering profile has no rows'),
+    ],
+    ids=[
+        'missing_t_s',
+        'missing_angle',
+        'empty_file',
+        'non_numeric_angle',
+        'non_numeric_time',
+        'short_row',
+        'nan',
+        'decreasing',
+        'repeated_time',
+        'header_only',
+    ],
+)
 def test_bad_csv(tmp_path: pathlib.Path, text: str, pattern: str) -> None:
     path = _csv(tmp_path, text)
     with pytest.raises(ConfigError, match=pattern):

@@ -34,7 +34,7 @@ def test_metrics_of_columns_against_closed_forms() -> None:
     assert m['rms_e_y_mps'] == pytest.approx(0.3 / np.sqrt(2.0), rel=1e-9)
     assert m['rms_e_z_rps'] == pytest.approx(0.1 / np.sqrt(2.0), rel=1e-9)
     assert m['rms_afs_angle_rad'] == pytest.approx(0.02 / np.sqrt(2.0), rel=1e-9)
-    assert m['rms_yaw_moment_nm'] == pytest.approx(np.sqrt((1000.0 ** 2 + 3000.0 ** 2) / 2.0))
+    assert m['rms_yaw_moment_nm'] == pytest.approx(np.sqrt((1000.0**2 + 3000.0**2) / 2.0))
     assert m['peak_yaw_moment_nm'] == 3000.0
     assert m['max_abs_hitch_angle_rad'] == pytest.approx(0.4, rel=1e-6)
     # After the first second only: the 50 before it must not count.
@@ -48,12 +48,21 @@ def test_tick_by_tick_equals_the_block() -> None:
     block = metrics_of_columns(cols, estimator=True)
     acc = MetricAccumulator()
     for k in range(cols['t_s'].size):
-        acc.add_tick(float(cols['t_s'][k]), Terms(
-            cols['v_y_mps'][k], cols['yaw_rate_rps'][k], cols['delta_c_rad'][k],
-            cols['afs_force_n'][k], cols['yaw_moment_nm'][k], cols['hitch_angle_rad'][k],
-            cols['delta_y_true'][k], cols['delta_z_true'][k],
-            cols['chi2_y'][k] - cols['delta_y_true'][k],
-            cols['chi2_z'][k] - cols['delta_z_true'][k]))
+        acc.add_tick(
+            float(cols['t_s'][k]),
+            Terms(
+                cols['v_y_mps'][k],
+                cols['yaw_rate_rps'][k],
+                cols['delta_c_rad'][k],
+                cols['afs_force_n'][k],
+                cols['yaw_moment_nm'][k],
+                cols['hitch_angle_rad'][k],
+                cols['delta_y_true'][k],
+                cols['delta_z_true'][k],
+                cols['chi2_y'][k] - cols['delta_y_true'][k],
+                cols['chi2_z'][k] - cols['delta_z_true'][k],
+            ),
+        )
     for name, value in acc.metrics().items():
         assert value == pytest.approx(block[name], rel=1e-12, abs=1e-15), name
 

@@ -33,10 +33,18 @@ CASES = {
     'hosm': {'controller.mode': 'hosm'},
     'sampled': {'controller.mode': 'sampled', 'controller.period_s': 0.01},
     'hosm-force': {'controller.mode': 'hosm', 'plant.form': 'force'},
-    'hosm-2ms-held-substeps': {'controller.mode': 'hosm', 'controller.period_s': 0.002,
-                               'plant.steer_hold': 'zero_order', 'plant.max_step_s': 0.0007},
-    'sampled-force-20ms-held': {'controller.mode': 'sampled', 'plant.form': 'force',
-                                'controller.period_s': 0.02, 'plant.steer_hold': 'zero_order'},
+    'hosm-2ms-held-substeps': {
+        'controller.mode': 'hosm',
+        'controller.period_s': 0.002,
+        'plant.steer_hold': 'zero_order',
+        'plant.max_step_s': 0.0007,
+    },
+    'sampled-force-20ms-held': {
+        'controller.mode': 'sampled',
+        'plant.form': 'force',
+        'controller.period_s': 0.02,
+        'plant.steer_hold': 'zero_order',
+    },
     'predictive': {'controller.mode': 'predictive', 'controller.period_s': 0.01},
 }
 
@@ -56,7 +64,8 @@ def _assert_columns_close(batch_col, single_col, name, j, atol=ATOL):
     diff = np.abs(batch_col - single_col)
     assert np.all(diff <= RTOL * scale + atol), (
         f'sample {j}, column {name}: max difference {diff.max():.3e} '
-        f'(peak {scale:.3e}) at tick {int(np.argmax(diff))}')
+        f'(peak {scale:.3e}) at tick {int(np.argmax(diff))}'
+    )
 
 
 @pytest.mark.slow
@@ -90,8 +99,15 @@ def test_explicit_estimator_agrees_to_its_own_chatter(paper):
     by ``2 λ₂ h``. The single run would do the same under any reordering of its own
     arithmetic. Batch and single runs therefore agree only at the level of that chatter: χ₂
     within a few quanta ``λ₂ h``, the tracking metrics to a few per cent."""
-    cfg = with_overrides(paper, {**SHORT, 'controller.mode': 'hosm', 'plant.form': 'force',
-                                 'estimator.discretisation': 'explicit'})
+    cfg = with_overrides(
+        paper,
+        {
+            **SHORT,
+            'controller.mode': 'hosm',
+            'plant.form': 'force',
+            'estimator.discretisation': 'explicit',
+        },
+    )
     factors = draw_factors(4, 0.10, seed=11)
     batch = simulate_batch(cfg, factors, record=True)
     h = cfg.controller.period_s
@@ -121,8 +137,9 @@ def test_batch_true_plant_matches_the_scalar_model():
 
 @pytest.mark.slow
 def test_samples_do_not_interact(paper):
-    cfg = with_overrides(paper, {**SHORT, 'controller.mode': 'sampled',
-                                 'controller.period_s': 0.01})
+    cfg = with_overrides(
+        paper, {**SHORT, 'controller.mode': 'sampled', 'controller.period_s': 0.01}
+    )
     factors = draw_factors(4, 0.10, seed=5)
     together = simulate_batch(cfg, factors, record=True)
     alone = simulate_batch(cfg, factors[2:3], record=True)
@@ -162,18 +179,23 @@ def test_spread_zero_is_the_nominal_plant(paper):
     cfg = with_overrides(paper, {'scenario.duration_s': 1.5, 'controller.mode': 'pi'})
     batch = simulate_batch(cfg, f)
     single = simulate(with_overrides(cfg, {'plant.model': 'nominal'}))
-    assert batch.metrics['rms_e_z_rps'][1] == pytest.approx(single.metrics['rms_e_z_rps'],
-                                                            rel=1e-9)
+    assert batch.metrics['rms_e_z_rps'][1] == pytest.approx(single.metrics['rms_e_z_rps'], rel=1e-9)
 
 
 def test_diverged_samples_are_counted_and_the_rest_run_on(paper):
     # Absurd integral gains with the yaw-moment limits lifted: some of the perturbed plants
     # spin up or jackknife, the others stay bounded.
-    cfg = with_overrides(paper, {
-        'controller.mode': 'pi', 'scenario.duration_s': 4.0,
-        'controller.k_i_y': 1e6, 'controller.k_i_z': 1e6,
-        'controller.limits.yaw_moment_max_nm': 1e6,
-        'controller.limits.yaw_moment_rate_max_nm_s': 1e9})
+    cfg = with_overrides(
+        paper,
+        {
+            'controller.mode': 'pi',
+            'scenario.duration_s': 4.0,
+            'controller.k_i_y': 1e6,
+            'controller.k_i_z': 1e6,
+            'controller.limits.yaw_moment_max_nm': 1e6,
+            'controller.limits.yaw_moment_rate_max_nm_s': 1e9,
+        },
+    )
     factors = draw_factors(6, 0.10, seed=3)
     batch = simulate_batch(cfg, factors, record=True)
     assert 0 < batch.diverged.sum() < factors.shape[0]
@@ -215,14 +237,17 @@ def test_every_sample_diverging_leaves_empty_statistics(paper, monkeypatch):
     assert all(v is None for v in summary['metrics'].values())
 
 
-@pytest.mark.parametrize('n, spread, match', [
-    (0, 0.1, 'number of samples must be an integer >= 1, got 0'),
-    (2.5, 0.1, 'number of samples'),
-    (True, 0.1, 'number of samples'),
-    (10, 1.0, r'spread must be a number in \[0, 1\)'),
-    (10, -0.1, 'spread'),
-    (10, float('nan'), 'spread'),
-])
+@pytest.mark.parametrize(
+    'n, spread, match',
+    [
+        (0, 0.1, 'number of samples must be an integer >= 1, got 0'),
+        (2.5, 0.1, 'number of samples'),
+        (True, 0.1, 'number of samples'),
+        (10, 1.0, r'spread must be a number in \[0, 1\)'),
+        (10, -0.1, 'spread'),
+        (10, float('nan'), 'spread'),
+    ],
+)
 def test_bad_draw_arguments_are_refused_clearly(n, spread, match):
     with pytest.raises(ConfigError, match=match):
         draw_factors(n, spread, seed=0)
@@ -246,14 +271,21 @@ SCENARIO_DIR = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'scenari
 # Noise on every channel with a seed per sample, lagging and delayed actuators, a wet side
 # slope, a slow bus with latency, a friction drop. Short runs: the first steering step moved
 # to 0.2 s, and the friction drop of mu_drop to 0.6 s, inside the run.
-CONDITION_SCENARIOS = {'paper_rtk': {}, 'side_slope_wet': {}, 'latency_stress': {},
-                       'mu_drop': {'terrain.patch_start': 0.6}}
+CONDITION_SCENARIOS = {
+    'paper_rtk': {},
+    'side_slope_wet': {},
+    'latency_stress': {},
+    'mu_drop': {'terrain.patch_start': 0.6},
+}
 CONDITIONS_SHORT = {'scenario.duration_s': 1.2, 'maneuver.t_start_s': 0.2}
-MODES = {'none': {'controller.mode': 'none'}, 'pi': {'controller.mode': 'pi'},
-         'hosm': {'controller.mode': 'hosm'},
-         'sampled': {'controller.mode': 'sampled', 'controller.period_s': 0.01},
-         'predictive': {'controller.mode': 'predictive', 'controller.period_s': 0.01}}
-NOISE_SEEDS = np.array([3, 1234, 2 ** 31 - 1])
+MODES = {
+    'none': {'controller.mode': 'none'},
+    'pi': {'controller.mode': 'pi'},
+    'hosm': {'controller.mode': 'hosm'},
+    'sampled': {'controller.mode': 'sampled', 'controller.period_s': 0.01},
+    'predictive': {'controller.mode': 'predictive', 'controller.period_s': 0.01},
+}
+NOISE_SEEDS = np.array([3, 1234, 2**31 - 1])
 # The AFS force Δ_f is a difference of two front-tire forces of size up to D (55 kN): numpy's
 # and math's arctan/sin differ in its last bits (≈ 1e-11 N in open loop, where it is zero), so
 # force and moment columns get the floor RTOL × D instead of ATOL.
@@ -265,10 +297,11 @@ FORCE_UNITS = ('_n', '_nm')
 @pytest.mark.parametrize('mode', MODES)
 @pytest.mark.parametrize('scenario', CONDITION_SCENARIOS)
 def test_batch_with_conditions_equals_single_runs_sample_by_sample(scenario, mode):
-    cfg = load_scenario_config(read_scenario(SCENARIO_DIR / f'{scenario}.yaml'),
-                               SCENARIO_DIR.parent / 'double_step.yaml',
-                               {**CONDITIONS_SHORT, **CONDITION_SCENARIOS[scenario],
-                                **MODES[mode]})
+    cfg = load_scenario_config(
+        read_scenario(SCENARIO_DIR / f'{scenario}.yaml'),
+        SCENARIO_DIR.parent / 'double_step.yaml',
+        {**CONDITIONS_SHORT, **CONDITION_SCENARIOS[scenario], **MODES[mode]},
+    )
     factors = draw_factors(3, 0.10, seed=7)
     batch = simulate_batch(cfg, factors, seeds=NOISE_SEEDS, record=True)
     assert batch.columns is not None and not batch.diverged.any()
@@ -286,8 +319,9 @@ def test_batch_with_conditions_equals_single_runs_sample_by_sample(scenario, mod
         np.testing.assert_allclose(cols['mu_factor'], 1.0 / 3.0, rtol=1e-15)
     if scenario == 'mu_drop':
         t = cols['t_s'][:, 0]
-        np.testing.assert_array_equal(cols['mu_factor'][:, 0],
-                                      np.where(t < 0.6 - 1e-9, 1.0, 1.0 / 3.0))
+        np.testing.assert_array_equal(
+            cols['mu_factor'][:, 0], np.where(t < 0.6 - 1e-9, 1.0, 1.0 / 3.0)
+        )
     for j in range(factors.shape[0]):
         single = simulate(sample_config(cfg, factors[j], int(NOISE_SEEDS[j])))
         assert single.success, single.message

@@ -47,9 +47,17 @@ def test_exponential_euler_is_the_phi_function():
 def _rest(cfg, n=1):
     """An observer of a tractor driving straight at rest in yaw (every state zero)."""
     obs = LateralObserver(cfg, n)
-    zero = {name: np.zeros(n) for name in ('tractor_v_y', 'tractor_yaw_rate',
-                                           'implement_yaw_rate', 'hitch_angle', 'tractor_a_y',
-                                           'implement_v_y')}
+    zero = {
+        name: np.zeros(n)
+        for name in (
+            'tractor_v_y',
+            'tractor_yaw_rate',
+            'implement_yaw_rate',
+            'hitch_angle',
+            'tractor_a_y',
+            'implement_v_y',
+        )
+    }
     return obs, zero
 
 
@@ -78,8 +86,9 @@ def test_lateral_velocity_better_than_the_gnss(scenario, better):
     # measurement's (measured: 8x at 7 km/h, 3x at 40 km/h).
     from tractor_hosm_ros.core.scenarios import resolve
 
-    cfg = resolve('double_step.yaml', scenario,
-                  {'controller.mode': 'predictive', 'controller.period_s': H}).cfg
+    cfg = resolve(
+        'double_step.yaml', scenario, {'controller.mode': 'predictive', 'controller.period_s': H}
+    ).cfg
     res = simulate(cfg)
     assert res.success
     c = res.columns
@@ -112,8 +121,9 @@ def test_one_wild_sample_is_rejected_and_a_lasting_change_believed(paper):
 def test_health_says_whether_the_sensors_match_their_noise_model(paper):
     # Gyro noise as assumed: NIS near 1. Five times the assumed noise: NIS near 25, not
     # healthy (limit 4).
-    cfg = with_overrides(paper, {'controller.period_s': H,
-                                 'sensors.tractor_yaw_rate.noise_std': 1e-3})
+    cfg = with_overrides(
+        paper, {'controller.period_s': H, 'sensors.tractor_yaw_rate.noise_std': 1e-3}
+    )
     rng = np.random.default_rng(3)
     for scale, healthy in ((1.0, True), (5.0, False)):
         obs, meas = _rest(cfg)

@@ -28,13 +28,16 @@ PARAMETER_FILES = sorted((ROOT / 'config').glob('*.yaml'))
 SCENARIO_FILES = sorted((ROOT / 'config' / 'scenarios').glob('*.yaml'))
 
 
-@pytest.mark.parametrize('path, scenario, flag', [(SCHEMA_FILE, False, ''),
-                                                  (SCENARIO_SCHEMA_FILE, True, ' --scenario')])
-def test_shipped_schemas_are_generated_from_the_records(path: str, scenario: bool,
-                                                        flag: str) -> None:
+@pytest.mark.parametrize(
+    'path, scenario, flag', [(SCHEMA_FILE, False, ''), (SCENARIO_SCHEMA_FILE, True, ' --scenario')]
+)
+def test_shipped_schemas_are_generated_from_the_records(
+    path: str, scenario: bool, flag: str
+) -> None:
     shipped = (ROOT / path).read_text(encoding='utf-8')
     assert shipped == schema_text(scenario), (
-        f'{path} differs from the records: run tractor-hosm config schema{flag} --out {path}')
+        f'{path} differs from the records: run tractor-hosm config schema{flag} --out {path}'
+    )
 
 
 @pytest.mark.parametrize('path', SCENARIO_FILES, ids=lambda p: p.name)
@@ -47,13 +50,18 @@ def test_shipped_scenarios_name_and_satisfy_their_schema(path: pathlib.Path) -> 
 def test_scenario_schema_knows_what_the_loader_knows() -> None:
     schema = scenario_schema()
     assert set(schema['properties']) == set(KEYS)
-    good = {'sensors': 'rtk_ins', 'parameters': {'terrain.slope_deg': 5.0,
-                                                 'scenario': {'v_x_kmh': 20.0}}}
+    good = {
+        'sensors': 'rtk_ins',
+        'parameters': {'terrain.slope_deg': 5.0, 'scenario': {'v_x_kmh': 20.0}},
+    }
     jsonschema.validate(good, schema)
-    for bad in ({'sensor': 'rtk_ins'}, {'sensors': 'rtk'},
-                {'parameters': {'terrain.slope_deg': 45.0}},
-                {'parameters': {'terrain.slope_dg': 5.0}},
-                {'parameters': {'scenario': {'v_x_kmh': 0.0}}}):
+    for bad in (
+        {'sensor': 'rtk_ins'},
+        {'sensors': 'rtk'},
+        {'parameters': {'terrain.slope_deg': 45.0}},
+        {'parameters': {'terrain.slope_dg': 5.0}},
+        {'parameters': {'scenario': {'v_x_kmh': 0.0}}},
+    ):
         with pytest.raises(jsonschema.ValidationError):
             jsonschema.validate(bad, schema)
 
@@ -61,7 +69,8 @@ def test_scenario_schema_knows_what_the_loader_knows() -> None:
 def test_doc_tables_are_generated_from_the_records() -> None:
     page = (ROOT / DOC_FILE).read_text(encoding='utf-8')
     assert with_tables(page) == page, (
-        f'{DOC_FILE} differs from the records: run tractor-hosm config doc --out {DOC_FILE}')
+        f'{DOC_FILE} differs from the records: run tractor-hosm config doc --out {DOC_FILE}'
+    )
     for name, _, _ in parameter_specs():
         assert f'| `{name}` |' in page
 
@@ -81,14 +90,17 @@ def test_shipped_files_name_and_satisfy_the_schema(path: pathlib.Path) -> None:
     jsonschema.validate(load_yaml(text), config_schema())
 
 
-@pytest.mark.parametrize('name, value', [
-    ('controller.k_p_y', -1.0),          # below an open lower bound
-    ('controller.mode', 'pid'),          # not a choice
-    ('controller.k_p_yy', 1.0),          # unknown name
-    ('sensors.seed', 1.5),               # not an integer
-    ('vehicle.front_tire.c', 2.5),       # above the upper bound, nested record
-    ('scenario.name', 3),                # not a string
-])
+@pytest.mark.parametrize(
+    'name, value',
+    [
+        ('controller.k_p_y', -1.0),  # below an open lower bound
+        ('controller.mode', 'pid'),  # not a choice
+        ('controller.k_p_yy', 1.0),  # unknown name
+        ('sensors.seed', 1.5),  # not an integer
+        ('vehicle.front_tire.c', 2.5),  # above the upper bound, nested record
+        ('scenario.name', 3),  # not a string
+    ],
+)
 def test_schema_refuses_what_the_loader_refuses(name: str, value: object) -> None:
     doc = load_yaml((ROOT / 'config' / 'double_step.yaml').read_text(encoding='utf-8'))
     bad = copy.deepcopy(doc)

@@ -43,63 +43,72 @@ SHIPPED_YAML = sorted(CONFIG_DIR.glob('*.yaml'))
 
 def _model_mass_matrix(v: VehicleParams) -> list[list[float]]:
     """``M`` written out from doc/model.md §4 (independent of ``plant.mass_matrix``)."""
-    mt, mi, jt, ji, lp, lfi = (v.m_t_kg, v.m_i_kg, v.j_t_kgm2, v.j_i_kgm2, v.l_p_m,
-                               v.l_f_i_m)
-    return [[mt + mi, -lp * mi, -lfi * mi],
-            [-lp * mi, jt + lp * lp * mi, lp * lfi * mi],
-            [-lfi * mi, lp * lfi * mi, ji + lfi * lfi * mi]]
+    mt, mi, jt, ji, lp, lfi = (v.m_t_kg, v.m_i_kg, v.j_t_kgm2, v.j_i_kgm2, v.l_p_m, v.l_f_i_m)
+    return [
+        [mt + mi, -lp * mi, -lfi * mi],
+        [-lp * mi, jt + lp * lp * mi, lp * lfi * mi],
+        [-lfi * mi, lp * lfi * mi, ji + lfi * lfi * mi],
+    ]
 
 
 def _exact_det(m: Any) -> Fraction:
     """Determinant by cofactor expansion in exact rational arithmetic."""
     a = [[Fraction(float(x)) for x in row] for row in m]
-    return (a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
-            - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
-            + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]))
+    return (
+        a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+        - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+        + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
+    )
 
 
 def _random_factors(seed: int, lo: float, hi: float) -> PlantFactors:
     rng = random.Random(seed)
-    return PlantFactors(**{f.name: rng.uniform(lo, hi)
-                           for f in attrs.fields(PlantFactors)})
+    return PlantFactors(**{f.name: rng.uniform(lo, hi) for f in attrs.fields(PlantFactors)})
 
 
 def _random_geometry(seed: int) -> VehicleParams:
     rng = random.Random(seed)
     base = VehicleParams().scaled(_random_factors(seed, 0.5, 2.0))
-    return attrs.evolve(base, l_p_m=rng.uniform(0.5, 4.0),
-                               l_f_i_m=rng.uniform(0.5, 8.0), l_r_i_m=rng.uniform(0.0, 2.0))
+    return attrs.evolve(
+        base,
+        l_p_m=rng.uniform(0.5, 4.0),
+        l_f_i_m=rng.uniform(0.5, 8.0),
+        l_r_i_m=rng.uniform(0.0, 2.0),
+    )
 
 
 VEHICLES = [
     ('nominal', VehicleParams().scaled(NOMINAL_FACTORS)),
     ('perturbed', VehicleParams().scaled(PERTURBED_FACTORS)),
-    *[(f'monte_carlo_{s}', VehicleParams().scaled(_random_factors(s, 0.90, 1.10)))
-      for s in range(4)],
+    *[
+        (f'monte_carlo_{s}', VehicleParams().scaled(_random_factors(s, 0.90, 1.10)))
+        for s in range(4)
+    ],
     *[(f'random_geometry_{s}', _random_geometry(100 + s)) for s in range(3)],
 ]
-VEHICLE_CASES = pytest.mark.parametrize('vehicle', [v for _, v in VEHICLES],
-                                        ids=[n for n, _ in VEHICLES])
+VEHICLE_CASES = pytest.mark.parametrize(
+    'vehicle', [v for _, v in VEHICLES], ids=[n for n, _ in VEHICLES]
+)
 
 
 @VEHICLE_CASES
 def test_mass_matrix_is_the_model_matrix(vehicle: VehicleParams) -> None:
-    np.testing.assert_allclose(mass_matrix(vehicle), _model_mass_matrix(vehicle), rtol=1e-15,
-                               atol=0.0)
+    np.testing.assert_allclose(
+        mass_matrix(vehicle), _model_mass_matrix(vehicle), rtol=1e-15, atol=0.0
+    )
 
 
 @VEHICLE_CASES
 def test_det_mass_matrix_equals_paper_closed_form(vehicle: VehicleParams) -> None:
     d_paper = mass_determinant(vehicle)
     d_exact = _exact_det(mass_matrix(vehicle))
-    assert abs(Fraction(d_paper) - d_exact) <= Fraction(1, 10 ** 12) * abs(d_exact)
+    assert abs(Fraction(d_paper) - d_exact) <= Fraction(1, 10**12) * abs(d_exact)
     assert float(np.linalg.det(mass_matrix(vehicle))) == pytest.approx(d_paper, rel=1e-12)
 
 
 def test_paper_determinant_golden_value() -> None:
     # D = J_i m_t (J_t + l_p^2 m_i) + J_t m_i (J_i + l_f,i^2 m_t) with the paper's numbers.
-    d = (6018.9 * 8639.7 * (3392.4 + 2.1 ** 2 * 1956.8)
-         + 3392.4 * 1956.8 * (6018.9 + 3.62 ** 2 * 8639.7))
+    d = 6018.9 * 8639.7 * (3392.4 + 2.1**2 * 1956.8) + 3392.4 * 1956.8 * (6018.9 + 3.62**2 * 8639.7)
     assert mass_determinant(VehicleParams()) == pytest.approx(d, rel=1e-15)
     assert d == pytest.approx(1.41668e12, rel=1e-5)
 
@@ -142,10 +151,12 @@ RANGE_CASES = [
 ]
 
 
-@pytest.mark.parametrize('section, leaf, name, value, allowed', RANGE_CASES,
-                         ids=[c[1] for c in RANGE_CASES])
-def test_out_of_range_value_is_refused(tmp_path: pathlib.Path, section: str, leaf: str,
-                                       name: str, value: str, allowed: str) -> None:
+@pytest.mark.parametrize(
+    'section, leaf, name, value, allowed', RANGE_CASES, ids=[c[1] for c in RANGE_CASES]
+)
+def test_out_of_range_value_is_refused(
+    tmp_path: pathlib.Path, section: str, leaf: str, name: str, value: str, allowed: str
+) -> None:
     path = _write_config(tmp_path, _shared(section, leaf))
     with pytest.raises(ConfigError, match=rf'\b{name} = {re.escape(value)} is outside') as info:
         load_config(path)
@@ -155,9 +166,11 @@ def test_out_of_range_value_is_refused(tmp_path: pathlib.Path, section: str, lea
 
 
 def test_range_error_from_direct_construction() -> None:
-    with pytest.raises(ConfigError,
-                       match=r'VehicleParams\.m_t_kg = -5\.0 is outside the allowed range '
-                             r'\(0, inf\] kg'):
+    with pytest.raises(
+        ConfigError,
+        match=r'VehicleParams\.m_t_kg = -5\.0 is outside the allowed range '
+        r'\(0, inf\] kg',
+    ):
         VehicleParams(m_t_kg=-5.0)
     with pytest.raises(ConfigError, match=r'TireParams\.c = 2\.5 .*\(1, 1\.999\]'):
         TireParams(c=2.5)
@@ -165,12 +178,17 @@ def test_range_error_from_direct_construction() -> None:
         ScenarioParams(v_x_kmh=0.0)
 
 
-@pytest.mark.parametrize('mapping, dotted', [
-    ({'vehicle': {'m_t_kg': -1.0}}, 'vehicle.m_t_kg'),
-    ({'vehicle': {'front_tire': {'c': 2.5}}}, 'vehicle.front_tire.c'),
-    ({'controller': {'limits': {'afs_angle_max_deg': 0.0}}},
-     'controller.limits.afs_angle_max_deg'),
-])
+@pytest.mark.parametrize(
+    'mapping, dotted',
+    [
+        ({'vehicle': {'m_t_kg': -1.0}}, 'vehicle.m_t_kg'),
+        ({'vehicle': {'front_tire': {'c': 2.5}}}, 'vehicle.front_tire.c'),
+        (
+            {'controller': {'limits': {'afs_angle_max_deg': 0.0}}},
+            'controller.limits.afs_angle_max_deg',
+        ),
+    ],
+)
 def test_range_error_names_dotted_parameter(mapping: dict[str, Any], dotted: str) -> None:
     # from_mapping's documented contract: "the message names the dotted parameter path",
     # i.e. the ROS parameter name a user has to fix.
@@ -191,20 +209,26 @@ def test_unknown_key_is_refused_by_name(tmp_path: pathlib.Path) -> None:
 
 def test_string_for_number_is_refused(tmp_path: pathlib.Path) -> None:
     path = _write_config(tmp_path, _shared('vehicle', 'm_t_kg: "8639.7"'))
-    with pytest.raises(ConfigError,
-                       match=r"m_t_kg = '8639\.7' is not a number \(allowed range \(0, inf\]"):
+    with pytest.raises(
+        ConfigError, match=r"m_t_kg = '8639\.7' is not a number \(allowed range \(0, inf\]"
+    ):
         load_config(path)
     with pytest.raises(ConfigError, match=r'k_p_y = True is not a number'):
         from_mapping(Config, {'controller': {'k_p_y': True}})
 
 
 def test_front_grip_backstop_may_not_exceed_the_planned_reserve() -> None:
-    with pytest.raises(ConfigError, match=r'front_grip_backstop \(0\.2\) must not exceed '
-                                          r'front_grip_reserve \(0\.1\)'):
-        from_mapping(Config, {'predictive': {'front_grip_backstop': 0.2,
-                                             'front_grip_reserve': 0.1}})
-    ok = from_mapping(Config, {'predictive': {'front_grip_backstop': 0.1,
-                                              'front_grip_reserve': 0.1}})
+    with pytest.raises(
+        ConfigError,
+        match=r'front_grip_backstop \(0\.2\) must not exceed '
+        r'front_grip_reserve \(0\.1\)',
+    ):
+        from_mapping(
+            Config, {'predictive': {'front_grip_backstop': 0.2, 'front_grip_reserve': 0.1}}
+        )
+    ok = from_mapping(
+        Config, {'predictive': {'front_grip_backstop': 0.1, 'front_grip_reserve': 0.1}}
+    )
     assert ok.predictive.front_grip_backstop == ok.predictive.front_grip_reserve == 0.1
 
 
@@ -229,17 +253,22 @@ def test_bad_choice_is_refused(tmp_path: pathlib.Path) -> None:
         from_mapping(Config, {'estimator': {'discretisation': 'trapezoidal'}})
 
 
-@pytest.mark.parametrize('times, shown', [
-    ({'t_reverse_s': 30.0}, '1, 30, 25'),
-    ({'t_start_s': 13.0}, '13, 12.5, 25'),
-    ({'t_end_s': 10.0}, '1, 12.5, 10'),
-])
-def test_double_step_times_out_of_order(tmp_path: pathlib.Path, times: dict[str, float],
-                                        shown: str) -> None:
-    (key, value), = times.items()
+@pytest.mark.parametrize(
+    'times, shown',
+    [
+        ({'t_reverse_s': 30.0}, '1, 30, 25'),
+        ({'t_start_s': 13.0}, '13, 12.5, 25'),
+        ({'t_end_s': 10.0}, '1, 12.5, 10'),
+    ],
+)
+def test_double_step_times_out_of_order(
+    tmp_path: pathlib.Path, times: dict[str, float], shown: str
+) -> None:
+    ((key, value),) = times.items()
     path = _write_config(tmp_path, _shared('maneuver', f'{key}: {value}'))
-    with pytest.raises(ConfigError, match=r't_start_s <= t_reverse_s <= t_end_s, got '
-                                          + re.escape(shown)):
+    with pytest.raises(
+        ConfigError, match=r't_start_s <= t_reverse_s <= t_end_s, got ' + re.escape(shown)
+    ):
         load_config(path)
 
 
@@ -255,8 +284,9 @@ def test_csv_maneuver_needs_a_path() -> None:
 
 def test_missing_file(tmp_path: pathlib.Path) -> None:
     path = tmp_path / 'nowhere.yaml'
-    with pytest.raises(ConfigError,
-                       match=rf'cannot read configuration file {re.escape(str(path))}'):
+    with pytest.raises(
+        ConfigError, match=rf'cannot read configuration file {re.escape(str(path))}'
+    ):
         load_config(path)
 
 
@@ -268,17 +298,21 @@ def test_invalid_yaml(tmp_path: pathlib.Path) -> None:
     assert '\n' not in str(err.value)
 
 
-@pytest.mark.parametrize('body', [
-    'controller_node:\n  ros__parameters:\n    mode: hosm\n',
-    '/**:\n  parameters:\n    vehicle: {}\n',
-    '/**:\n  ros__parameters: 3\n',
-    '',
-    '- a\n- b\n',
-])
+@pytest.mark.parametrize(
+    'body',
+    [
+        'controller_node:\n  ros__parameters:\n    mode: hosm\n',
+        '/**:\n  parameters:\n    vehicle: {}\n',
+        '/**:\n  ros__parameters: 3\n',
+        '',
+        '- a\n- b\n',
+    ],
+)
 def test_missing_shared_section(tmp_path: pathlib.Path, body: str) -> None:
     path = _write_config(tmp_path, body)
-    with pytest.raises(ConfigError,
-                       match=rf"{re.escape(str(path))} has no '/\*\*: ros__parameters:' section"):
+    with pytest.raises(
+        ConfigError, match=rf"{re.escape(str(path))} has no '/\*\*: ros__parameters:' section"
+    ):
         load_config(path)
 
 
@@ -329,12 +363,18 @@ def test_double_step_yaml_holds_the_paper_values() -> None:
     assert (c.k_p_y, c.k_p_z, c.k_i_y, c.k_i_z) == (10.0, 10.0, 8.0, 5.0)
     assert cfg.scenario.v_x_mps == pytest.approx(1.9444, abs=1e-4)
     m = cfg.maneuver
-    assert (m.kind, m.amplitude_deg, m.t_start_s, m.t_reverse_s, m.t_end_s) == \
-        ('double_step', 50.0, 1.0, 12.5, 25.0)
+    assert (m.kind, m.amplitude_deg, m.t_start_s, m.t_reverse_s, m.t_end_s) == (
+        'double_step',
+        50.0,
+        1.0,
+        12.5,
+        25.0,
+    )
     assert (m.steering_ratio, m.rate_limit_deg_s) == (16.0, 400.0)
     assert cfg.plant.model == 'perturbed'
-    assert cfg.plant.true_factors == PlantFactors(m_t=1.08, m_i=1.10, j_t=0.92, j_i=1.07,
-                                                  d_f_t=0.92, d_r_t=0.90, d_r_i=0.90)
+    assert cfg.plant.true_factors == PlantFactors(
+        m_t=1.08, m_i=1.10, j_t=0.92, j_i=1.07, d_f_t=0.92, d_r_t=0.90, d_r_i=0.90
+    )
     tv = cfg.true_vehicle
     assert tv.m_t_kg == pytest.approx(8639.7 * 1.08, rel=1e-15)
     assert tv.front_tire.d_n == pytest.approx(55275.38 * 0.92, rel=1e-15)
@@ -342,10 +382,18 @@ def test_double_step_yaml_holds_the_paper_values() -> None:
 
 
 def _modified_config() -> Config:
-    return with_overrides(Config(), {
-        'controller.mode': 'sampled', 'controller.limits.yaw_moment_max_nm': 1234.5,
-        'plant.model': 'factors', 'plant.factors.m_t': 1.05, 'vehicle.front_tire.b': 12.0,
-        'maneuver.kind': 'sine', 'estimator.discretisation': 'explicit'})
+    return with_overrides(
+        Config(),
+        {
+            'controller.mode': 'sampled',
+            'controller.limits.yaw_moment_max_nm': 1234.5,
+            'plant.model': 'factors',
+            'plant.factors.m_t': 1.05,
+            'vehicle.front_tire.b': 12.0,
+            'maneuver.kind': 'sine',
+            'estimator.discretisation': 'explicit',
+        },
+    )
 
 
 @pytest.mark.parametrize('cfg', [Config(), _modified_config()], ids=['default', 'modified'])
@@ -416,15 +464,18 @@ def test_by_wire_yaml_is_the_paper_file_but_for_its_by_wire_lines() -> None:
     differ = {k for k in paper if paper[k] != by_wire[k]}
     # The tractor the observer and the law assume: the rtk_ins sensors, typical actuators.
     tractor = {**expand('sensors', 'rtk_ins'), **expand('actuators', 'typical')}
-    assert differ == {'controller.mode', 'controller.period_s', 'plant.steer_hold',
-                      'safety.max_speed_mps'} | {k for k in tractor if paper[k] != tractor[k]}
+    assert differ == {
+        'controller.mode',
+        'controller.period_s',
+        'plant.steer_hold',
+        'safety.max_speed_mps',
+    } | {k for k in tractor if paper[k] != tractor[k]}
     assert all(by_wire[k] == pytest.approx(v, rel=1e-9) for k, v in tractor.items())
     assert by_wire['controller.mode'] == 'predictive' and by_wire['controller.period_s'] == 0.01
     text = (CONFIG_DIR / 'by_wire.yaml').read_text()
     paper_lines = set((CONFIG_DIR / 'double_step.yaml').read_text().splitlines())
     for line in text.split('\n\n# by-wire: each node')[0].splitlines():
-        if line not in paper_lines and not line.lstrip().startswith('#') \
-                and not line.endswith(':'):
+        if line not in paper_lines and not line.lstrip().startswith('#') and not line.endswith(':'):
             assert 'by-wire' in line, line  # every line of its own says so
     for node in ('reference_node', 'estimator_node', 'controller_node'):
         assert f'{node}:\n  ros__parameters:\n    timing: by_wire' in text

@@ -90,7 +90,7 @@ from tractor_hosm_ros.core.plant import ZERO_STATE, PlantModel, Substeps
 DEG = math.pi / 180.0
 V_X_MPS = 7.0 / 3.6
 TICK_S = 1.0e-3
-N_TICKS = 35_000                    # 35 s
+N_TICKS = 35_000  # 35 s
 PACKAGE_SUBSTEP_S = 1.0e-4
 REL_RMS_TOL = 1.0e-6
 STATE_NAMES = ('v_y', 'omega_t', 'omega_i', 'theta', 'psi')
@@ -112,8 +112,7 @@ SLOPE_DEG = 10.0
 DOWNHILL_RAD = -0.5 * math.pi
 FRICTION = 0.5
 
-VEHICLES = {'nominal': VehicleParams(),
-            'perturbed': VehicleParams().scaled(PERTURBED_FACTORS)}
+VEHICLES = {'nominal': VehicleParams(), 'perturbed': VehicleParams().scaled(PERTURBED_FACTORS)}
 
 
 # --- input -------------------------------------------------------------------------------
@@ -122,9 +121,17 @@ VEHICLES = {'nominal': VehicleParams(),
 def steering_wheel_rad(t_s: np.ndarray) -> np.ndarray:
     """Rate-limited double step as a continuous piecewise-linear function of time (rad)."""
     a = WHEEL_AMPLITUDE_RAD
-    ramp_s = a / WHEEL_RATE_RAD_S               # 0 → ±a
-    knots_s = [0.0, T_START_S, T_START_S + ramp_s, T_REVERSE_S, T_REVERSE_S + 2.0 * ramp_s,
-               T_END_S, T_END_S + ramp_s, N_TICKS * TICK_S]
+    ramp_s = a / WHEEL_RATE_RAD_S  # 0 → ±a
+    knots_s = [
+        0.0,
+        T_START_S,
+        T_START_S + ramp_s,
+        T_REVERSE_S,
+        T_REVERSE_S + 2.0 * ramp_s,
+        T_END_S,
+        T_END_S + ramp_s,
+        N_TICKS * TICK_S,
+    ]
     values = [0.0, 0.0, a, a, -a, -a, 0.0, 0.0]
     return np.interp(t_s, knots_s, values)
 
@@ -160,9 +167,16 @@ class NewtonEulerPlant:
         Factor on every tire's peak force.
     """
 
-    def __init__(self, v: VehicleParams, v_x_mps: float, afs_force_n: float = 0.0,
-                 yaw_moment_nm: float = 0.0, slope_rad: float = 0.0,
-                 downhill_rad: float = 0.0, friction: float = 1.0) -> None:
+    def __init__(
+        self,
+        v: VehicleParams,
+        v_x_mps: float,
+        afs_force_n: float = 0.0,
+        yaw_moment_nm: float = 0.0,
+        slope_rad: float = 0.0,
+        downhill_rad: float = 0.0,
+        friction: float = 1.0,
+    ) -> None:
         self.v = v
         self.v_x = v_x_mps
         self.afs_force_n = afs_force_n
@@ -176,14 +190,14 @@ class NewtonEulerPlant:
         kkt[:4, :4] = np.diag([v.m_t_kg, v.j_t_kgm2, v.m_i_kg, v.j_i_kgm2])
         kkt[:4, 4] = -g
         kkt[4, :4] = g
-        self._kkt = lu_factor(kkt)   # constant: factor once
+        self._kkt = lu_factor(kkt)  # constant: factor once
 
     def solve(self, x: np.ndarray, delta_f_rad: float, psi_rad: float = 0.0) -> np.ndarray:
         """Body accelerations and hitch force ``(a_t, ω̇_t, a_i, ω̇_i, F_h)`` at heading
         ``psi_rad``."""
         v, vx, mu = self.v, self.v_x, self.friction
         v_y, w_t, w_i, theta = x[:4]
-        v_y_i = v_y - v.l_p_m * w_t - v.l_f_i_m * w_i + vx * theta   # implement CG
+        v_y_i = v_y - v.l_p_m * w_t - v.l_f_i_m * w_i + vx * theta  # implement CG
         alpha_f = delta_f_rad - (v_y + v.l_f_t_m * w_t) / vx
         alpha_r = -(v_y - v.l_r_t_m * w_t) / vx
         alpha_i = -(v_y_i - v.l_r_i_m * w_i) / vx
@@ -193,11 +207,15 @@ class NewtonEulerPlant:
         # Lateral gravity at each CG (no moment about it): the body heads ψ or ψ − θ.
         f_gt = v.m_t_kg * self.g_sin_phi * math.sin(self.downhill_rad - psi_rad)
         f_gi = v.m_i_kg * self.g_sin_phi * math.sin(self.downhill_rad - (psi_rad - theta))
-        q = np.array([f_front + f_rear + f_gt,
-                      v.l_f_t_m * f_front - v.l_r_t_m * f_rear + self.yaw_moment_nm,
-                      f_impl + f_gi,
-                      -v.l_r_i_m * f_impl,
-                      0.0])
+        q = np.array(
+            [
+                f_front + f_rear + f_gt,
+                v.l_f_t_m * f_front - v.l_r_t_m * f_rear + self.yaw_moment_nm,
+                f_impl + f_gi,
+                -v.l_r_i_m * f_impl,
+                0.0,
+            ]
+        )
         return lu_solve(self._kkt, q)
 
     def rhs(self, t_s: float, x: np.ndarray, delta_f_rad: float) -> list[float]:
@@ -218,33 +236,58 @@ def _n_states(slope_deg: float, friction: float) -> int:
 
 
 @functools.lru_cache(maxsize=None)
-def reference_trajectory(vehicle: str, afs_force_n: float = 0.0, yaw_moment_nm: float = 0.0,
-                         slope_deg: float = 0.0, friction: float = 1.0) -> np.ndarray:
+def reference_trajectory(
+    vehicle: str,
+    afs_force_n: float = 0.0,
+    yaw_moment_nm: float = 0.0,
+    slope_deg: float = 0.0,
+    friction: float = 1.0,
+) -> np.ndarray:
     """Newton–Euler states on the tick grid, shape (N + 1, 4 or 5), from the zero state."""
-    plant = NewtonEulerPlant(VEHICLES[vehicle], V_X_MPS, afs_force_n, yaw_moment_nm,
-                             math.radians(slope_deg), DOWNHILL_RAD, friction)
+    plant = NewtonEulerPlant(
+        VEHICLES[vehicle],
+        V_X_MPS,
+        afs_force_n,
+        yaw_moment_nm,
+        math.radians(slope_deg),
+        DOWNHILL_RAD,
+        friction,
+    )
     delta = held_road_wheel_rad()
     n = _n_states(slope_deg, friction)
     out = np.zeros((N_TICKS + 1, n))
     x = np.zeros(n)
     k = 0
     while k < N_TICKS:
-        j = k                       # [k, j] is a stretch of constant input
+        j = k  # [k, j] is a stretch of constant input
         while j + 1 < N_TICKS and delta[j + 1] == delta[k]:
             j += 1
         t_eval = np.arange(k + 1, j + 2) * TICK_S
-        sol = solve_ivp(plant.rhs, (k * TICK_S, (j + 1) * TICK_S), x, method='DOP853',
-                        rtol=1e-12, atol=1e-14, t_eval=t_eval, args=(float(delta[k]),))
+        sol = solve_ivp(
+            plant.rhs,
+            (k * TICK_S, (j + 1) * TICK_S),
+            x,
+            method='DOP853',
+            rtol=1e-12,
+            atol=1e-14,
+            t_eval=t_eval,
+            args=(float(delta[k]),),
+        )
         assert sol.success, sol.message
-        out[k + 1:j + 2] = sol.y.T
+        out[k + 1 : j + 2] = sol.y.T
         x = sol.y[:, -1]
         k = j + 1
     return out
 
 
 @functools.lru_cache(maxsize=None)
-def package_trajectory(vehicle: str, afs_force_n: float = 0.0, yaw_moment_nm: float = 0.0,
-                       slope_deg: float = 0.0, friction: float = 1.0) -> np.ndarray:
+def package_trajectory(
+    vehicle: str,
+    afs_force_n: float = 0.0,
+    yaw_moment_nm: float = 0.0,
+    slope_deg: float = 0.0,
+    friction: float = 1.0,
+) -> np.ndarray:
     """``PlantModel.step`` ticked at 1 ms with the same held input, shape (N + 1, 4 or 5);
     the slope and friction given per substep."""
     plant = PlantModel(VEHICLES[vehicle], V_X_MPS)
@@ -254,21 +297,26 @@ def package_trajectory(vehicle: str, afs_force_n: float = 0.0, yaw_moment_nm: fl
     if n == 5:
         k_sub = PlantModel.substep_count(TICK_S, PACKAGE_SUBSTEP_S)
         g_sin = G_MPS2 * math.sin(math.radians(slope_deg))
-        subs = Substeps(friction=[friction] * k_sub, g_slope_mps2=[g_sin] * k_sub,
-                        downhill_rad=[DOWNHILL_RAD] * k_sub)
+        subs = Substeps(
+            friction=[friction] * k_sub,
+            g_slope_mps2=[g_sin] * k_sub,
+            downhill_rad=[DOWNHILL_RAD] * k_sub,
+        )
     out = np.zeros((N_TICKS + 1, n))
     x = ZERO_STATE
     for k in range(N_TICKS):
-        x = plant.step(x, TICK_S, float(delta[k]), afs_force_n, yaw_moment_nm,
-                       PACKAGE_SUBSTEP_S, None, subs)
+        x = plant.step(
+            x, TICK_S, float(delta[k]), afs_force_n, yaw_moment_nm, PACKAGE_SUBSTEP_S, None, subs
+        )
         out[k + 1] = x[:n]
     return out
 
 
 def relative_rms(actual: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Per state: RMS(actual − reference) / RMS(reference)."""
-    return (np.sqrt(np.mean((actual - reference) ** 2, axis=0))
-            / np.sqrt(np.mean(reference ** 2, axis=0)))
+    return np.sqrt(np.mean((actual - reference) ** 2, axis=0)) / np.sqrt(
+        np.mean(reference**2, axis=0)
+    )
 
 
 def _report(rel: np.ndarray) -> str:
@@ -292,8 +340,9 @@ def test_right_hand_side_matches_newton_euler(vehicle: str) -> None:
         # Pose (ψ, X, Y) is irrelevant to the dynamic states.
         state = (float(x[0]), float(x[1]), float(x[2]), float(x[3]), 0.3, 1.0, -2.0)
         got = np.array(list(plant.derivative(state, delta, afs, mz)[:4]))
-        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9,
-                                   err_msg=f'x={x}, delta={delta}, afs={afs}, mz={mz}')
+        np.testing.assert_allclose(
+            got, expected, rtol=1e-9, atol=1e-9, err_msg=f'x={x}, delta={delta}, afs={afs}, mz={mz}'
+        )
 
 
 @pytest.mark.slow
@@ -302,7 +351,7 @@ def test_open_loop_double_step_matches_newton_euler(vehicle: str) -> None:
     """35 s open-loop double step: per-state relative RMS difference <= 1e-6."""
     ref = reference_trajectory(vehicle)
     got = package_trajectory(vehicle)
-    assert np.all(np.sqrt(np.mean(ref ** 2, axis=0)) > 1e-3)    # non-trivial response
+    assert np.all(np.sqrt(np.mean(ref**2, axis=0)) > 1e-3)  # non-trivial response
     rel = relative_rms(got, ref)
     assert np.all(rel <= REL_RMS_TOL), f'{vehicle}: {_report(rel)}'
 
@@ -334,10 +383,26 @@ def test_slope_and_friction_right_hand_side_matches_newton_euler(vehicle: str) -
         mu = float(rng.uniform(0.2, 1.5))
         ne = NewtonEulerPlant(VEHICLES[vehicle], V_X_MPS, afs, mz, slope, down, mu)
         expected = np.array(ne.rhs(0.0, x, delta)[:3])
-        got = np.array(plant.accelerations(*(float(c) for c in x[:4]), delta, afs, mz, None,
-                                           mu, G_MPS2 * math.sin(slope), float(x[4]), down))
-        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9,
-                                   err_msg=f'x={x}, slope={slope}, down={down}, mu={mu}')
+        got = np.array(
+            plant.accelerations(
+                *(float(c) for c in x[:4]),
+                delta,
+                afs,
+                mz,
+                None,
+                mu,
+                G_MPS2 * math.sin(slope),
+                float(x[4]),
+                down,
+            )
+        )
+        np.testing.assert_allclose(
+            got,
+            expected,
+            rtol=1e-9,
+            atol=1e-9,
+            err_msg=f'x={x}, slope={slope}, down={down}, mu={mu}',
+        )
 
 
 @pytest.mark.slow

@@ -27,8 +27,12 @@ from tractor_hosm_ros.core.tick import ClosedLoop
 H = 0.01
 # Command shaping and the angle's relaxation off: the mechanisms below are checked on the
 # unshaped request (the shaping has its own tests).
-PREDICTIVE = {'controller.mode': 'predictive', 'controller.period_s': H,
-              'predictive.command_lag_s': 0.0, 'predictive.relaxation_s': 0.0}
+PREDICTIVE = {
+    'controller.mode': 'predictive',
+    'controller.period_s': H,
+    'predictive.command_lag_s': 0.0,
+    'predictive.relaxation_s': 0.0,
+}
 
 
 @pytest.fixture(scope='module')
@@ -37,9 +41,17 @@ def paper():
 
 
 def test_actuator_model_previews_exactly_what_the_actuator_will_apply(paper):
-    cfg = with_overrides(paper, {**PREDICTIVE, 'actuators.afs.dead_time_s': 0.05,
-                                 'actuators.afs.lag_s': 0.08, 'actuators.rtv.dead_time_s': 0.1,
-                                 'actuators.rtv.lag_s': 0.0, 'actuators.rtv.dead_band_nm': 5.0})
+    cfg = with_overrides(
+        paper,
+        {
+            **PREDICTIVE,
+            'actuators.afs.dead_time_s': 0.05,
+            'actuators.afs.lag_s': 0.08,
+            'actuators.rtv.dead_time_s': 0.1,
+            'actuators.rtv.lag_s': 0.0,
+            'actuators.rtv.dead_band_nm': 5.0,
+        },
+    )
     model = ActuatorModel(cfg, 2)
     rng = np.random.default_rng(0)
     for _ in range(7):
@@ -67,16 +79,23 @@ def test_predictor_is_exact_on_a_delay_only_plant(paper):
     # tick k + 10, up to the integration error of its exponential Euler blocks. A 14 t trailer
     # at 40 km/h after a steering step: the law commands several kN m, which the prediction
     # must take from the commands in flight.
-    cfg = with_overrides(paper, {**PREDICTIVE, **expand('implement', 'trailer_14t'),
-                                 'scenario.v_x_kmh': 40.0, 'maneuver.kind': 'step',
-                                 'maneuver.amplitude_deg': 30.0,
-                                 'plant.model': 'nominal',
-                                 'actuators.afs.dead_time_s': 0.1,
-                                 'actuators.rtv.dead_time_s': 0.1,
-                                 'predictive.significance': 1e9,  # no disturbance path
-                                 'predictive.engage_error_y_mps': 1e-6,  # always engaged
-                                 'predictive.engage_error_z_rps': 1e-6,
-                                 'scenario.duration_s': 4.0})
+    cfg = with_overrides(
+        paper,
+        {
+            **PREDICTIVE,
+            **expand('implement', 'trailer_14t'),
+            'scenario.v_x_kmh': 40.0,
+            'maneuver.kind': 'step',
+            'maneuver.amplitude_deg': 30.0,
+            'plant.model': 'nominal',
+            'actuators.afs.dead_time_s': 0.1,
+            'actuators.rtv.dead_time_s': 0.1,
+            'predictive.significance': 1e9,  # no disturbance path
+            'predictive.engage_error_y_mps': 1e-6,  # always engaged
+            'predictive.engage_error_z_rps': 1e-6,
+            'scenario.duration_s': 4.0,
+        },
+    )
     loop = ClosedLoop(cfg)
     law = loop.controller.predictive
     assert law.actuators.horizon == 10
@@ -101,11 +120,20 @@ def test_predictor_is_exact_on_a_delay_only_plant(paper):
 
 
 def _steady_law(paper, v_x_kmh: float) -> tuple[PredictiveLaw, PlantModel, ReferenceModel]:
-    cfg = with_overrides(paper, {**PREDICTIVE, 'scenario.v_x_kmh': v_x_kmh,
-                                 'predictive.engage_error_y_mps': 1e-12,
-                                 'predictive.engage_error_z_rps': 1e-12})
-    return (PredictiveLaw(cfg), PlantModel(cfg.vehicle, cfg.scenario.v_x_mps),
-            ReferenceModel(cfg.vehicle, cfg.reference, cfg.scenario.v_x_mps))
+    cfg = with_overrides(
+        paper,
+        {
+            **PREDICTIVE,
+            'scenario.v_x_kmh': v_x_kmh,
+            'predictive.engage_error_y_mps': 1e-12,
+            'predictive.engage_error_z_rps': 1e-12,
+        },
+    )
+    return (
+        PredictiveLaw(cfg),
+        PlantModel(cfg.vehicle, cfg.scenario.v_x_mps),
+        ReferenceModel(cfg.vehicle, cfg.reference, cfg.scenario.v_x_mps),
+    )
 
 
 @pytest.mark.parametrize('v_x_kmh', [7.0, 30.0])
@@ -145,14 +173,21 @@ def test_the_schedule_differs_between_speeds(paper):
         r = ref.steady_state(0.03)
         law.x_m[0] = [r[0], r[1], r[1], 0.05]
         law.x_0[0] = [r[0] + 1.0, r[1], r[1], 0.05]
-        requests.append(float(law.request(0.03, v, r, (0.0, 0.0), (1.0, 1.0),
-                                          True).yaw_moment_nm[0]))
+        requests.append(
+            float(law.request(0.03, v, r, (0.0, 0.0), (1.0, 1.0), True).yaw_moment_nm[0])
+        )
     assert abs(requests[0] - requests[1]) > 0.1 * max(abs(r) for r in requests)
 
 
 def test_below_its_floors_the_law_commands_nothing(paper):
-    cfg = with_overrides(paper, {**PREDICTIVE, 'predictive.engage_error_y_mps': 0.01,
-                                 'predictive.engage_error_z_rps': 0.01})
+    cfg = with_overrides(
+        paper,
+        {
+            **PREDICTIVE,
+            'predictive.engage_error_y_mps': 0.01,
+            'predictive.engage_error_z_rps': 0.01,
+        },
+    )
     law = PredictiveLaw(cfg)
     law.x_0[0] = [0.009, 0.0, 0.0, 0.0]  # uncorrected error just below the floor
     req = law.request(0.01, 2.0, (0.0, 0.0), (0.05, 0.05), (1.0, 1.0), True)
@@ -186,15 +221,21 @@ def test_engagement_rises_at_once_and_falls_with_its_release_time(paper):
 def test_garrote_is_zero_inside_and_nearly_the_value_far_outside():
     v = np.array([-5.0, -1.0, 0.5, 1.0, 2.0, 30.0])
     out = garrote(v, np.full(6, 1.0))
-    np.testing.assert_allclose(out, [-5.0 * (1 - 1 / 25), 0.0, 0.0, 0.0, 2.0 * 0.75,
-                                     30.0 * (1 - 1 / 900)])
+    np.testing.assert_allclose(
+        out, [-5.0 * (1 - 1 / 25), 0.0, 0.0, 0.0, 2.0 * 0.75, 30.0 * (1 - 1 / 900)]
+    )
 
 
 def test_disturbance_path_needs_significance_and_health(paper):
-    cfg = with_overrides(paper, {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
-                                 'predictive.significance': 3.0})
-    for d, sigma, healthy, used in ((0.2, 0.1, True, 0.0), (1.0, 0.1, True, 1.0 * 0.91),
-                                    (1.0, 0.1, False, 0.0)):
+    cfg = with_overrides(
+        paper,
+        {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0, 'predictive.significance': 3.0},
+    )
+    for d, sigma, healthy, used in (
+        (0.2, 0.1, True, 0.0),
+        (1.0, 0.1, True, 1.0 * 0.91),
+        (1.0, 0.1, False, 0.0),
+    ):
         law = PredictiveLaw(cfg)
         law.request(0.0, 2.0, (0.0, 0.0), (d, 0.0), (sigma, sigma), healthy)
         assert law.d_used[0, 0] == pytest.approx(used, rel=1e-12, abs=1e-15)
@@ -217,11 +258,11 @@ def test_allocation_within_reach_serves_both_channels(paper):
     def cost(fv, mv):
         r = g @ np.array([fv, mv]) - want[0]
         return (wy * r[0]) ** 2 + (wz * r[1]) ** 2
+
     clipped = cost(np.clip(free[0], -20000, 20000), np.clip(free[1], *box_m))
     assert cost(f[0], m[0]) <= clipped
     # The best AFS force along the clamped yaw moment: no other force does better.
-    assert all(cost(f[0], m[0]) <= cost(fv, m[0]) + 1e-9
-               for fv in np.linspace(-20000, 20000, 401))
+    assert all(cost(f[0], m[0]) <= cost(fv, m[0]) + 1e-9 for fv in np.linspace(-20000, 20000, 401))
 
 
 def _held_requests(cfg, ticks, d_hat=(1.0, 0.5), error=(0.0, 0.0)):
@@ -240,8 +281,10 @@ def _held_requests(cfg, ticks, d_hat=(1.0, 0.5), error=(0.0, 0.0)):
 def test_a_disturbance_alone_is_not_cancelled_below_the_floors(paper):
     """A significant d̂ with no tracking error in the model nor in the estimate: nothing is
     applied; the same d̂ with the estimated error beyond twice a floor: fully applied."""
-    cfg = with_overrides(paper, {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
-                                 'predictive.command_lag_s': 0.0})
+    cfg = with_overrides(
+        paper,
+        {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0, 'predictive.command_lag_s': 0.0},
+    )
     quiet = _held_requests(cfg, 3)[-1]
     assert quiet.d_used_y[0] > 0.9 and quiet.engagement[0] == 0.0
     assert quiet.delta_c_rad[0] == 0.0 and quiet.yaw_moment_nm[0] == 0.0
@@ -255,24 +298,37 @@ def test_command_shaping_is_a_first_order_lag_where_the_actuator_is_faster(paper
     """Instantaneous actuators (the paper's): the commands approach the unshaped request as
     ``1 − exp(−k h / command_lag_s)``; an actuator with a lag of its own beyond
     ``command_lag_s`` gets the request unshaped."""
-    engaged = {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
-               'predictive.engage_error_y_mps': 1e-9, 'predictive.engage_error_z_rps': 1e-9,
-               'predictive.k_i_y': 0.0, 'predictive.k_i_z': 0.0}  # no trim: a held request
+    engaged = {
+        **PREDICTIVE,
+        'predictive.disturbance_filter_s': 0.0,
+        'predictive.engage_error_y_mps': 1e-9,
+        'predictive.engage_error_z_rps': 1e-9,
+        'predictive.k_i_y': 0.0,
+        'predictive.k_i_z': 0.0,
+    }  # no trim: a held request
     assert paper.actuators.afs.lag_s == 0.0 and paper.actuators.rtv.lag_s == 0.0
     tau = 0.05
     seen = (1e-3, 1e-3)  # an estimated error far beyond the floors: fully engaged
-    raw = _held_requests(with_overrides(paper, {**engaged, 'predictive.command_lag_s': 0.0}),
-                         1, error=seen)[0]
+    raw = _held_requests(
+        with_overrides(paper, {**engaged, 'predictive.command_lag_s': 0.0}), 1, error=seen
+    )[0]
     assert abs(raw.delta_c_rad[0]) > 1e-4 and abs(raw.yaw_moment_nm[0]) > 100.0
-    shaped = _held_requests(with_overrides(paper, {**engaged,
-                                                   'predictive.command_lag_s': tau}), 30,
-                            error=seen)
+    shaped = _held_requests(
+        with_overrides(paper, {**engaged, 'predictive.command_lag_s': tau}), 30, error=seen
+    )
     for k, req in enumerate(shaped, start=1):
         share = 1.0 - math.exp(-k * H / tau)
         assert req.yaw_moment_nm[0] == pytest.approx(share * raw.yaw_moment_nm[0], rel=1e-9)
         assert req.delta_c_rad[0] == pytest.approx(share * raw.delta_c_rad[0], rel=1e-9)
-    slow = with_overrides(paper, {**engaged, 'predictive.command_lag_s': tau,
-                                  'actuators.afs.lag_s': 0.08, 'actuators.rtv.lag_s': 0.08})
+    slow = with_overrides(
+        paper,
+        {
+            **engaged,
+            'predictive.command_lag_s': tau,
+            'actuators.afs.lag_s': 0.08,
+            'actuators.rtv.lag_s': 0.08,
+        },
+    )
     law = PredictiveLaw(slow)
     assert law.shaping == (1.0, 1.0)
 
@@ -281,46 +337,68 @@ def test_both_commands_are_relaxed_whatever_the_actuator_lag(paper):
     """Without command shaping both commands approach the request as
     ``1 − exp(−k h / relaxation_s)``; an actuator slower than ``command_lag_s`` (not shaped)
     keeps that relaxation, and where the shaping is the slower the shaping holds."""
-    engaged = {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
-               'predictive.engage_error_y_mps': 1e-9, 'predictive.engage_error_z_rps': 1e-9,
-               'predictive.k_i_y': 0.0, 'predictive.k_i_z': 0.0}  # no trim: a held request
+    engaged = {
+        **PREDICTIVE,
+        'predictive.disturbance_filter_s': 0.0,
+        'predictive.engage_error_y_mps': 1e-9,
+        'predictive.engage_error_z_rps': 1e-9,
+        'predictive.k_i_y': 0.0,
+        'predictive.k_i_z': 0.0,
+    }  # no trim: a held request
     seen = (1e-3, 1e-3)  # fully engaged
     raw = _held_requests(with_overrides(paper, engaged), 1, error=seen)[0]
     tau = 0.05
-    relaxed = _held_requests(with_overrides(paper, {**engaged,
-                                                    'predictive.relaxation_s': tau}), 20,
-                             error=seen)
+    relaxed = _held_requests(
+        with_overrides(paper, {**engaged, 'predictive.relaxation_s': tau}), 20, error=seen
+    )
     assert abs(raw.delta_c_rad[0]) > 1e-4 and abs(raw.yaw_moment_nm[0]) > 100.0
     for k, req in enumerate(relaxed, start=1):
         share = 1.0 - math.exp(-k * H / tau)
         assert req.delta_c_rad[0] == pytest.approx(share * raw.delta_c_rad[0], rel=1e-9)
         assert req.yaw_moment_nm[0] == pytest.approx(share * raw.yaw_moment_nm[0], rel=1e-9)
     beta = 1.0 - math.exp(-H / tau)
-    slow = with_overrides(paper, {**engaged, 'predictive.command_lag_s': 0.05,
-                                  'predictive.relaxation_s': tau,
-                                  'actuators.afs.lag_s': 0.08, 'actuators.rtv.lag_s': 0.08})
+    slow = with_overrides(
+        paper,
+        {
+            **engaged,
+            'predictive.command_lag_s': 0.05,
+            'predictive.relaxation_s': tau,
+            'actuators.afs.lag_s': 0.08,
+            'actuators.rtv.lag_s': 0.08,
+        },
+    )
     assert PredictiveLaw(slow).shaping == (pytest.approx(beta), pytest.approx(beta))
-    shaped = with_overrides(paper, {**engaged, 'predictive.command_lag_s': 0.2,
-                                    'predictive.relaxation_s': tau})  # ideal actuators
+    shaped = with_overrides(
+        paper, {**engaged, 'predictive.command_lag_s': 0.2, 'predictive.relaxation_s': tau}
+    )  # ideal actuators
     assert PredictiveLaw(shaped).shaping == (pytest.approx(1.0 - math.exp(-H / 0.2)),) * 2
 
 
 def _slip_case(paper, **overrides):
     """A law at rest asked for far more front force than the tire gives, with an estimated
     slide downhill (a front slip of the tractor's own); the driver-only front slip there."""
-    cfg = with_overrides(paper, {**PREDICTIVE, 'predictive.disturbance_filter_s': 0.0,
-                                 'predictive.engage_error_y_mps': 1e-9,
-                                 'predictive.engage_error_z_rps': 1e-9,
-                                 'predictive.k_i_y': 0.0, 'predictive.k_i_z': 0.0,
-                                 **{f'predictive.{k}': v for k, v in overrides.items()}})
+    cfg = with_overrides(
+        paper,
+        {
+            **PREDICTIVE,
+            'predictive.disturbance_filter_s': 0.0,
+            'predictive.engage_error_y_mps': 1e-9,
+            'predictive.engage_error_z_rps': 1e-9,
+            'predictive.k_i_y': 0.0,
+            'predictive.k_i_z': 0.0,
+            **{f'predictive.{k}': v for k, v in overrides.items()},
+        },
+    )
     v, dd = 2.0, 0.03
     tractor = (-0.05, 0.01)
     slip_d = dd - (tractor[0] + cfg.vehicle.l_f_t_m * tractor[1]) / v
 
     def request(law, estimate):
         law._last = None
-        return law.request(dd, v, (0.0, 0.0), (-6.0, 0.0), (0.01, 0.01), True, (1e-3, 1e-3),
-                           tractor=estimate).delta_c_rad[0]
+        return law.request(
+            dd, v, (0.0, 0.0), (-6.0, 0.0), (0.01, 0.01), True, (1e-3, 1e-3), tractor=estimate
+        ).delta_c_rad[0]
+
     return cfg, slip_d, tractor, request
 
 
@@ -335,8 +413,11 @@ def test_the_grip_slips_are_the_closed_form_of_the_tires_shape(paper):
     assert law.slip_limit < law.slip_backstop < tire.alpha_max_rad
     wet = PredictiveLaw(with_overrides(cfg, {'vehicle.front_tire.d_n': 1000.0}))
     assert wet.slip_limit == law.slip_limit
-    peak = PredictiveLaw(with_overrides(cfg, {'predictive.front_grip_reserve': 0.0,
-                                              'predictive.front_grip_backstop': 0.0}))
+    peak = PredictiveLaw(
+        with_overrides(
+            cfg, {'predictive.front_grip_reserve': 0.0, 'predictive.front_grip_backstop': 0.0}
+        )
+    )
     assert peak.slip_limit == peak.slip_backstop == tire.alpha_max_rad
 
 
@@ -345,8 +426,9 @@ def test_the_afs_angle_never_takes_the_estimated_front_slip_past_the_backstop(pa
     of the tractor now reaches the backstop's slip; without that estimate it is not limited.
     (Plan and backstop at the same reserve: the plan's offset has not converged in one tick,
     so the backstop is the limit that binds.)"""
-    cfg, slip_d, tractor, request = _slip_case(paper, front_grip_reserve=0.1,
-                                               front_grip_backstop=0.1)
+    cfg, slip_d, tractor, request = _slip_case(
+        paper, front_grip_reserve=0.1, front_grip_backstop=0.1
+    )
     law = PredictiveLaw(cfg)
     free = request(PredictiveLaw(cfg), None)
     assert slip_d + free > law.slip_backstop  # the request goes beyond it
@@ -361,8 +443,9 @@ def test_the_plan_keeps_the_predicted_front_slip_below_the_reserve(paper):
     offset converged (and no horizon: ideal actuators), the predicted slip is the observed
     one, and the planned angle stops at the reserve's slip, inside the backstop's; with the
     offset still at zero the plan sees only the model's slip and plans further."""
-    cfg, slip_d, tractor, request = _slip_case(paper, front_grip_reserve=0.1,
-                                               front_grip_backstop=0.0)
+    cfg, slip_d, tractor, request = _slip_case(
+        paper, front_grip_reserve=0.1, front_grip_backstop=0.0
+    )
     law = PredictiveLaw(cfg)
     assert law.actuators.horizon == 0 and law.slip_backstop == cfg.vehicle.front_tire.alpha_max_rad
     dd = 0.03
@@ -383,19 +466,38 @@ def _side_slope_run(paper, overrides: dict, seconds: float) -> dict[str, np.ndar
     from tractor_hosm_ros.core.resources import scenario_path
     from tractor_hosm_ros.core.scenarios import resolve
 
-    cfg = resolve('double_step.yaml', str(scenario_path('side_slope_wet')),
-                  {'controller.mode': 'predictive', 'controller.period_s': H,
-                   'scenario.duration_s': seconds, **overrides}).cfg
+    cfg = resolve(
+        'double_step.yaml',
+        str(scenario_path('side_slope_wet')),
+        {
+            'controller.mode': 'predictive',
+            'controller.period_s': H,
+            'scenario.duration_s': seconds,
+            **overrides,
+        },
+    ).cfg
     loop = ClosedLoop(cfg)
     law = loop.controller.predictive
     rows = []
     for _ in range(round(seconds / H)):
         rec = loop.tick()
-        rows.append((rec.x[3], law.x_m[0, 3], rec.command.delta_c_rad,
-                     rec.command.yaw_moment_nm, rec.x[1] - rec.r_true[1]))
+        rows.append(
+            (
+                rec.x[3],
+                law.x_m[0, 3],
+                rec.command.delta_c_rad,
+                rec.command.yaw_moment_nm,
+                rec.x[1] - rec.r_true[1],
+            )
+        )
     a = np.array(rows)
-    return {'theta': a[:, 0], 'theta_model': a[:, 1], 'afs': a[:, 2], 'rtv': a[:, 3],
-            'e_z': a[:, 4]}
+    return {
+        'theta': a[:, 0],
+        'theta_model': a[:, 1],
+        'afs': a[:, 2],
+        'rtv': a[:, 3],
+        'e_z': a[:, 4],
+    }
 
 
 def test_the_internal_implement_follows_the_true_one_on_a_wet_side_slope(paper):
@@ -414,6 +516,7 @@ def test_the_internal_implement_follows_the_true_one_on_a_wet_side_slope(paper):
     def without_implement(self, *args, **kwargs):
         kwargs['implement'] = (0.0, 0.0)
         return original(self, *args, **kwargs)
+
     predictive.PredictiveLaw.request = without_implement  # type: ignore[method-assign]
     try:
         bad = _side_slope_run(paper, {}, 35.0)
@@ -441,14 +544,15 @@ def test_the_commands_do_not_alternate_every_period_near_the_tires_peak(paper):
     assert _alternating_share(smooth['afs']) < 0.05 and _alternating_share(smooth['rtv']) < 0.05
     unrelaxed = _side_slope_run(paper, {'predictive.relaxation_s': 0.0}, 10.0)
     assert max(_alternating_share(unrelaxed['afs']), _alternating_share(unrelaxed['rtv'])) < 0.2
-    chattering = _side_slope_run(paper, {'predictive.relaxation_s': 0.0,
-                                         'predictive.slip_offset_filter_s': 1e-3}, 10.0)
+    chattering = _side_slope_run(
+        paper, {'predictive.relaxation_s': 0.0, 'predictive.slip_offset_filter_s': 1e-3}, 10.0
+    )
     assert min(_alternating_share(chattering['afs']), _alternating_share(chattering['rtv'])) > 0.3
 
 
 def _band_rms(u: np.ndarray, t0_s: float, band_hz: tuple[float, float]) -> float:
     """RMS of the part of ``u`` (from ``t0_s`` on, its mean removed) in a frequency band."""
-    x = u[round(t0_s / H):]
+    x = u[round(t0_s / H) :]
     x = x - x.mean()
     f = np.fft.rfftfreq(len(x), H)
     inside = (f >= band_hz[0]) & (f <= band_hz[1])
@@ -477,8 +581,15 @@ def test_the_integral_trim_does_not_wind_up_while_nothing_is_applied(paper):
     law = PredictiveLaw(cfg)
     for _ in range(50):  # a significant d̂, an error just below the floor: disengaged
         law._last = None
-        law.request(0.0, 2.0, (0.0, 0.0), (1.0, 0.5), (0.01, 0.01), True,
-                    (0.9 * cfg.predictive.engage_error_y_mps, 0.0))
+        law.request(
+            0.0,
+            2.0,
+            (0.0, 0.0),
+            (1.0, 0.5),
+            (0.01, 0.01),
+            True,
+            (0.9 * cfg.predictive.engage_error_y_mps, 0.0),
+        )
     assert law.level[0] < 1.0
     np.testing.assert_array_equal(law.integral, 0.0)
 
@@ -496,8 +607,9 @@ def test_the_internal_model_takes_the_held_driver_angle_as_held():
     there."""
     from tractor_hosm_ros.core.scenarios import resolve
 
-    cfg = resolve('by_wire.yaml', 'paper', {'plant.model': 'nominal',
-                                            'scenario.duration_s': 15.0}).cfg
+    cfg = resolve(
+        'by_wire.yaml', 'paper', {'plant.model': 'nominal', 'scenario.duration_s': 15.0}
+    ).cfg
     assert cfg.plant.steer_hold == 'zero_order'
     loop = ClosedLoop(cfg)
     law = loop.controller.predictive
@@ -524,8 +636,7 @@ def test_the_by_wire_default_does_no_harm_in_its_own_exact_world():
     assert cfg.plant.steer_hold == 'zero_order' and cfg.controller.mode == 'predictive'
     law = simulate(cfg).metrics
     none = simulate(with_overrides(cfg, {'controller.mode': 'none'})).metrics
-    ratio = max(law['rms_e_y_mps'] / none['rms_e_y_mps'],
-                law['rms_e_z_rps'] / none['rms_e_z_rps'])
+    ratio = max(law['rms_e_y_mps'] / none['rms_e_y_mps'], law['rms_e_z_rps'] / none['rms_e_z_rps'])
     assert ratio <= 1.0 + 1e-12, ratio
 
 
@@ -535,14 +646,18 @@ def _held_paper_rtk_ideal(seconds: float) -> dict[str, np.ndarray]:
     tracking errors against the ideal tractor of the true inputs and the yaw moment."""
     from tractor_hosm_ros.core.scenarios import resolve
 
-    cfg = resolve('by_wire.yaml', 'paper', {**expand('sensors', 'rtk_ins'),
-                                            'sensors.seed': 1,
-                                            'scenario.duration_s': seconds}).cfg
+    cfg = resolve(
+        'by_wire.yaml',
+        'paper',
+        {**expand('sensors', 'rtk_ins'), 'sensors.seed': 1, 'scenario.duration_s': seconds},
+    ).cfg
     out = {}
     for mode in ('predictive', 'none'):
         loop = ClosedLoop(with_overrides(cfg, {'controller.mode': mode}))
-        rows = [(rec.x[0] - rec.r_true[0], rec.x[1] - rec.r_true[1], rec.command.yaw_moment_nm)
-                for rec in (loop.tick() for _ in range(round(seconds / H)))]
+        rows = [
+            (rec.x[0] - rec.r_true[0], rec.x[1] - rec.r_true[1], rec.command.yaw_moment_nm)
+            for rec in (loop.tick() for _ in range(round(seconds / H)))
+        ]
         out[mode] = np.array(rows)
     return out
 
@@ -562,6 +677,7 @@ def test_a_held_driver_angle_is_matched_at_the_middle_of_the_period(monkeypatch)
     def ratios(run: dict[str, np.ndarray]) -> np.ndarray:
         rms = np.sqrt(np.mean(run['predictive'][:, :2] ** 2, axis=0))
         return rms / np.sqrt(np.mean(run['none'][:, :2] ** 2, axis=0))
+
     good = ratios(_held_paper_rtk_ideal(15.0))
     assert np.all(good < 1.0), good
     monkeypatch.setattr(predictive, 'HELD_MATCH_SHARE', 0.0)  # matched at the step

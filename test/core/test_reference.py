@@ -103,7 +103,7 @@ def test_small_angle_matches_linear_single_track(v_kmh: float) -> None:
     ft, rt = REFERENCE.front_tire, REFERENCE.rear_tire
     c_f, c_r = ft.b * ft.c * ft.d_n, rt.b * rt.c * rt.d_n
     k_us = m * (lr * c_r - lf * c_f) / (wheelbase * c_f * c_r)
-    w_lin = v_x * delta / (wheelbase + k_us * v_x ** 2)
+    w_lin = v_x * delta / (wheelbase + k_us * v_x**2)
     v_y_lin = lr * w_lin - v_x * m * v_x * w_lin * lf / (wheelbase * c_r)
     v_y, w = _simulate(delta, v_x)
     assert w == pytest.approx(w_lin, rel=1e-6)
@@ -160,8 +160,7 @@ def test_first_order_hold_step_follows_a_steering_ramp() -> None:
         f_f, f_r = _force(a_f, REFERENCE.front_tire), _force(a_r, REFERENCE.rear_tire)
         return [-v_x * y[1] + (f_f + f_r) / m, (lf * f_f - lr * f_r) / j]
 
-    exact = solve_ivp(rhs, (0.0, 0.5), [0.0, 0.0], method='Radau', rtol=1e-12,
-                      atol=1e-15).y[:, -1]
+    exact = solve_ivp(rhs, (0.0, 0.5), [0.0, 0.0], method='Radau', rtol=1e-12, atol=1e-15).y[:, -1]
     model = ReferenceModel(VEHICLE, REFERENCE, v_x)
     h = 0.01
     r_foh = r_zoh = (0.0, 0.0)

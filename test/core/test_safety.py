@@ -13,15 +13,30 @@ import re
 from typing import Any
 
 import pytest
-from hypothesis import event, given, settings
-from hypothesis import strategies as st
+from hypothesis import event, given, settings, strategies as st
 
 from tractor_hosm_ros.core.errors import ConfigError
-from tractor_hosm_ros.core.params import (Config, LimitParams, SafetyParams, from_mapping,
-                                          load_config, parameter_specs, with_overrides)
-from tractor_hosm_ros.core.safety import (CHANNEL_VALUES, CHANNELS, DEG, ESTIMATE, REASONS,
-                                          GateError, GateState, Level, SafetyGate)
+from tractor_hosm_ros.core.params import (
+    Config,
+    LimitParams,
+    SafetyParams,
+    from_mapping,
+    load_config,
+    parameter_specs,
+    with_overrides,
+)
 from tractor_hosm_ros.core.resources import config_path
+from tractor_hosm_ros.core.safety import (
+    CHANNEL_VALUES,
+    CHANNELS,
+    DEG,
+    ESTIMATE,
+    REASONS,
+    GateError,
+    GateState,
+    Level,
+    SafetyGate,
+)
 
 H = 1.0 / 64.0
 REQUIRED = ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle', 'reference')
@@ -40,8 +55,13 @@ MZ_MAX = 30000.0
 MZ_RATE = 3.0e5
 
 
-def feed(gate: SafetyGate, t: float, skip: tuple[str, ...] = (), v_x: float = 2.0,
-         channels: tuple[str, ...] = REQUIRED) -> None:
+def feed(
+    gate: SafetyGate,
+    t: float,
+    skip: tuple[str, ...] = (),
+    v_x: float = 2.0,
+    channels: tuple[str, ...] = REQUIRED,
+) -> None:
     """Report a good sample of every channel in ``channels`` except ``skip`` at ``t``."""
     for ch in channels:
         if ch in skip:
@@ -52,8 +72,13 @@ def feed(gate: SafetyGate, t: float, skip: tuple[str, ...] = (), v_x: float = 2.
         assert gate.observe(ch, values, t), ch
 
 
-def engage(gate: SafetyGate, k0: int = 0, channels: tuple[str, ...] = REQUIRED,
-           afs: float = 1.0, mz: float = 1.0e6) -> int:
+def engage(
+    gate: SafetyGate,
+    k0: int = 0,
+    channels: tuple[str, ...] = REQUIRED,
+    afs: float = 1.0,
+    mz: float = 1.0e6,
+) -> int:
     """Feed good data from tick ``k0`` until the output sits at both magnitude limits.
 
     Returns the next tick index.
@@ -63,8 +88,11 @@ def engage(gate: SafetyGate, k0: int = 0, channels: tuple[str, ...] = REQUIRED,
         feed(gate, k * H, channels=channels)
         cmd = gate.command(k * H, afs, mz)
         k += 1
-        if cmd.state is GateState.ENGAGED and abs(cmd.afs_angle_rad) == AFS_MAX \
-                and abs(cmd.yaw_moment_nm) == MZ_MAX:
+        if (
+            cmd.state is GateState.ENGAGED
+            and abs(cmd.afs_angle_rad) == AFS_MAX
+            and abs(cmd.yaw_moment_nm) == MZ_MAX
+        ):
             return k
         assert k < k0 + 200, 'never engaged'
 
@@ -86,11 +114,20 @@ def engage_at_rest(gate: SafetyGate) -> int:
 def test_defaults_are_the_documented_values() -> None:
     p = SafetyParams()
     assert p.initial_request == 'engaged'
-    assert (p.tractor_twist_timeout_s, p.implement_twist_timeout_s, p.hitch_angle_timeout_s,
-            p.road_wheel_angle_timeout_s, p.estimate_timeout_s) == (0.2,) * 5
+    assert (
+        p.tractor_twist_timeout_s,
+        p.implement_twist_timeout_s,
+        p.hitch_angle_timeout_s,
+        p.road_wheel_angle_timeout_s,
+        p.estimate_timeout_s,
+    ) == (0.2,) * 5
     assert (p.hold_s, p.min_speed_mps, p.speed_hysteresis_mps) == (0.5, 1.0, 0.2)
-    assert (p.v_x_min_mps, p.v_x_max_mps, p.v_y_max_mps, p.yaw_rate_max_rps) == \
-        (-15.0, 25.0, 10.0, 3.0)
+    assert (p.v_x_min_mps, p.v_x_max_mps, p.v_y_max_mps, p.yaw_rate_max_rps) == (
+        -15.0,
+        25.0,
+        10.0,
+        3.0,
+    )
     assert (p.hitch_angle_max_deg, p.road_wheel_angle_max_deg) == (80.0, 45.0)
     # The gate's own limits, equal in value to the controller's but a separate record.
     assert p.limits == LimitParams() == Config().controller.limits
@@ -101,8 +138,10 @@ def test_defaults_are_the_documented_values() -> None:
 def test_shipped_yaml_has_the_safety_section() -> None:
     cfg = load_config(config_path('double_step.yaml'))
     assert cfg.safety == SafetyParams()
-    cfg = load_config(config_path('double_step.yaml'), {'safety.hold_s': 1.5,
-                                                        'safety.limits.yaw_moment_max_nm': 1e4})
+    cfg = load_config(
+        config_path('double_step.yaml'),
+        {'safety.hold_s': 1.5, 'safety.limits.yaw_moment_max_nm': 1e4},
+    )
     assert (cfg.safety.hold_s, cfg.safety.limits.yaw_moment_max_nm) == (1.5, 1e4)
 
 
@@ -112,18 +151,29 @@ def test_safety_parameters_are_declared_with_metadata() -> None:
     assert default == 0.2 and meta['unit'] == 's' and meta['lo_open'] and meta['hi'] == 10.0
     assert specs['safety.initial_request'][1]['choices'] == ('engaged', 'disengaged')
     assert specs['safety.limits.afs_rate_max_deg_s'][0] == 60.0
-    assert all(meta['source'] == 'assumption' for name, (_, meta) in specs.items()
-               if name.startswith('safety.'))
+    assert all(
+        meta['source'] == 'assumption'
+        for name, (_, meta) in specs.items()
+        if name.startswith('safety.')
+    )
 
 
-@pytest.mark.parametrize('mapping, message', [
-    ({'safety': {'hold_s': -1.0}}, r'safety\.hold_s = -1\.0 is outside the allowed range'),
-    ({'safety': {'tractor_twist_timeout_s': 0.0}}, r'safety\.tractor_twist_timeout_s = 0\.0'),
-    ({'safety': {'initial_request': 'maybe'}}, r"initial_request = 'maybe' is not one of"),
-    ({'safety': {'limits': {'afs_rate_max_deg_s': 0.0}}}, r'safety\.limits\.afs_rate_max_deg_s'),
-    ({'safety': {'min_speed_mps': 20.0, 'speed_hysteresis_mps': 5.0}},
-     r'min_speed_mps \+ speed_hysteresis_mps must be below v_x_max_mps'),
-])
+@pytest.mark.parametrize(
+    'mapping, message',
+    [
+        ({'safety': {'hold_s': -1.0}}, r'safety\.hold_s = -1\.0 is outside the allowed range'),
+        ({'safety': {'tractor_twist_timeout_s': 0.0}}, r'safety\.tractor_twist_timeout_s = 0\.0'),
+        ({'safety': {'initial_request': 'maybe'}}, r"initial_request = 'maybe' is not one of"),
+        (
+            {'safety': {'limits': {'afs_rate_max_deg_s': 0.0}}},
+            r'safety\.limits\.afs_rate_max_deg_s',
+        ),
+        (
+            {'safety': {'min_speed_mps': 20.0, 'speed_hysteresis_mps': 5.0}},
+            r'min_speed_mps \+ speed_hysteresis_mps must be below v_x_max_mps',
+        ),
+    ],
+)
 def test_bad_safety_parameters_are_refused(mapping: dict[str, Any], message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         from_mapping(Config, mapping)
@@ -186,10 +236,8 @@ def test_engaged_output_is_rate_then_magnitude_limited() -> None:
         feed(gate, (k + j) * H)
         cmd = gate.command((k + j) * H, 1.0, -1.0e6)  # far beyond both limits
         assert cmd.limited
-        assert cmd.afs_angle_rad == pytest.approx(min(AFS_MAX, afs_prev + AFS_RATE * H),
-                                                  rel=1e-12)
-        assert cmd.yaw_moment_nm == pytest.approx(max(-MZ_MAX, mz_prev - MZ_RATE * H),
-                                                  rel=1e-12)
+        assert cmd.afs_angle_rad == pytest.approx(min(AFS_MAX, afs_prev + AFS_RATE * H), rel=1e-12)
+        assert cmd.yaw_moment_nm == pytest.approx(max(-MZ_MAX, mz_prev - MZ_RATE * H), rel=1e-12)
         afs_prev, mz_prev = cmd.afs_angle_rad, cmd.yaw_moment_nm
     assert (afs_prev, mz_prev) == (AFS_MAX, -MZ_MAX)  # exactly at the limits, not beyond
 
@@ -248,15 +296,15 @@ def test_a_stopped_sensor_faults_and_zeroes_the_command_in_time(channel: str) ->
     assert re.search(rf'stale input: {channel} \(0\.6\d+ s old, timeout 0\.2 s\)', s.message)
 
 
-@pytest.mark.parametrize('t_start, timeout, n', [(0.0, 0.25, 1), (0.0, 0.2, 25),
-                                                 (1000.0, 0.25, 1), (1000.0, 0.25, 7)])
+@pytest.mark.parametrize(
+    't_start, timeout, n', [(0.0, 0.25, 1), (0.0, 0.2, 25), (1000.0, 0.25, 1), (1000.0, 0.25, 7)]
+)
 def test_the_fault_bound_is_attained_exactly(t_start: float, timeout: float, n: int) -> None:
     # The worst case of the bound: the last ENGAGED command at exactly t_c + timeout with the
     # output at its limit, then n equal periods ending exactly at the deadline. The output
     # is still non-zero one period before the deadline and exactly zero at it (the first
     # case would leave 4e-14 rad without the 1 ns zero snap, the second 1e-17 rad).
-    gate = SafetyGate(from_mapping(SafetyParams, {'hitch_angle_timeout_s': timeout,
-                                                  'hold_s': 0.0}))
+    gate = SafetyGate(from_mapping(SafetyParams, {'hitch_angle_timeout_s': timeout, 'hold_s': 0.0}))
     t = t_start
     while gate.output != (AFS_MAX, MZ_MAX):
         feed(gate, t)
@@ -283,8 +331,7 @@ def test_the_fault_bound_is_attained_exactly(t_start: float, timeout: float, n: 
 
 
 def test_just_before_the_deadline_the_command_is_not_yet_zero() -> None:
-    gate = SafetyGate(from_mapping(SafetyParams, {'hitch_angle_timeout_s': 0.25,
-                                                  'hold_s': 0.0}))
+    gate = SafetyGate(from_mapping(SafetyParams, {'hitch_angle_timeout_s': 0.25, 'hold_s': 0.0}))
     k = engage(gate)
     t_c = k * H
     feed(gate, t_c)
@@ -318,8 +365,7 @@ def test_recovery_needs_the_hold_and_reinitialises_the_estimator() -> None:
         else:
             assert cmd.state is GateState.ENGAGED, j
             n = j - (k_r + 32) + 1
-            assert cmd.afs_angle_rad == pytest.approx(min(AFS_MAX, n * AFS_RATE * H),
-                                                      rel=1e-12)
+            assert cmd.afs_angle_rad == pytest.approx(min(AFS_MAX, n * AFS_RATE * H), rel=1e-12)
 
 
 def test_a_stale_fault_during_arming_restarts_the_hold() -> None:
@@ -343,8 +389,7 @@ def test_sample_from_the_future_is_not_fresh() -> None:
     # Clocks disagree (sample stamped after the command): freshness unknown, so stale.
     gate = SafetyGate(SafetyParams())
     feed(gate, 0.0)
-    feed(gate, 5.0, skip=('tractor_twist', 'implement_twist', 'road_wheel_angle',
-                              'reference'))
+    feed(gate, 5.0, skip=('tractor_twist', 'implement_twist', 'road_wheel_angle', 'reference'))
     cmd = gate.command(0.0, 0.0, 0.0)
     assert cmd.state is GateState.FAULT
     assert gate.status().stale_channels == ('hitch_angle',)
@@ -369,21 +414,28 @@ def test_estimate_is_required_only_where_the_law_uses_it() -> None:
 
 def _bad_samples() -> list[tuple[str, tuple[Any, ...], str]]:
     cases: list[tuple[str, tuple[Any, ...], str]] = []
-    absurd = {'v_x_mps': (30.0, -16.0), 'v_y_mps': (10.5, -11.0), 'yaw_rate_rps': (3.2, -4.0),
-              'hitch_angle_rad': (81.0 * DEG, -90.0 * DEG),
-              'road_wheel_angle_rad': (46.0 * DEG, -1e9),
-              'chi2_y_mps2': (25.0, -1e300), 'chi2_z_rps2': (20.5, -30.0),
-              'chi2_i_rps2': (20.5, -30.0),
-              'v_y_ref_mps': (10.5, -11.0), 'yaw_rate_ref_rps': (3.2, -4.0),
-              'v_y_ref_rate_mps2': (25.0, -1e300), 'yaw_rate_ref_rate_rps2': (20.5, -30.0),
-              'a_y_mps2': (30.5, -1e9)}
+    absurd = {
+        'v_x_mps': (30.0, -16.0),
+        'v_y_mps': (10.5, -11.0),
+        'yaw_rate_rps': (3.2, -4.0),
+        'hitch_angle_rad': (81.0 * DEG, -90.0 * DEG),
+        'road_wheel_angle_rad': (46.0 * DEG, -1e9),
+        'chi2_y_mps2': (25.0, -1e300),
+        'chi2_z_rps2': (20.5, -30.0),
+        'chi2_i_rps2': (20.5, -30.0),
+        'v_y_ref_mps': (10.5, -11.0),
+        'yaw_rate_ref_rps': (3.2, -4.0),
+        'v_y_ref_rate_mps2': (25.0, -1e300),
+        'yaw_rate_ref_rate_rps2': (20.5, -30.0),
+        'a_y_mps2': (30.5, -1e9),
+    }
     for ch in CHANNELS:
         good = GOOD[ch]
         for i, name in enumerate(CHANNEL_VALUES[ch]):
-            for bad in (math.nan, math.inf, -math.inf, 10 ** 400):
-                cases.append((ch, good[:i] + (bad,) + good[i + 1:], 'non_finite'))
+            for bad in (math.nan, math.inf, -math.inf, 10**400):
+                cases.append((ch, good[:i] + (bad,) + good[i + 1 :], 'non_finite'))
             for bad in absurd[name]:
-                cases.append((ch, good[:i] + (bad,) + good[i + 1:], 'out_of_range'))
+                cases.append((ch, good[:i] + (bad,) + good[i + 1 :], 'out_of_range'))
         cases.append((ch, good + (0.0,), 'malformed'))
         cases.append((ch, good[:-1] + ('1.0',), 'malformed'))
         cases.append((ch, good[:-1] + (None,), 'malformed'))
@@ -393,8 +445,9 @@ def _bad_samples() -> list[tuple[str, tuple[Any, ...], str]]:
 
 
 @pytest.mark.parametrize('channel, values, reason', _bad_samples())
-def test_bad_sample_is_rejected_and_counted(channel: str, values: tuple[Any, ...],
-                                            reason: str) -> None:
+def test_bad_sample_is_rejected_and_counted(
+    channel: str, values: tuple[Any, ...], reason: str
+) -> None:
     gate = SafetyGate(SafetyParams(), require_estimate=True)
     assert gate.observe(channel, GOOD[channel], 1.0)
     assert not gate.observe(channel, values, 1.01)
@@ -406,7 +459,7 @@ def test_bad_sample_is_rejected_and_counted(channel: str, values: tuple[Any, ...
             assert s.rejected[ch][r] == (1 if (ch, r) == (channel, reason) else 0), (ch, r)
 
 
-@pytest.mark.parametrize('t', [math.nan, math.inf, -math.inf, 10 ** 400, '1.0', None])
+@pytest.mark.parametrize('t', [math.nan, math.inf, -math.inf, 10**400, '1.0', None])
 def test_sample_with_bad_time_is_rejected(t: Any) -> None:
     gate = SafetyGate(SafetyParams())
     assert not gate.observe('hitch_angle', 0.0, t)
@@ -421,7 +474,8 @@ def test_plausible_range_ends_are_accepted() -> None:
         'implement_twist': [(-15.0, 10.0, -3.0), (25.0, -10.0, 3.0)],
         'hitch_angle': [(80.0 * DEG,), (-80.0 * DEG,)],
         'road_wheel_angle': [(45.0 * DEG,), (-45.0 * DEG,)],
-        'estimate': [(20.0, 20.0, 20.0), (-20.0, -20.0, -20.0)]}
+        'estimate': [(20.0, 20.0, 20.0), (-20.0, -20.0, -20.0)],
+    }
     for ch, samples in ends.items():
         for values in samples:
             assert gate.observe(ch, values, 0.0), (ch, values)
@@ -475,11 +529,11 @@ def test_low_speed_disengages_with_hysteresis_and_reinitialises_on_reentry() -> 
             assert cmd.state is GateState.DISENGAGED, (j, v_x)
             assert not cmd.estimator_active and not cmd.law_output_used
             assert gate.status().level is Level.OK
-            assert cmd.afs_angle_rad == pytest.approx(max(0.0, prev[0] - AFS_RATE * H),
-                                                      abs=1e-15)
+            assert cmd.afs_angle_rad == pytest.approx(max(0.0, prev[0] - AFS_RATE * H), abs=1e-15)
             assert gate.status().message == (
                 'disengaged: v_x %.2f m/s outside the validated range, engages at 1.20 to '
-                '24.80 m/s' % v_x)
+                '24.80 m/s' % v_x
+            )
         else:
             if entered is None:
                 entered = j
@@ -498,8 +552,9 @@ def test_reversing_disengages() -> None:
     k = engage(gate)
     feed(gate, k * H, v_x=-3.0)
     assert gate.command(k * H, 1.0, 1.0e6).state is GateState.DISENGAGED
-    assert gate.status().message == ('disengaged: v_x -3.00 m/s outside the validated range, '
-                                     'engages at 1.20 to 24.80 m/s')
+    assert gate.status().message == (
+        'disengaged: v_x -3.00 m/s outside the validated range, engages at 1.20 to 24.80 m/s'
+    )
 
 
 def test_high_speed_disengages_with_hysteresis() -> None:
@@ -557,8 +612,7 @@ def test_disengage_request_ramps_to_zero_and_engage_request_rearms() -> None:
     s = gate.status()
     assert (s.level, s.message, s.requested) == (Level.OK, 'disengaged: not requested', False)
     message = gate.request_engaged(True)
-    assert message.startswith('engagement requested: engages after every condition holds '
-                              'for 0.5 s')
+    assert message.startswith('engagement requested: engages after every condition holds for 0.5 s')
     k += 12
     feed(gate, k * H)
     cmd = gate.command(k * H, 1.0, 1.0e6)
@@ -590,8 +644,10 @@ def test_initially_disengaged_gate_waits_for_the_request() -> None:
 # --- faults of the law and of the clock ---------------------------------------------------
 
 
-@pytest.mark.parametrize('afs, mz', [(math.nan, 0.0), (0.0, math.inf), (-math.inf, math.nan),
-                                     (None, 0.0), (0.0, 10 ** 400)])
+@pytest.mark.parametrize(
+    'afs, mz',
+    [(math.nan, 0.0), (0.0, math.inf), (-math.inf, math.nan), (None, 0.0), (0.0, 10**400)],
+)
 def test_non_finite_law_request_is_a_fault(afs: Any, mz: Any) -> None:
     gate = SafetyGate(SafetyParams())
     k = engage(gate)
@@ -635,8 +691,11 @@ def test_command_time_not_advancing_means_no_motion() -> None:
 
 def test_unknown_channel_is_a_clear_error() -> None:
     gate = SafetyGate(SafetyParams())
-    with pytest.raises(GateError, match=r"unknown safety-gate channel 'gps'; known: "
-                                        r'tractor_twist, implement_twist'):
+    with pytest.raises(
+        GateError,
+        match=r"unknown safety-gate channel 'gps'; known: "
+        r'tractor_twist, implement_twist',
+    ):
         gate.observe('gps', (1.0,), 0.0)
     with pytest.raises(GateError, match=r"unknown safety-gate channel 'imu'"):
         gate.last_sample('imu')
@@ -655,8 +714,12 @@ def test_status_key_values_are_strings_with_a_fixed_key_set() -> None:
     assert [key for key, _ in kv] == keys_fault
     assert all(isinstance(key, str) and isinstance(value, str) for key, value in kv)
     d = dict(kv)
-    assert (d['state'], d['level'], d['message'], d['requested']) == \
-        ('ENGAGED', 'OK', 'engaged', 'true')
+    assert (d['state'], d['level'], d['message'], d['requested']) == (
+        'ENGAGED',
+        'OK',
+        'engaged',
+        'true',
+    )
     assert d['hitch_angle.rejected.non_finite'] == '1'
     assert d['hitch_angle.accepted'] == str(k - 1)
     assert d['estimate.age_s'] == 'never'
@@ -676,29 +739,45 @@ def test_level_values_are_those_of_diagnostic_status() -> None:
 ANY_FLOAT = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, 0.0]),
-    st.floats(-30.0, 30.0))
+    st.floats(-30.0, 30.0),
+)
 PLAUSIBLE = st.floats(-2.0, 3.0)
 VALUE = st.one_of(PLAUSIBLE, PLAUSIBLE, PLAUSIBLE, ANY_FLOAT)
-DT = st.one_of(st.floats(0.0, 0.05), st.floats(0.0, 0.05), st.floats(0.0, 0.05),
-               st.floats(-1.0, 0.0), st.floats(0.05, 2.0),
-               st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300]))
-OBSERVE = st.tuples(st.just('observe'), st.sampled_from(CHANNELS),
-                    st.lists(VALUE, min_size=0, max_size=4), DT)
-COMMAND = st.tuples(st.just('command'), st.one_of(st.floats(-0.5, 0.5), ANY_FLOAT),
-                    st.one_of(st.floats(-5e4, 5e4), ANY_FLOAT), DT)
+DT = st.one_of(
+    st.floats(0.0, 0.05),
+    st.floats(0.0, 0.05),
+    st.floats(0.0, 0.05),
+    st.floats(-1.0, 0.0),
+    st.floats(0.05, 2.0),
+    st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300]),
+)
+OBSERVE = st.tuples(
+    st.just('observe'), st.sampled_from(CHANNELS), st.lists(VALUE, min_size=0, max_size=4), DT
+)
+COMMAND = st.tuples(
+    st.just('command'),
+    st.one_of(st.floats(-0.5, 0.5), ANY_FLOAT),
+    st.one_of(st.floats(-5e4, 5e4), ANY_FLOAT),
+    DT,
+)
 REQUEST = st.tuples(st.just('request'), st.booleans())
-GATE_PARAMS = st.fixed_dictionaries({
-    'hold_s': st.sampled_from([0.0, 0.02, 0.5]),
-    'tractor_twist_timeout_s': st.floats(0.01, 0.5),
-    'hitch_angle_timeout_s': st.floats(0.01, 0.5),
-    'min_speed_mps': st.floats(0.1, 2.0),
-    'initial_request': st.sampled_from(['engaged', 'disengaged']),
-    'limits': st.fixed_dictionaries({
-        'afs_angle_max_deg': st.floats(0.5, 45.0),
-        'afs_rate_max_deg_s': st.floats(1.0, 500.0),
-        'yaw_moment_max_nm': st.floats(100.0, 1e5),
-        'yaw_moment_rate_max_nm_s': st.floats(1e3, 1e7)}),
-})
+GATE_PARAMS = st.fixed_dictionaries(
+    {
+        'hold_s': st.sampled_from([0.0, 0.02, 0.5]),
+        'tractor_twist_timeout_s': st.floats(0.01, 0.5),
+        'hitch_angle_timeout_s': st.floats(0.01, 0.5),
+        'min_speed_mps': st.floats(0.1, 2.0),
+        'initial_request': st.sampled_from(['engaged', 'disengaged']),
+        'limits': st.fixed_dictionaries(
+            {
+                'afs_angle_max_deg': st.floats(0.5, 45.0),
+                'afs_rate_max_deg_s': st.floats(1.0, 500.0),
+                'yaw_moment_max_nm': st.floats(100.0, 1e5),
+                'yaw_moment_rate_max_nm_s': st.floats(1e3, 1e7),
+            }
+        ),
+    }
+)
 
 
 def _advance(clock: float, dt: float) -> tuple[float, float]:
@@ -714,8 +793,10 @@ class _Checker:
 
     def __init__(self, p: SafetyParams, require_estimate: bool) -> None:
         self.gate = SafetyGate(p, require_estimate=require_estimate)
-        self.limits = ((p.limits.afs_angle_max_deg * DEG, p.limits.afs_rate_max_deg_s * DEG),
-                       (p.limits.yaw_moment_max_nm, p.limits.yaw_moment_rate_max_nm_s))
+        self.limits = (
+            (p.limits.afs_angle_max_deg * DEG, p.limits.afs_rate_max_deg_s * DEG),
+            (p.limits.yaw_moment_max_nm, p.limits.yaw_moment_rate_max_nm_s),
+        )
         self.clock = 0.0
         self.t_ref: float | None = None  # last finite command time
         self.prev = (0.0, 0.0)
@@ -772,11 +853,14 @@ class _Checker:
 
 
 @settings(max_examples=300, deadline=None)
-@given(params=GATE_PARAMS, require_estimate=st.booleans(),
-       ops=st.lists(st.one_of(OBSERVE, OBSERVE, OBSERVE, COMMAND, COMMAND, REQUEST),
-                    max_size=120))
+@given(
+    params=GATE_PARAMS,
+    require_estimate=st.booleans(),
+    ops=st.lists(st.one_of(OBSERVE, OBSERVE, OBSERVE, COMMAND, COMMAND, REQUEST), max_size=120),
+)
 def test_arbitrary_calls_never_break_the_output_contract(
-        params: dict[str, Any], require_estimate: bool, ops: list[tuple[Any, ...]]) -> None:
+    params: dict[str, Any], require_estimate: bool, ops: list[tuple[Any, ...]]
+) -> None:
     # Any sequence of observations (NaN, inf, huge, wrong length, missing channels), law
     # requests, times (negative steps, NaN, inf) and engagement requests.
     check = _Checker(from_mapping(SafetyParams, params), require_estimate)
@@ -796,19 +880,30 @@ EVENT = st.one_of(
     st.tuples(st.just('law'), ANY_FLOAT, ANY_FLOAT),
     st.tuples(st.just('request'), st.booleans()),
     st.tuples(st.just('speed'), st.floats(-16.0, 26.0)),
-    OBSERVE, COMMAND)
+    OBSERVE,
+    COMMAND,
+)
 
 
 @settings(max_examples=300, deadline=None)
-@given(params=GATE_PARAMS, require_estimate=st.booleans(), n_ticks=st.integers(0, 150),
-       period_s=st.floats(0.005, 0.03),
-       v_x_mps=st.one_of(st.floats(1.5, 4.0), st.floats(1.5, 4.0), st.floats(-1.0, 4.0)),
-       amplitude=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1e5)),
-       events=st.lists(st.tuples(st.integers(0, 149), EVENT), max_size=25))
+@given(
+    params=GATE_PARAMS,
+    require_estimate=st.booleans(),
+    n_ticks=st.integers(0, 150),
+    period_s=st.floats(0.005, 0.03),
+    v_x_mps=st.one_of(st.floats(1.5, 4.0), st.floats(1.5, 4.0), st.floats(-1.0, 4.0)),
+    amplitude=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1e5)),
+    events=st.lists(st.tuples(st.integers(0, 149), EVENT), max_size=25),
+)
 def test_bus_ticks_with_faults_never_break_the_output_contract(
-        params: dict[str, Any], require_estimate: bool, n_ticks: int, period_s: float,
-        v_x_mps: float, amplitude: tuple[float, float],
-        events: list[tuple[int, tuple[Any, ...]]]) -> None:
+    params: dict[str, Any],
+    require_estimate: bool,
+    n_ticks: int,
+    period_s: float,
+    v_x_mps: float,
+    amplitude: tuple[float, float],
+    events: list[tuple[int, tuple[Any, ...]]],
+) -> None:
     # A steady bus (so every state is reached) with faults injected at random ticks: missing
     # or garbage samples, clock steps, non-finite law requests, requests, speed changes.
     check = _Checker(from_mapping(SafetyParams, params), require_estimate)
@@ -845,26 +940,46 @@ def test_bus_ticks_with_faults_never_break_the_output_contract(
         check.command_at(afs, mz, t)
 
 
-RAMP_LIMITS = st.tuples(st.floats(0.5, 45.0), st.floats(0.01, 1.0), st.floats(100.0, 1e5),
-                        st.floats(0.01, 1.0))
+RAMP_LIMITS = st.tuples(
+    st.floats(0.5, 45.0), st.floats(0.01, 1.0), st.floats(100.0, 1e5), st.floats(0.01, 1.0)
+)
 
 
 @settings(max_examples=200, deadline=None)
-@given(params=GATE_PARAMS, limits=RAMP_LIMITS, channel=st.sampled_from(REQUIRED),
-       periods=st.lists(st.floats(0.005, 0.05), min_size=1, max_size=20),
-       requests=st.tuples(st.floats(-1.0, 1.0), st.floats(-1e6, 1e6)),
-       engaged_ticks=st.integers(0, 60),
-       t_start=st.sampled_from([0.0, 1234.5678, 86400.0 * 30 + 0.3]))
+@given(
+    params=GATE_PARAMS,
+    limits=RAMP_LIMITS,
+    channel=st.sampled_from(REQUIRED),
+    periods=st.lists(st.floats(0.005, 0.05), min_size=1, max_size=20),
+    requests=st.tuples(st.floats(-1.0, 1.0), st.floats(-1e6, 1e6)),
+    engaged_ticks=st.integers(0, 60),
+    t_start=st.sampled_from([0.0, 1234.5678, 86400.0 * 30 + 0.3]),
+)
 def test_stopped_sensor_gives_zero_by_the_deadline_for_any_cadence(
-        params: dict[str, Any], limits: tuple[float, float, float, float], channel: str,
-        periods: list[float], requests: tuple[float, float], engaged_ticks: int,
-        t_start: float) -> None:
+    params: dict[str, Any],
+    limits: tuple[float, float, float, float],
+    channel: str,
+    periods: list[float],
+    requests: tuple[float, float],
+    engaged_ticks: int,
+    t_start: float,
+) -> None:
     # Includes a command exactly at the deadline, and clocks a month after their origin
     # (where a time's rounding, ulp(t) = 5e-10 s, exceeds a ramp's rounding).
     afs_max, afs_ramp, mz_max, mz_ramp = limits
-    p = from_mapping(SafetyParams, {**params, 'initial_request': 'engaged', 'limits': {
-        'afs_angle_max_deg': afs_max, 'afs_rate_max_deg_s': afs_max / afs_ramp,
-        'yaw_moment_max_nm': mz_max, 'yaw_moment_rate_max_nm_s': mz_max / mz_ramp}})
+    p = from_mapping(
+        SafetyParams,
+        {
+            **params,
+            'initial_request': 'engaged',
+            'limits': {
+                'afs_angle_max_deg': afs_max,
+                'afs_rate_max_deg_s': afs_max / afs_ramp,
+                'yaw_moment_max_nm': mz_max,
+                'yaw_moment_rate_max_nm_s': mz_max / mz_ramp,
+            },
+        },
+    )
     gate = SafetyGate(p)
     t = t_start
     for _ in range(engaged_ticks):  # run with every channel fresh, possibly engaging

@@ -22,8 +22,15 @@ from tractor_hosm_ros.core.simulate import COLUMNS, simulate
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / 'config'
 BASE = CONFIG_DIR / 'double_step.yaml'
 SCENARIO_FILES = sorted((CONFIG_DIR / 'scenarios').glob('*.yaml'))
-REQUIRED = {'paper', 'paper_rtk', 'paper_low_cost', 'transport_40kmh', 'side_slope_wet',
-            'mu_drop', 'latency_stress'}
+REQUIRED = {
+    'paper',
+    'paper_rtk',
+    'paper_low_cost',
+    'transport_40kmh',
+    'side_slope_wet',
+    'mu_drop',
+    'latency_stress',
+}
 
 
 def _load(path: pathlib.Path, overrides: dict | None = None):
@@ -41,9 +48,10 @@ def test_every_shipped_scenario_loads_and_runs(path: pathlib.Path) -> None:
     cfg = load_scenario_config(scenario, BASE)
     assert cfg.scenario.name == path.stem
     flat = flatten(to_mapping(cfg))
-    for name, value in scenario.overrides().items():   # presets expanded, then parameters
-        assert flat[name] == pytest.approx(value) if isinstance(value, float) \
-            else flat[name] == value, name
+    for name, value in scenario.overrides().items():  # presets expanded, then parameters
+        assert (
+            flat[name] == pytest.approx(value) if isinstance(value, float) else flat[name] == value
+        ), name
     result = simulate(with_overrides(cfg, {'scenario.duration_s': 0.3}))
     assert result.success, result.message
 
@@ -51,19 +59,38 @@ def test_every_shipped_scenario_loads_and_runs(path: pathlib.Path) -> None:
 S = 'sensors.'
 A = 'actuators.'
 PROMISES = {
-    'side_slope_wet': {'scenario.v_x_kmh': 7.0, 'terrain.slope_deg': 10.0,
-                       'terrain.friction_factor': pytest.approx(1.0 / 3.0)},
-    'mu_drop': {'terrain.friction_factor': 1.0,
-                'terrain.patch_friction_factor': pytest.approx(1.0 / 3.0),
-                'terrain.patch_along': 'time', 'terrain.patch_start': 6.0},
-    'transport_40kmh': {'scenario.v_x_kmh': 40.0, 'vehicle.m_i_kg': 14000.0,
-                        'maneuver.kind': 'sine', 'terrain.friction_factor': 1.0},
-    'latency_stress': {A + 'afs.lag_s': 0.27, A + 'afs.dead_time_s': 0.24,
-                       A + 'rtv.lag_s': 0.27, A + 'rtv.dead_time_s': 0.24,
-                       S + 'tractor_v_y.rate_hz': 10.0, S + 'tractor_v_x.rate_hz': 10.0,
-                       S + 'tractor_yaw_rate.rate_hz': 50.0, S + 'hitch_angle.rate_hz': 50.0},
-    'paper_rtk': {S + 'tractor_v_y.noise_std': 0.03, A + 'afs.lag_s': 0.1,
-                  A + 'afs.dead_time_s': 0.1},
+    'side_slope_wet': {
+        'scenario.v_x_kmh': 7.0,
+        'terrain.slope_deg': 10.0,
+        'terrain.friction_factor': pytest.approx(1.0 / 3.0),
+    },
+    'mu_drop': {
+        'terrain.friction_factor': 1.0,
+        'terrain.patch_friction_factor': pytest.approx(1.0 / 3.0),
+        'terrain.patch_along': 'time',
+        'terrain.patch_start': 6.0,
+    },
+    'transport_40kmh': {
+        'scenario.v_x_kmh': 40.0,
+        'vehicle.m_i_kg': 14000.0,
+        'maneuver.kind': 'sine',
+        'terrain.friction_factor': 1.0,
+    },
+    'latency_stress': {
+        A + 'afs.lag_s': 0.27,
+        A + 'afs.dead_time_s': 0.24,
+        A + 'rtv.lag_s': 0.27,
+        A + 'rtv.dead_time_s': 0.24,
+        S + 'tractor_v_y.rate_hz': 10.0,
+        S + 'tractor_v_x.rate_hz': 10.0,
+        S + 'tractor_yaw_rate.rate_hz': 50.0,
+        S + 'hitch_angle.rate_hz': 50.0,
+    },
+    'paper_rtk': {
+        S + 'tractor_v_y.noise_std': 0.03,
+        A + 'afs.lag_s': 0.1,
+        A + 'afs.dead_time_s': 0.1,
+    },
     'paper_low_cost': {S + 'tractor_v_y.noise_std': 0.05, S + 'tractor_v_y.rate_hz': 10.0},
 }
 
@@ -106,26 +133,31 @@ def _write(tmp_path: pathlib.Path, name: str, text: str) -> pathlib.Path:
 
 
 BAD_SCENARIOS = {
-    'unknown-key': ('sensor: rtk_ins\n',
-                    "unknown key 'sensor'; did you mean sensors?"),
-    'unknown-preset': ('actuators: typcal\n',
-                       "unknown actuators preset 'typcal'; did you mean typical?"),
-    'unknown-parameter': ('parameters:\n  sensors.tractor_vy.noise_std: 0.01\n',
-                          'unknown parameter sensors.tractor_vy.noise_std; did you mean '
-                          'sensors.tractor_v_y.noise_std?'),
-    'negative-lag': ('parameters:\n  actuators.afs.lag_s: -0.1\n',
-                     'actuators.afs.lag_s = -0.1 is outside the allowed range [0, 5] s'),
-    'negative-noise': ('parameters:\n  sensors.tractor_yaw_rate.noise_std: -1.0e-3\n',
-                       'sensors.tractor_yaw_rate.noise_std = -0.001 is outside the allowed '
-                       'range [0, inf]'),
+    'unknown-key': ('sensor: rtk_ins\n', "unknown key 'sensor'; did you mean sensors?"),
+    'unknown-preset': (
+        'actuators: typcal\n',
+        "unknown actuators preset 'typcal'; did you mean typical?",
+    ),
+    'unknown-parameter': (
+        'parameters:\n  sensors.tractor_vy.noise_std: 0.01\n',
+        'unknown parameter sensors.tractor_vy.noise_std; did you mean '
+        'sensors.tractor_v_y.noise_std?',
+    ),
+    'negative-lag': (
+        'parameters:\n  actuators.afs.lag_s: -0.1\n',
+        'actuators.afs.lag_s = -0.1 is outside the allowed range [0, 5] s',
+    ),
+    'negative-noise': (
+        'parameters:\n  sensors.tractor_yaw_rate.noise_std: -1.0e-3\n',
+        'sensors.tractor_yaw_rate.noise_std = -0.001 is outside the allowed range [0, inf]',
+    ),
     'not-a-mapping': ('- sensors\n', 'a scenario file is a mapping with keys'),
     'parameters-not-a-mapping': ('parameters: 3\n', 'parameters must be a mapping'),
 }
 
 
 @pytest.mark.parametrize('case', BAD_SCENARIOS)
-def test_bad_scenario_file_is_refused_with_one_line(tmp_path: pathlib.Path,
-                                                    case: str) -> None:
+def test_bad_scenario_file_is_refused_with_one_line(tmp_path: pathlib.Path, case: str) -> None:
     text, fragment = BAD_SCENARIOS[case]
     path = _write(tmp_path, f'{case}.yaml', text)
     with pytest.raises(ConfigError) as err:
@@ -136,8 +168,7 @@ def test_bad_scenario_file_is_refused_with_one_line(tmp_path: pathlib.Path,
     assert fragment in message, message
 
 
-def test_scenario_file_that_is_not_yaml_is_refused_with_one_line(tmp_path: pathlib.Path
-                                                                 ) -> None:
+def test_scenario_file_that_is_not_yaml_is_refused_with_one_line(tmp_path: pathlib.Path) -> None:
     path = _write(tmp_path, 'broken.yaml', 'parameters: [\n')
     with pytest.raises(ConfigError) as err:
         _load(path)
@@ -147,14 +178,18 @@ def test_scenario_file_that_is_not_yaml_is_refused_with_one_line(tmp_path: pathl
 
 def test_missing_scenario_is_named() -> None:
     path = CONFIG_DIR / 'scenarios' / 'no_such_scenario.yaml'
-    with pytest.raises(ConfigError, match=f'^cannot read scenario file {path}: No such file '
-                                          'or directory$'):
+    with pytest.raises(
+        ConfigError, match=f'^cannot read scenario file {path}: No such file or directory$'
+    ):
         read_scenario(path)
 
 
 def test_unknown_preset_name_is_refused_with_the_known_ones() -> None:
-    with pytest.raises(ConfigError, match=r"^unknown sensors preset 'rtk'; known: ideal, "
-                                          r'rtk_ins, low_cost$'):
+    with pytest.raises(
+        ConfigError,
+        match=r"^unknown sensors preset 'rtk'; known: ideal, "
+        r'rtk_ins, low_cost$',
+    ):
         expand('sensors', 'rtk')
     with pytest.raises(ConfigError, match=r"^unknown preset kind 'tires'"):
         expand('tires', 'ideal')
@@ -163,19 +198,24 @@ def test_unknown_preset_name_is_refused_with_the_known_ones() -> None:
 def test_command_line_override_on_a_scenario_is_named() -> None:
     with pytest.raises(ConfigError) as err:
         _load(CONFIG_DIR / 'scenarios' / 'paper_rtk.yaml', {'actuators.rtv.lag_s': -1.0})
-    assert str(err.value) == ('command line (--set): actuators.rtv.lag_s = -1.0 is outside '
-                              'the allowed range [0, 5] s')
+    assert str(err.value) == (
+        'command line (--set): actuators.rtv.lag_s = -1.0 is outside the allowed range [0, 5] s'
+    )
 
 
 def test_speed_profile_of_a_scenario_is_found_next_to_it_and_checked(
-        tmp_path: pathlib.Path) -> None:
+    tmp_path: pathlib.Path,
+) -> None:
     """A relative profile path is the scenario file's folder's; a malformed profile stops the
     run before it starts, naming the profile file and line."""
     (tmp_path / 'profiles').mkdir()
     good = _write(tmp_path, 'profiles/speed.csv', 't_s,v_x_kmh\n0,5\n2,12\n')
-    path = _write(tmp_path, 'accelerate.yaml',
-                  'parameters:\n  scenario.speed_profile: csv\n'
-                  '  scenario.speed_csv_path: profiles/speed.csv\n')
+    path = _write(
+        tmp_path,
+        'accelerate.yaml',
+        'parameters:\n  scenario.speed_profile: csv\n'
+        '  scenario.speed_csv_path: profiles/speed.csv\n',
+    )
     cfg = _load(path, {'scenario.duration_s': 0.5})
     assert cfg.scenario.speed_csv_path == str(good.resolve())
     assert simulate(cfg).success

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from tractor_hosm_ros.core.params import load_config, with_overrides
-from tractor_hosm_ros.core.simulate import COLUMNS, n_ticks, read_csv, simulate, write_csv
 from tractor_hosm_ros.core.resources import config_path
+from tractor_hosm_ros.core.simulate import COLUMNS, n_ticks, read_csv, simulate, write_csv
 
 
 @pytest.fixture(scope='module')
@@ -19,8 +19,9 @@ def paper():
 
 @pytest.fixture(scope='module')
 def hosm_run(paper):
-    return simulate(with_overrides(paper, {'controller.mode': 'hosm',
-                                           'controller.period_s': 0.001}))
+    return simulate(
+        with_overrides(paper, {'controller.mode': 'hosm', 'controller.period_s': 0.001})
+    )
 
 
 def test_hosm_estimator_tracks_true_uncertainty(hosm_run):
@@ -43,15 +44,16 @@ def test_hosm_beats_open_loop_and_pi(paper, hosm_run):
     # Without the estimator, the cancelling law on the mismatched plant is unstable: it ends
     # pinned at the yaw-moment limit with a yaw-rate error of the order of the reference.
     assert pi['rms_e_z_rps'] > 100 * h['rms_e_z_rps']
-    assert pi['peak_yaw_moment_nm'] == pytest.approx(
-        paper.controller.limits.yaw_moment_max_nm)
+    assert pi['peak_yaw_moment_nm'] == pytest.approx(paper.controller.limits.yaw_moment_max_nm)
 
 
 def test_sampled_law_tracks_at_bus_rate(paper):
-    m = simulate(with_overrides(paper, {'controller.mode': 'sampled',
-                                        'controller.period_s': 0.01})).metrics
-    none = simulate(with_overrides(paper, {'controller.mode': 'none',
-                                           'controller.period_s': 0.01})).metrics
+    m = simulate(
+        with_overrides(paper, {'controller.mode': 'sampled', 'controller.period_s': 0.01})
+    ).metrics
+    none = simulate(
+        with_overrides(paper, {'controller.mode': 'none', 'controller.period_s': 0.01})
+    ).metrics
     assert m['success'] and not m['any_limit_saturated']
     assert m['rms_e_y_mps'] < 0.3 * none['rms_e_y_mps']
     assert m['rms_e_z_rps'] < 0.5 * none['rms_e_z_rps']
@@ -79,8 +81,7 @@ def test_columns_rows_and_csv_round_trip(tmp_path, paper):
 
 def test_modes_without_estimator_have_zero_chi_columns(paper):
     for mode in ('none', 'pi', 'sampled'):
-        res = simulate(with_overrides(paper, {'controller.mode': mode,
-                                              'scenario.duration_s': 2.0}))
+        res = simulate(with_overrides(paper, {'controller.mode': mode, 'scenario.duration_s': 2.0}))
         for col in ('chi1_y', 'chi2_y', 'chi1_z', 'chi2_z'):
             assert not np.any(res[col]), (mode, col)
 
@@ -91,9 +92,14 @@ def test_divergence_stops_with_a_message(paper, monkeypatch):
     import tractor_hosm_ros.core.simulate as sim
 
     monkeypatch.setattr(sim, 'MAX_ABS_YAW_RATE_RPS', 0.1)
-    cfg = with_overrides(paper, {'controller.mode': 'pi',
-                                 'controller.limits.yaw_moment_max_nm': 1.0e6,
-                                 'controller.limits.yaw_moment_rate_max_nm_s': 1.0e9})
+    cfg = with_overrides(
+        paper,
+        {
+            'controller.mode': 'pi',
+            'controller.limits.yaw_moment_max_nm': 1.0e6,
+            'controller.limits.yaw_moment_rate_max_nm_s': 1.0e9,
+        },
+    )
     res = sim.simulate(cfg)
     assert not res.success
     assert 'diverged at t =' in res.message and 'yaw rate' in res.message
@@ -122,9 +128,11 @@ def test_limits_are_respected(paper):
     lim = cfg.controller.limits
     h = cfg.controller.period_s
     assert np.max(np.abs(res['delta_c_rad'])) <= math.radians(lim.afs_angle_max_deg) + 1e-15
-    assert np.max(np.abs(np.diff(res['delta_c_rad']))) <= \
-        math.radians(lim.afs_rate_max_deg_s) * h * (1 + 1e-12)
+    assert np.max(np.abs(np.diff(res['delta_c_rad']))) <= math.radians(
+        lim.afs_rate_max_deg_s
+    ) * h * (1 + 1e-12)
     assert np.max(np.abs(res['yaw_moment_nm'])) <= lim.yaw_moment_max_nm
-    assert np.max(np.abs(np.diff(res['yaw_moment_nm']))) <= \
-        lim.yaw_moment_rate_max_nm_s * h * (1 + 1e-12)
+    assert np.max(np.abs(np.diff(res['yaw_moment_nm']))) <= lim.yaw_moment_rate_max_nm_s * h * (
+        1 + 1e-12
+    )
     assert res.metrics['any_limit_saturated']

@@ -49,8 +49,9 @@ def test_force_is_odd(tire: TireParams) -> None:
     alphas = np.concatenate([np.linspace(-1.0, 1.0, 401), [1e-9, 3e-5, 0.2, 1.3, 20.0]])
     for a in alphas:
         a = float(a)
-        assert lateral_force(-a, tire) == pytest.approx(-lateral_force(a, tire),
-                                                        abs=1e-12 * tire.d_n)
+        assert lateral_force(-a, tire) == pytest.approx(
+            -lateral_force(a, tire), abs=1e-12 * tire.d_n
+        )
     assert lateral_force(0.0, tire) == 0.0
 
 
@@ -147,5 +148,6 @@ def test_the_compiled_curve_is_the_stage_classes_curve():
     for fn in (kernels.tire_force, kernels.python_twin().tire_force):
         got = np.array([fn(7.0, 1.4, 30000.0, float(a)) for a in alphas])
         assert np.allclose(got, batch, rtol=1e-15, atol=1e-9)
-        assert all(fn(7.0, 1.4, 30000.0, float(a)) == pacejka(7.0, 1.4, 30000.0, float(a))
-                   for a in alphas)
+        assert all(
+            fn(7.0, 1.4, 30000.0, float(a)) == pacejka(7.0, 1.4, 30000.0, float(a)) for a in alphas
+        )

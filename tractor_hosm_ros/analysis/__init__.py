@@ -12,32 +12,49 @@ Modules: :mod:`.run` (reading and checking a run), :mod:`.geometry`, :mod:`.metr
 
 from .figures import FIGURES
 from .geometry import (
-                       VehicleGeometry,
-                       ideal_path,
-                       lateral_offset_m,
-                       speed_from_path_mps,
-                       vehicle_geometry,
+    VehicleGeometry,
+    ideal_path,
+    lateral_offset_m,
+    speed_from_path_mps,
+    vehicle_geometry,
 )
 from .metrics import run_metrics
 from .pipeline import REPORT_FORMATS, analyze, default_out_dir
 from .report import AnalysisOutput
 from .run import (
-                       AnalysisError,
-                       Run,
-                       RunDataError,
-                       check_columns,
-                       config_of,
-                       has_estimator,
-                       load_run,
-                       read_run_csv,
-                       read_summary,
+    AnalysisError,
+    Run,
+    RunDataError,
+    check_columns,
+    config_of,
+    has_estimator,
+    load_run,
+    read_run_csv,
+    read_summary,
 )
 from .style import FigureSpec, scaled_unit
 
 __all__ = [
-    'AnalysisError', 'AnalysisOutput', 'FIGURES', 'FigureSpec', 'REPORT_FORMATS', 'Run',
-    'RunDataError', 'VehicleGeometry', 'analyze', 'check_columns', 'config_of',
-    'default_out_dir', 'has_estimator', 'ideal_path', 'lateral_offset_m', 'load_run',
-    'read_run_csv', 'read_summary', 'run_metrics', 'scaled_unit', 'speed_from_path_mps',
+    'AnalysisError',
+    'AnalysisOutput',
+    'FIGURES',
+    'FigureSpec',
+    'REPORT_FORMATS',
+    'Run',
+    'RunDataError',
+    'VehicleGeometry',
+    'analyze',
+    'check_columns',
+    'config_of',
+    'default_out_dir',
+    'has_estimator',
+    'ideal_path',
+    'lateral_offset_m',
+    'load_run',
+    'read_run_csv',
+    'read_summary',
+    'run_metrics',
+    'scaled_unit',
+    'speed_from_path_mps',
     'vehicle_geometry',
 ]

@@ -25,11 +25,11 @@ class VehicleGeometry:
 
     heading_rad: np.ndarray
     implement_heading_rad: np.ndarray
-    cg: np.ndarray             # (n, 2)
-    front_axle: np.ndarray     # (n, 2)
-    rear_axle: np.ndarray      # (n, 2)
-    hitch: np.ndarray          # (n, 2)
-    implement_cg: np.ndarray   # (n, 2)
+    cg: np.ndarray  # (n, 2)
+    front_axle: np.ndarray  # (n, 2)
+    rear_axle: np.ndarray  # (n, 2)
+    hitch: np.ndarray  # (n, 2)
+    implement_cg: np.ndarray  # (n, 2)
     implement_axle: np.ndarray  # (n, 2)
 
 
@@ -43,14 +43,20 @@ def vehicle_geometry(cols: Mapping[str, np.ndarray], cfg: Config) -> VehicleGeom
     cg = np.column_stack([cols['x_m'], cols['y_m']])
     hitch = cg - v.l_p_m * u_t
     return VehicleGeometry(
-        heading_rad=psi, implement_heading_rad=psi_i, cg=cg,
-        front_axle=cg + v.l_f_t_m * u_t, rear_axle=cg - v.l_r_t_m * u_t, hitch=hitch,
+        heading_rad=psi,
+        implement_heading_rad=psi_i,
+        cg=cg,
+        front_axle=cg + v.l_f_t_m * u_t,
+        rear_axle=cg - v.l_r_t_m * u_t,
+        hitch=hitch,
         implement_cg=hitch - v.l_f_i_m * u_i,
-        implement_axle=hitch - (v.l_f_i_m + v.l_r_i_m) * u_i)
+        implement_axle=hitch - (v.l_f_i_m + v.l_r_i_m) * u_i,
+    )
 
 
-def implement_off_tracking_m(cols: Mapping[str, np.ndarray], cfg: Config,
-                             geo: VehicleGeometry | None = None) -> np.ndarray:
+def implement_off_tracking_m(
+    cols: Mapping[str, np.ndarray], cfg: Config, geo: VehicleGeometry | None = None
+) -> np.ndarray:
     """The implement's off-tracking (m): signed lateral offset of its axle from the path of
     the tractor's CG (positive to the left of travel), per tick."""
     v = cfg.vehicle
@@ -100,7 +106,7 @@ def lateral_offset_m(path: np.ndarray, points: np.ndarray, lag_m: float = 0.0) -
     """
     ds_all = np.hypot(*np.diff(path, axis=0).T)
     s_all = np.concatenate([[0.0], np.cumsum(ds_all)])  # arclength at each tick
-    keep = np.concatenate([[True], ds_all > 1e-12])     # interpolation needs increasing s
+    keep = np.concatenate([[True], ds_all > 1e-12])  # interpolation needs increasing s
     s, xy = s_all[keep], path[keep]
     if s.size < 2:
         raise RunDataError('the path does not move: no lateral offset can be computed')
@@ -111,10 +117,16 @@ def lateral_offset_m(path: np.ndarray, points: np.ndarray, lag_m: float = 0.0) -
     def foot(sq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         phi = np.interp(sq, s_mid, phi_mid)
         before, after = np.minimum(sq, 0.0), np.maximum(sq - s[-1], 0.0)
-        x = (np.interp(sq, s, xy[:, 0]) + before * math.cos(phi_mid[0])
-             + after * math.cos(phi_mid[-1]))
-        y = (np.interp(sq, s, xy[:, 1]) + before * math.sin(phi_mid[0])
-             + after * math.sin(phi_mid[-1]))
+        x = (
+            np.interp(sq, s, xy[:, 0])
+            + before * math.cos(phi_mid[0])
+            + after * math.cos(phi_mid[-1])
+        )
+        y = (
+            np.interp(sq, s, xy[:, 1])
+            + before * math.sin(phi_mid[0])
+            + after * math.sin(phi_mid[-1])
+        )
         return np.column_stack([x, y]), phi
 
     s_q = s_all - lag_m

@@ -76,96 +76,145 @@ class Grid:
 
 # --- do no harm -------------------------------------------------------------------------------
 
+
 def _do_no_harm(config: str) -> dict[str, Any]:
-    return {'scenarios': tuple(sorted(scenario_names())),
-            'controllers': _law_against_none(config),
-            'sensors': tuple(PRESETS['sensors']), 'actuators': tuple(PRESETS['actuators']),
-            'seeds': 20}
+    return {
+        'scenarios': tuple(sorted(scenario_names())),
+        'controllers': _law_against_none(config),
+        'sensors': tuple(PRESETS['sensors']),
+        'actuators': tuple(PRESETS['actuators']),
+        'seeds': 20,
+    }
 
 
 def _do_no_harm_table(result: StudyResult) -> str:
     spec = result.spec
     law = next((m, p) for m, p in spec.controllers if m != 'none')
     none_s = next(p for m, p in spec.controllers if m == 'none')
-    lines = ['| scenario | sensors | actuators | ratio median | ratio p95 | ratio worst | '
-             'verdict | target |', '|---|---|---|---|---|---|---|---|']
+    lines = [
+        '| scenario | sensors | actuators | ratio median | ratio p95 | ratio worst | '
+        'verdict | target |',
+        '|---|---|---|---|---|---|---|---|',
+    ]
     harm = []
     for (label, mode), cell in result.cells.items():
         if mode != law[0]:
             continue
         s, d = cell.summary(), cell.dims
         r = s['ratio']
-        target = TARGETS.get(d['scenario']) if (d['sensors'], d['actuators']) == (
-            'rtk_ins', 'typical') else None
-        mark = '' if target is None else (
-            f'≤ {target}: ' + ('met' if r['p95'] <= target else 'not met'))
+        target = (
+            TARGETS.get(d['scenario'])
+            if (d['sensors'], d['actuators']) == ('rtk_ins', 'typical')
+            else None
+        )
+        mark = (
+            ''
+            if target is None
+            else (f'≤ {target}: ' + ('met' if r['p95'] <= target else 'not met'))
+        )
         if r['p95'] > 1.0:
-            harm.append(f"{d['scenario']}/{d['sensors']}/{d['actuators']}")
-        lines.append(f"| {d['scenario']} | {d['sensors']} | {d['actuators']} | "
-                     f"{_f3(r['median'])} | {_f3(r['p95'])} | {_f3(r['worst'])} | "
-                     f"{s['verdict']} | {mark} |")
+            harm.append(f'{d["scenario"]}/{d["sensors"]}/{d["actuators"]}')
+        lines.append(
+            f'| {d["scenario"]} | {d["sensors"]} | {d["actuators"]} | '
+            f'{_f3(r["median"])} | {_f3(r["p95"])} | {_f3(r["worst"])} | '
+            f'{s["verdict"]} | {mark} |'
+        )
     last = spec.first_seed + spec.seeds - 1
-    lines += ['', f'{len(result.descriptions)} variants, {spec.seeds} noise seeds each '
-              f'({spec.first_seed}–{last}), law {law[0]} at {law[1] * 1e3:g} ms against none at '
-              f'{none_s * 1e3:g} ms '
-              f'on {spec.config}; ratio p95 > 1 in {len(harm)} variants'
-              + (f' ({", ".join(harm)})' if harm else '')
-              + f'; wall time {result.wall_time_s:.0f} s']
+    lines += [
+        '',
+        f'{len(result.descriptions)} variants, {spec.seeds} noise seeds each '
+        f'({spec.first_seed}–{last}), law {law[0]} at {law[1] * 1e3:g} ms against none at '
+        f'{none_s * 1e3:g} ms '
+        f'on {spec.config}; ratio p95 > 1 in {len(harm)} variants'
+        + (f' ({", ".join(harm)})' if harm else '')
+        + f'; wall time {result.wall_time_s:.0f} s',
+    ]
     return '\n'.join(lines)
 
 
 # --- robustness -------------------------------------------------------------------------------
 
+
 def _robustness(config: str) -> dict[str, Any]:
-    return {'scenarios': CORRECTION_MATTERS, 'controllers': _law_against_none(config),
-            'plants': 1000, 'plant_spread': 0.10, 'plant_seed': 0, 'seeds': 1,
-            'first_seed': 1}
+    return {
+        'scenarios': CORRECTION_MATTERS,
+        'controllers': _law_against_none(config),
+        'plants': 1000,
+        'plant_spread': 0.10,
+        'plant_seed': 0,
+        'seeds': 1,
+        'first_seed': 1,
+    }
 
 
 def _robustness_table(result: StudyResult) -> str:
     spec = result.spec
-    lines = ['| scenario | controller | RMS e_y (m/s) median / p95 / worst | RMS e_z (rad/s) '
-             'median / p95 / worst | ratio to none median / p95 / worst | diverged |',
-             '|---|---|---|---|---|---|']
+    lines = [
+        '| scenario | controller | RMS e_y (m/s) median / p95 / worst | RMS e_z (rad/s) '
+        'median / p95 / worst | ratio to none median / p95 / worst | diverged |',
+        '|---|---|---|---|---|---|',
+    ]
     for (label, mode), cell in result.cells.items():
         s = cell.summary()
         ratio = '—' if mode == 'none' else _stats(s['ratio'])
-        lines.append(f"| {label} | {cell.label} | {_stats(s['metrics']['rms_e_y_mps'])} | "
-                     f"{_stats(s['metrics']['rms_e_z_rps'])} | {ratio} | "
-                     f"{s['diverged']}/{s['seeds']} |")
+        lines.append(
+            f'| {label} | {cell.label} | {_stats(s["metrics"]["rms_e_y_mps"])} | '
+            f'{_stats(s["metrics"]["rms_e_z_rps"])} | {ratio} | '
+            f'{s["diverged"]}/{s["seeds"]} |'
+        )
     spread = spec.plant_spread
-    per = (f'plant j with noise seed {spec.first_seed} + j' if spec.seeds == 1 else
-           f'plant j with the {spec.seeds} noise seeds from {spec.first_seed} + {spec.seeds}j')
-    lines += ['', f'{spec.plants or spec.seeds} plants per scenario, each of the seven factors '
-              f'of doc/model.md §8 uniform in [{1 - spread:.2f}, {1 + spread:.2f}] (plant seed '
-              f'{spec.plant_seed}), {per}; the ratio is per run against no correction on the '
-              f'same plant and seed; wall time {result.wall_time_s:.0f} s.']
+    per = (
+        f'plant j with noise seed {spec.first_seed} + j'
+        if spec.seeds == 1
+        else f'plant j with the {spec.seeds} noise seeds from {spec.first_seed} + {spec.seeds}j'
+    )
+    lines += [
+        '',
+        f'{spec.plants or spec.seeds} plants per scenario, each of the seven factors '
+        f'of doc/model.md §8 uniform in [{1 - spread:.2f}, {1 + spread:.2f}] (plant seed '
+        f'{spec.plant_seed}), {per}; the ratio is per run against no correction on the '
+        f'same plant and seed; wall time {result.wall_time_s:.0f} s.',
+    ]
     return '\n'.join(lines)
 
 
 # --- the estimator under noise ----------------------------------------------------------------
 
+
 def noise_axis(config: str, values: tuple[float, ...] = NOISE_MPS) -> Axis:
     """σ on the measured lateral velocity, σ/10 rad/s on the yaw rate."""
     return 'sigma_v_y_mps', tuple(
         (s, {'sensors.tractor_v_y.noise_std': s, 'sensors.tractor_yaw_rate.noise_std': s / 10.0})
-        for s in values)
+        for s in values
+    )
 
 
 def gain_axis(config: str, scales: tuple[float, ...] = GAIN_SCALES) -> Axis:
     """The estimator's Lipschitz constant times ``c``: ``λ₁ ·√c``, ``λ₂ · c`` (both channels,
     from the gains of ``config``)."""
     e = load_config(config_path(config)).estimator
-    return 'gain_scale', tuple((c, {
-        'estimator.lambda1_y': e.lambda1_y * c ** 0.5, 'estimator.lambda2_y': e.lambda2_y * c,
-        'estimator.lambda1_z': e.lambda1_z * c ** 0.5, 'estimator.lambda2_z': e.lambda2_z * c})
-        for c in scales)
+    return 'gain_scale', tuple(
+        (
+            c,
+            {
+                'estimator.lambda1_y': e.lambda1_y * c**0.5,
+                'estimator.lambda2_y': e.lambda2_y * c,
+                'estimator.lambda1_z': e.lambda1_z * c**0.5,
+                'estimator.lambda2_z': e.lambda2_z * c,
+            },
+        )
+        for c in scales
+    )
 
 
 def _hosm_noise(config: str) -> dict[str, Any]:
-    return {'scenarios': ('paper',), 'controllers': (('none', 0.001), ('hosm', 0.001)),
-            'seeds': 5, 'overrides': {'scenario.duration_s': 15.0},
-            'vary': (noise_axis(config), gain_axis(config))}
+    return {
+        'scenarios': ('paper',),
+        'controllers': (('none', 0.001), ('hosm', 0.001)),
+        'seeds': 5,
+        'overrides': {'scenario.duration_s': 15.0},
+        'vary': (noise_axis(config), gain_axis(config)),
+    }
 
 
 def _hosm_noise_table(result: StudyResult) -> str:
@@ -176,30 +225,46 @@ def _hosm_noise_table(result: StudyResult) -> str:
             continue
         s = cell.summary()
         m = s['metrics']
-        rows.append({'sigma': cell.dims.get('sigma_v_y_mps'),
-                     'c': cell.dims.get('gain_scale'), 'label': label,
-                     'chi_y': _median(m['rms_chi2_minus_delta_y_after_1s']),
-                     'chi_z': _median(m['rms_chi2_minus_delta_z_after_1s']),
-                     'delta_y': _median(m['rms_delta_y_true_after_1s']),
-                     'ratio': s['ratio'], 'diverged': f"{s['diverged']}/{s['seeds']}"})
-    lines = ['| σ v_y (m/s) | gain scale c | RMS χ₂,y − δ_y (m/s²) | RMS χ₂,z − δ_z (rad/s²) '
-             '| ratio to none, median | worst | diverged |', '|---|---|---|---|---|---|---|']
+        rows.append(
+            {
+                'sigma': cell.dims.get('sigma_v_y_mps'),
+                'c': cell.dims.get('gain_scale'),
+                'label': label,
+                'chi_y': _median(m['rms_chi2_minus_delta_y_after_1s']),
+                'chi_z': _median(m['rms_chi2_minus_delta_z_after_1s']),
+                'delta_y': _median(m['rms_delta_y_true_after_1s']),
+                'ratio': s['ratio'],
+                'diverged': f'{s["diverged"]}/{s["seeds"]}',
+            }
+        )
+    lines = [
+        '| σ v_y (m/s) | gain scale c | RMS χ₂,y − δ_y (m/s²) | RMS χ₂,z − δ_z (rad/s²) '
+        '| ratio to none, median | worst | diverged |',
+        '|---|---|---|---|---|---|---|',
+    ]
     for r in rows:
         same = [x for x in rows if x['sigma'] == r['sigma']]
         best = min(same, key=lambda x: x['chi_y'] if math.isfinite(x['chi_y']) else math.inf)
         star = ' **(best)**' if best is r else ''
-        lines.append(f"| {r['sigma']:g} | {r['c']:g}{star} | {r['chi_y']:.3g} | "
-                     f"{r['chi_z']:.3g} | {r['ratio']['median']:.3g} | "
-                     f"{r['ratio']['worst']:.3g} | {r['diverged']} |")
+        lines.append(
+            f'| {r["sigma"]:g} | {r["c"]:g}{star} | {r["chi_y"]:.3g} | '
+            f'{r["chi_z"]:.3g} | {r["ratio"]["median"]:.3g} | '
+            f'{r["ratio"]["worst"]:.3g} | {r["diverged"]} |'
+        )
     duration = next(iter(result.configs.values())).scenario.duration_s
-    lines += ['', f'hosm at 1 ms on the paper scenario ({duration:g} s), {spec.seeds} noise '
-              f'seeds per cell, yaw-rate noise σ/10 rad/s; RMS δ_y of the true plant '
-              f"{rows[0]['delta_y']:.3g} m/s²; wall time {result.wall_time_s:.0f} s"
-              if rows else '(no hosm cell)']
+    lines += [
+        '',
+        f'hosm at 1 ms on the paper scenario ({duration:g} s), {spec.seeds} noise '
+        f'seeds per cell, yaw-rate noise σ/10 rad/s; RMS δ_y of the true plant '
+        f'{rows[0]["delta_y"]:.3g} m/s²; wall time {result.wall_time_s:.0f} s'
+        if rows
+        else '(no hosm cell)',
+    ]
     return '\n'.join(lines)
 
 
 # --- helpers ----------------------------------------------------------------------------------
+
 
 def _f3(v: float) -> str:
     return '∞' if math.isinf(v) else f'{v:.3f}'
@@ -212,21 +277,38 @@ def _g3(v: float) -> str:
 def _stats(st: dict[str, float] | None) -> str:
     if st is None:
         return '—'
-    return f"{_g3(st['median'])} / {_g3(st['p95'])} / {_g3(st['worst'])}"
+    return f'{_g3(st["median"])} / {_g3(st["p95"])} / {_g3(st["worst"])}'
 
 
 def _median(st: dict[str, float] | None) -> float:
     return math.nan if st is None else st['median']
 
 
-GRIDS: dict[str, Grid] = {g.name: g for g in (
-    Grid('do-no-harm', 'the by-wire default against none on every scenario x sensor preset x '
-         'actuator preset, 20 seeds', _do_no_harm, _do_no_harm_table),
-    Grid('robustness', 'the by-wire default and none on 1000 true plants (+-10 %) per scenario '
-         'where correction matters', _robustness, _robustness_table),
-    Grid('hosm-noise', 'hosm at 1 ms under measurement noise: 5 noise levels x 5 estimator gain '
-         'scales, 5 seeds, 15 s (--vary sigma_v_y_mps=... or gain_scale=... picks others)',
-         _hosm_noise, _hosm_noise_table,
-         {'sigma_v_y_mps': noise_axis, 'gain_scale': gain_axis}),
-)}
+GRIDS: dict[str, Grid] = {
+    g.name: g
+    for g in (
+        Grid(
+            'do-no-harm',
+            'the by-wire default against none on every scenario x sensor preset x '
+            'actuator preset, 20 seeds',
+            _do_no_harm,
+            _do_no_harm_table,
+        ),
+        Grid(
+            'robustness',
+            'the by-wire default and none on 1000 true plants (+-10 %) per scenario '
+            'where correction matters',
+            _robustness,
+            _robustness_table,
+        ),
+        Grid(
+            'hosm-noise',
+            'hosm at 1 ms under measurement noise: 5 noise levels x 5 estimator gain '
+            'scales, 5 seeds, 15 s (--vary sigma_v_y_mps=... or gain_scale=... picks others)',
+            _hosm_noise,
+            _hosm_noise_table,
+            {'sigma_v_y_mps': noise_axis, 'gain_scale': gain_axis},
+        ),
+    )
+}
 """The named grids, by name."""

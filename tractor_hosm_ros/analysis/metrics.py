@@ -54,20 +54,37 @@ def run_info(run: Run, cfg: Config | None, estimator: bool) -> dict[str, Any]:
     """Description of a run for ``metrics.json`` and the report (JSON-able)."""
     t = run.columns['t_s']
     info: dict[str, Any] = {
-        'source': run.source, 'format': run.info.get('format'),
-        'ticks': int(t.size), 't_first_s': float(t[0]), 't_last_s': float(t[-1]),
-        'period_s': float(np.median(np.diff(t))), 'estimator': estimator,
+        'source': run.source,
+        'format': run.info.get('format'),
+        'ticks': int(t.size),
+        't_first_s': float(t[0]),
+        't_last_s': float(t[-1]),
+        'period_s': float(np.median(np.diff(t))),
+        'estimator': estimator,
         'config_source': run.info.get('config_source'),
     }
     if cfg is not None:
-        info.update({'controller': cfg.controller.mode, 'plant': cfg.plant.model,
-                     'plant_form': cfg.plant.form, 'maneuver': cfg.maneuver.kind,
-                     'v_x_kmh': cfg.scenario.v_x_kmh,
-                     'configured_period_s': cfg.controller.period_s})
+        info.update(
+            {
+                'controller': cfg.controller.mode,
+                'plant': cfg.plant.model,
+                'plant_form': cfg.plant.form,
+                'maneuver': cfg.maneuver.kind,
+                'v_x_kmh': cfg.scenario.v_x_kmh,
+                'configured_period_s': cfg.controller.period_s,
+            }
+        )
     else:
-        info.update({'controller': None, 'plant': None, 'plant_form': None, 'maneuver': None,
-                     'v_x_kmh': speed_from_path_mps(run.columns) * 3.6,
-                     'v_x_from': 'recorded path'})
+        info.update(
+            {
+                'controller': None,
+                'plant': None,
+                'plant_form': None,
+                'maneuver': None,
+                'v_x_kmh': speed_from_path_mps(run.columns) * 3.6,
+                'v_x_from': 'recorded path',
+            }
+        )
     for key, value in run.info.items():
         if key not in ('format', 'config_source'):
             info.setdefault(key, value)

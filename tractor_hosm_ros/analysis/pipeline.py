@@ -24,9 +24,14 @@ def default_out_dir(source: str | pathlib.Path) -> pathlib.Path:
     return p.parent / f'{stem}_analysis'
 
 
-def analyze(run: Run, out_dir: str | pathlib.Path, *, dpi: float = 110.0,
-            reports: Sequence[str] = REPORT_FORMATS,
-            progress: Callable[[str], None] | None = None) -> AnalysisOutput:
+def analyze(
+    run: Run,
+    out_dir: str | pathlib.Path,
+    *,
+    dpi: float = 110.0,
+    reports: Sequence[str] = REPORT_FORMATS,
+    progress: Callable[[str], None] | None = None,
+) -> AnalysisOutput:
     """Write the metrics, the figures and the report page of ``run`` into ``out_dir``.
 
     Parameters
@@ -53,30 +58,35 @@ def analyze(run: Run, out_dir: str | pathlib.Path, *, dpi: float = 110.0,
     run.columns = check_columns(run.columns, run.source)
     cfg = config_of(run)
     if not all(r in REPORT_FORMATS for r in reports):
-        raise AnalysisError(f'unknown report format in {list(reports)}; '
-                            f'choose from {", ".join(REPORT_FORMATS)}')
+        raise AnalysisError(
+            f'unknown report format in {list(reports)}; choose from {", ".join(REPORT_FORMATS)}'
+        )
     out_path = pathlib.Path(out_dir)
     try:
         out_path.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise AnalysisError(f'cannot create the output directory {out_path}: '
-                            f'{err.strerror}') from err
+        raise AnalysisError(
+            f'cannot create the output directory {out_path}: {err.strerror}'
+        ) from err
     metrics = run_metrics(run, cfg)
     result = AnalysisOutput(out_path, out_path / 'metrics.json', metrics=metrics)
     estimator = bool(metrics['run']['estimator'])
     if cfg is None:
-        result.notes.append('The run carries no configuration: the speed was recovered from '
-                            'the recorded path, the implement is not drawn in the field view '
-                            'and no parameters are listed (give --json or --config).')
+        result.notes.append(
+            'The run carries no configuration: the speed was recovered from '
+            'the recorded path, the implement is not drawn in the field view '
+            'and no parameters are listed (give --json or --config).'
+        )
     if not estimator:
         mode = cfg.controller.mode if cfg is not None else 'unknown'
-        reason = (f'this run had no estimator (controller mode {mode}; the χ columns are '
-                  'zero)')
+        reason = f'this run had no estimator (controller mode {mode}; the χ columns are zero)'
         for spec in FIGURES:
             if spec.needs_estimator:
                 result.skipped[spec.name] = reason
-        result.notes.append(f'Figures 8 and 9 (estimator outputs) are not drawn: {reason}. The '
-                            'true lumped uncertainty δ is still summarised in the metrics.')
+        result.notes.append(
+            f'Figures 8 and 9 (estimator outputs) are not drawn: {reason}. The '
+            'true lumped uncertainty δ is still summarised in the metrics.'
+        )
     write_text(result.metrics_path, json.dumps(metrics, indent=2, allow_nan=False) + '\n')
 
     matplotlib = load_matplotlib()

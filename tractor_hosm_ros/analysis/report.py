@@ -78,55 +78,90 @@ class AnalysisOutput:
 
 def _describe_run(metrics: Mapping[str, Any]) -> list[tuple[str, str]]:
     r = metrics['run']
-    rows = [('source', f"{r['source']} ({r.get('format')})"),
-            ('ticks', f"{r['ticks']} from {r['t_first_s']:g} s to {r['t_last_s']:g} s, period "
-                      f"{r['period_s'] * 1e3:.4g} ms"),
-            ('controller', _fmt(r.get('controller'))), ('plant', _fmt(r.get('plant'))),
-            ('AFS form', _fmt(r.get('plant_form'))), ('maneuver', _fmt(r.get('maneuver'))),
-            ('speed v_x', f"{r['v_x_kmh']:.4g} km/h"
-                          + (' (from the recorded path)' if r.get('v_x_from') else '')),
-            ('estimator', _fmt(r['estimator'])),
-            ('configuration from', _fmt(r.get('config_source')))]
+    rows = [
+        ('source', f'{r["source"]} ({r.get("format")})'),
+        (
+            'ticks',
+            f'{r["ticks"]} from {r["t_first_s"]:g} s to {r["t_last_s"]:g} s, period '
+            f'{r["period_s"] * 1e3:.4g} ms',
+        ),
+        ('controller', _fmt(r.get('controller'))),
+        ('plant', _fmt(r.get('plant'))),
+        ('AFS form', _fmt(r.get('plant_form'))),
+        ('maneuver', _fmt(r.get('maneuver'))),
+        (
+            'speed v_x',
+            f'{r["v_x_kmh"]:.4g} km/h' + (' (from the recorded path)' if r.get('v_x_from') else ''),
+        ),
+        ('estimator', _fmt(r['estimator'])),
+        ('configuration from', _fmt(r.get('config_source'))),
+    ]
     summary = r.get('summary') or {}
     if summary:
-        rows.append(('outcome', f"{summary.get('message', '—')}; actuator limit reached on "
-                                f"{_fmt(summary.get('saturated_ticks'))} ticks"))
+        rows.append(
+            (
+                'outcome',
+                f'{summary.get("message", "—")}; actuator limit reached on '
+                f'{_fmt(summary.get("saturated_ticks"))} ticks',
+            )
+        )
     return rows
 
 
 def _md_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
     def cell(s: str) -> str:
         return str(s).replace('|', '\\|')
+
     lines = ['| ' + ' | '.join(header) + ' |', '|' + '---|' * len(header)]
     lines += ['| ' + ' | '.join(cell(c) for c in row) + ' |' for row in rows]
     return '\n'.join(lines)
 
 
-def write_markdown_report(path: pathlib.Path, out: AnalysisOutput, cfg: Config | None,
-                          title: str) -> pathlib.Path:
+def write_markdown_report(
+    path: pathlib.Path, out: AnalysisOutput, cfg: Config | None, title: str
+) -> pathlib.Path:
     """``report.md``: run, metrics, every figure (relative paths), notes, configuration."""
-    parts = [f'# {title}', '', _md_table(('run', ''), _describe_run(out.metrics)), '',
-             '## Metrics', '', _md_table(('quantity', 'value', 'in degrees'),
-                                         metrics_rows(out.metrics)), '']
+    parts = [
+        f'# {title}',
+        '',
+        _md_table(('run', ''), _describe_run(out.metrics)),
+        '',
+        '## Metrics',
+        '',
+        _md_table(('quantity', 'value', 'in degrees'), metrics_rows(out.metrics)),
+        '',
+    ]
     if out.notes:
         parts += ['## Notes', ''] + [f'- {n}' for n in out.notes] + ['']
     parts += ['## Figures', '']
     for spec in FIGURES:
         if spec.name in out.figures:
-            parts += [f'### {spec.label}: {spec.title}', '',
-                      f'![{spec.label}: {spec.title}]({out.figures[spec.name].name})', '',
-                      spec.caption, '']
+            parts += [
+                f'### {spec.label}: {spec.title}',
+                '',
+                f'![{spec.label}: {spec.title}]({out.figures[spec.name].name})',
+                '',
+                spec.caption,
+                '',
+            ]
         else:
-            parts += [f'### {spec.label}: {spec.title}', '',
-                      f'*Not drawn: {out.skipped.get(spec.name, "")}*', '']
+            parts += [
+                f'### {spec.label}: {spec.title}',
+                '',
+                f'*Not drawn: {out.skipped.get(spec.name, "")}*',
+                '',
+            ]
     parts += ['## Configuration', '']
     if cfg is None:
         parts += ['The run carries no configuration (give `--json` or `--config`).', '']
     else:
-        parts += ['Every parameter of the run; *source* is the label of the package default '
-                  '(paper or assumption, as in doc/model.md), or says that the run changed it.', '',
-                  _md_table(('parameter', 'value', 'unit', 'description', 'source'),
-                            config_rows(cfg)), '']
+        parts += [
+            'Every parameter of the run; *source* is the label of the package default '
+            '(paper or assumption, as in doc/model.md), or says that the run changed it.',
+            '',
+            _md_table(('parameter', 'value', 'unit', 'description', 'source'), config_rows(cfg)),
+            '',
+        ]
     write_text(path, '\n'.join(parts))
     return path
 
@@ -145,48 +180,66 @@ nav a { margin-right: 1em; }
 """
 
 
-def write_html_report(path: pathlib.Path, out: AnalysisOutput, cfg: Config | None,
-                      title: str) -> pathlib.Path:
+def write_html_report(
+    path: pathlib.Path, out: AnalysisOutput, cfg: Config | None, title: str
+) -> pathlib.Path:
     """``report.html``: the same content as the Markdown report, figures by relative path."""
     e = html.escape
 
     def table(header: Sequence[str], rows: Iterable[Sequence[str]], num: Sequence[int] = ()) -> str:
         head = ''.join(f'<th>{e(h)}</th>' for h in header)
-        body = ''.join('<tr>' + ''.join(
-            f'<td class="num">{e(str(c))}</td>' if i in num else f'<td>{e(str(c))}</td>'
-            for i, c in enumerate(row)) + '</tr>' for row in rows)
+        body = ''.join(
+            '<tr>'
+            + ''.join(
+                f'<td class="num">{e(str(c))}</td>' if i in num else f'<td>{e(str(c))}</td>'
+                for i, c in enumerate(row)
+            )
+            + '</tr>'
+            for row in rows
+        )
         return f'<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
 
-    parts = [f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{e(title)}'
-             f'</title><style>{_HTML_STYLE}</style></head><body>', f'<h1>{e(title)}</h1>',
-             '<nav>' + ''.join(f'<a href="#{s.name}">{e(s.label)}</a>' for s in FIGURES)
-             + '<a href="#configuration">Configuration</a></nav>',
-             table(('run', ''), _describe_run(out.metrics)),
-             '<h2>Metrics</h2>', table(('quantity', 'value', 'in degrees'),
-                                       metrics_rows(out.metrics), num=(1, 2))]
+    parts = [
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{e(title)}'
+        f'</title><style>{_HTML_STYLE}</style></head><body>',
+        f'<h1>{e(title)}</h1>',
+        '<nav>'
+        + ''.join(f'<a href="#{s.name}">{e(s.label)}</a>' for s in FIGURES)
+        + '<a href="#configuration">Configuration</a></nav>',
+        table(('run', ''), _describe_run(out.metrics)),
+        '<h2>Metrics</h2>',
+        table(('quantity', 'value', 'in degrees'), metrics_rows(out.metrics), num=(1, 2)),
+    ]
     if out.notes:
-        parts.append('<h2>Notes</h2>' + ''.join(f'<p class="note">{e(n)}</p>'
-                                                for n in out.notes))
+        parts.append('<h2>Notes</h2>' + ''.join(f'<p class="note">{e(n)}</p>' for n in out.notes))
     parts.append('<h2>Figures</h2>')
     for spec in FIGURES:
         head = f'<h3 id="{spec.name}">{e(spec.label)}: {e(spec.title)}</h3>'
         if spec.name in out.figures:
             src = e(out.figures[spec.name].name)
-            parts.append(f'{head}<figure><img src="{src}" alt="{e(spec.label)}: '
-                         f'{e(spec.title)}"><figcaption>{e(spec.caption)}</figcaption>'
-                         '</figure>')
+            parts.append(
+                f'{head}<figure><img src="{src}" alt="{e(spec.label)}: '
+                f'{e(spec.title)}"><figcaption>{e(spec.caption)}</figcaption>'
+                '</figure>'
+            )
         else:
-            parts.append(f'{head}<p class="note">Not drawn: '
-                         f'{e(out.skipped.get(spec.name, ""))}</p>')
+            parts.append(
+                f'{head}<p class="note">Not drawn: {e(out.skipped.get(spec.name, ""))}</p>'
+            )
     parts.append('<h2 id="configuration">Configuration</h2>')
     if cfg is None:
         parts.append('<p>The run carries no configuration (give --json or --config).</p>')
     else:
-        parts.append('<p>Every parameter of the run; <em>source</em> is the label of the '
-                     'package default (paper or assumption, as in doc/model.md), or says that the '
-                     'run changed it.</p>')
-        parts.append(table(('parameter', 'value', 'unit', 'description', 'source'),
-                           config_rows(cfg), num=(1,)))
+        parts.append(
+            '<p>Every parameter of the run; <em>source</em> is the label of the '
+            'package default (paper or assumption, as in doc/model.md), or says that the '
+            'run changed it.</p>'
+        )
+        parts.append(
+            table(
+                ('parameter', 'value', 'unit', 'description', 'source'), config_rows(cfg), num=(1,)
+            )
+        )
     parts.append('</body></html>\n')
     write_text(path, '\n'.join(parts))
     return path

@@ -32,8 +32,15 @@ from ..core.simulate import (
 
 CHI_COLUMNS = ('chi1_y', 'chi2_y', 'chi1_z', 'chi2_z')
 BAG_SUFFIXES = ('.mcap',)
-SUMMARY_KEYS = ('success', 'message', 'duration_s', 'any_limit_saturated', 'saturated_ticks',
-                'wall_time_s', 'real_time_factor')
+SUMMARY_KEYS = (
+    'success',
+    'message',
+    'duration_s',
+    'any_limit_saturated',
+    'saturated_ticks',
+    'wall_time_s',
+    'real_time_factor',
+)
 
 
 class AnalysisError(TractorHosmError):
@@ -115,7 +122,8 @@ def read_run_csv(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], list[
             if missing:
                 raise RunDataError(
                     f'{p}:1: not a tractor-hosm run CSV: missing column(s) '
-                    f'{", ".join(missing)} (expected the header {_expected_header()})')
+                    f'{", ".join(missing)} (expected the header {_expected_header()})'
+                )
             dup = sorted({h for h in header if header.count(h) > 1})
             if dup:
                 raise RunDataError(f'{p}:1: column(s) {", ".join(dup)} appear more than once')
@@ -125,23 +133,28 @@ def read_run_csv(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], list[
                     continue  # blank line
                 line = reader.line_num
                 if len(row) != n:
-                    raise RunDataError(f'{p}:{line}: {len(row)} values, the header has {n} '
-                                       '(truncated or malformed row)')
+                    raise RunDataError(
+                        f'{p}:{line}: {len(row)} values, the header has {n} '
+                        '(truncated or malformed row)'
+                    )
                 values: list[float] = []
                 for name, text in zip(header, row):
                     try:
                         v = float(text)
                     except ValueError:
-                        raise RunDataError(f'{p}:{line}: column {name}: {text.strip()!r} is '
-                                           'not a number') from None
+                        raise RunDataError(
+                            f'{p}:{line}: column {name}: {text.strip()!r} is not a number'
+                        ) from None
                     if not math.isfinite(v):
-                        raise RunDataError(f'{p}:{line}: column {name}: value {text.strip()} '
-                                           'is not finite')
+                        raise RunDataError(
+                            f'{p}:{line}: column {name}: value {text.strip()} is not finite'
+                        )
                     values.append(v)
                 rows.append(values)
         except StopIteration:
-            raise RunDataError(f'{p}: empty file (expected the header '
-                               f'{_expected_header()})') from None
+            raise RunDataError(
+                f'{p}: empty file (expected the header {_expected_header()})'
+            ) from None
         except UnicodeDecodeError as err:
             raise RunDataError(f'{p}: not a text CSV file ({err.reason})') from err
         except csv.Error as err:
@@ -181,8 +194,10 @@ def check_columns(columns: Mapping[str, Any], source: str) -> dict[str, np.ndarr
     n = out['t_s'].size
     lengths = {c: a.size for c, a in out.items() if a.size != n}
     if lengths:
-        raise RunDataError(f'{source}: columns differ in length: t_s has {n} values, '
-                           + ', '.join(f'{c} {k}' for c, k in lengths.items()))
+        raise RunDataError(
+            f'{source}: columns differ in length: t_s has {n} values, '
+            + ', '.join(f'{c} {k}' for c, k in lengths.items())
+        )
     for c, a in out.items():
         bad = np.flatnonzero(~np.isfinite(a))
         if bad.size:
@@ -195,8 +210,10 @@ def check_columns(columns: Mapping[str, Any], source: str) -> dict[str, np.ndarr
     dt = np.diff(out['t_s'])
     if np.any(dt <= 0.0):
         k = int(np.flatnonzero(dt <= 0.0)[0]) + 1
-        raise RunDataError(f'{source}: t_s does not increase at tick {k} '
-                           f'({out["t_s"][k - 1]:g} s then {out["t_s"][k]:g} s)')
+        raise RunDataError(
+            f'{source}: t_s does not increase at tick {k} '
+            f'({out["t_s"][k - 1]:g} s then {out["t_s"][k]:g} s)'
+        )
     return out
 
 
@@ -232,19 +249,28 @@ def _read_bag(p: pathlib.Path) -> Run:
         from ..bag.io import read_columns
     except ModuleNotFoundError as err:
         if err.name != f'{__package__.rsplit(".", 1)[0]}.bag.io':
-            raise AnalysisError(f'reading the bag {p} needs the Python module {err.name}; '
-                                "install the bag extra: pip install '.[bag]'") from err
-        raise RunDataError(f'{p}: this installation cannot read rosbag2 bags (module '
-                           f'{err.name} is missing); export the run as CSV with '
-                           'tractor-hosm simulate --csv or tractor-hosm launch --csv') from err
+            raise AnalysisError(
+                f'reading the bag {p} needs the Python module {err.name}; '
+                "install the bag extra: pip install '.[bag]'"
+            ) from err
+        raise RunDataError(
+            f'{p}: this installation cannot read rosbag2 bags (module '
+            f'{err.name} is missing); export the run as CSV with '
+            'tractor-hosm simulate --csv or tractor-hosm launch --csv'
+        ) from err
     cols, config, meta = read_columns(p)
     meta = {k: v for k, v in meta.items() if k != 'topics'} | {
-        'format': 'rosbag2 (mcap)', 'topics': {t: v['count'] for t, v in meta['topics'].items()}}
+        'format': 'rosbag2 (mcap)',
+        'topics': {t: v['count'] for t, v in meta['topics'].items()},
+    }
     return Run(columns=cols, config=config, source=str(meta['path']), info=meta)
 
 
-def load_run(path: str | pathlib.Path, summary_path: str | pathlib.Path | None = None,
-             config_file: str | pathlib.Path | None = None) -> Run:
+def load_run(
+    path: str | pathlib.Path,
+    summary_path: str | pathlib.Path | None = None,
+    config_file: str | pathlib.Path | None = None,
+) -> Run:
     """Load a run from a CSV file or a rosbag2 bag, with its configuration if known.
 
     Parameters
@@ -281,9 +307,11 @@ def load_run(path: str | pathlib.Path, summary_path: str | pathlib.Path | None =
         if summary_path is None and p.with_suffix('.json').is_file():
             summary_path = p.with_suffix('.json')
     else:
-        raise RunDataError(f'{p}: unknown run format; expected a .csv file written by '
-                           'tractor-hosm simulate/launch, or a rosbag2 bag (a directory or '
-                           'an .mcap file)')
+        raise RunDataError(
+            f'{p}: unknown run format; expected a .csv file written by '
+            'tractor-hosm simulate/launch, or a rosbag2 bag (a directory or '
+            'an .mcap file)'
+        )
     run.columns = check_columns(run.columns, run.source)
     if run.config is not None:
         run.info.setdefault('config_source', run.info.get('format', 'run'))
@@ -328,7 +356,7 @@ def speed_from_path_mps(cols: Mapping[str, np.ndarray]) -> float:
     speed2 = np.diff(cols['x_m']) ** 2 + np.diff(cols['y_m']) ** 2
     speed2 = speed2 / np.diff(t) ** 2
     v_y_mid = 0.5 * (cols['v_y_mps'][1:] + cols['v_y_mps'][:-1])
-    return float(np.median(np.sqrt(np.maximum(speed2 - v_y_mid ** 2, 0.0))))
+    return float(np.median(np.sqrt(np.maximum(speed2 - v_y_mid**2, 0.0))))
 
 
 def has_estimator(run: Run, cfg: Config | None) -> bool:

@@ -62,37 +62,58 @@ class Case:
         self.plant = PlantModel(front, cfg.scenario.v_x_mps)
         ground = Conditions(cfg)
         if not (ground.speed.constant and ground.terrain.uniform):
-            raise ConfigError(f'scenario {scenario!r}: the bound needs a constant speed and '
-                              'uniform ground (no patch)')
+            raise ConfigError(
+                f'scenario {scenario!r}: the bound needs a constant speed and '
+                'uniform ground (no patch)'
+            )
         self.ground = ground.terrain.at(0.0)
         self.v_x = cfg.scenario.v_x_mps
         lim = cfg.controller.limits
         self.afs_max = math.radians(lim.afs_angle_max_deg)
         self.mz_max = lim.yaw_moment_max_nm
-        none = simulate(with_overrides(cfg, {'controller.mode': 'none',
-                                             'controller.period_s': 0.001} |
-                                       ({'vehicle.front_tire.d_n':
-                                         cfg.vehicle.front_tire.d_n * front_factor}
-                                        if front_factor != 1.0 else {})))
+        none = simulate(
+            with_overrides(
+                cfg,
+                {'controller.mode': 'none', 'controller.period_s': 0.001}
+                | (
+                    {'vehicle.front_tire.d_n': cfg.vehicle.front_tire.d_n * front_factor}
+                    if front_factor != 1.0
+                    else {}
+                ),
+            )
+        )
         z = none.columns
         t = np.asarray(z['t_s'])
         self.r_y = np.asarray(z['v_y_ref_true_mps'])
         self.r_z = np.asarray(z['yaw_rate_ref_true_rps'])
         e_y = np.asarray(z['v_y_mps']) - self.r_y
         e_z = np.asarray(z['yaw_rate_rps']) - self.r_z
-        self.none_rms = (float(np.sqrt(np.mean(e_y ** 2))), float(np.sqrt(np.mean(e_z ** 2))))
+        self.none_rms = (float(np.sqrt(np.mean(e_y**2))), float(np.sqrt(np.mean(e_z**2))))
         # The ideal tractor's heading: the integral of its yaw rate.
-        self.psi_ref = np.concatenate(([0.0], np.cumsum(0.5 * (self.r_z[1:] + self.r_z[:-1])
-                                                        * np.diff(t))))
+        self.psi_ref = np.concatenate(
+            ([0.0], np.cumsum(0.5 * (self.r_z[1:] + self.r_z[:-1]) * np.diff(t)))
+        )
         self.index = np.arange(0, t.size, max(1, int(round(step_s / (t[1] - t[0])))))
         self.columns = z
 
-    def rates(self, v_y: float, w: float, theta: float, delta_f: float, mz: float,
-              psi: float) -> list[float]:
+    def rates(
+        self, v_y: float, w: float, theta: float, delta_f: float, mz: float, psi: float
+    ) -> list[float]:
         g = self.ground
-        a = self.plant.accelerations(v_y, w, w, theta, delta_f, 0.0, mz, self.v_x,
-                                     g.friction_factor, g.g_slope_mps2, psi,
-                                     g.downhill_heading_rad)
+        a = self.plant.accelerations(
+            v_y,
+            w,
+            w,
+            theta,
+            delta_f,
+            0.0,
+            mz,
+            self.v_x,
+            g.friction_factor,
+            g.g_slope_mps2,
+            psi,
+            g.downhill_heading_rad,
+        )
         return [float(a[0]), float(a[1]), float(a[2])]
 
     def alpha_f(self, k: int, v_y: float, w: float, delta_c: float) -> float:
@@ -110,10 +131,14 @@ def uncorrected_check(case: Case) -> tuple[float, float]:
     for k in case.index:
         dd = float(z['delta_d_rad'][k])
         psi = float(z['heading_rad'][k])
-        x0 = [float(z['v_y_mps'][k]), float(z['yaw_rate_rps'][k]),
-              float(z['hitch_angle_rad'][k])]
-        sol = least_squares(lambda u: case.rates(u[0], u[1], u[2], dd, 0.0, psi), x0,
-                            xtol=1e-14, ftol=1e-14, gtol=1e-14)
+        x0 = [float(z['v_y_mps'][k]), float(z['yaw_rate_rps'][k]), float(z['hitch_angle_rad'][k])]
+        sol = least_squares(
+            lambda u: case.rates(u[0], u[1], u[2], dd, 0.0, psi),
+            x0,
+            xtol=1e-14,
+            ftol=1e-14,
+            gtol=1e-14,
+        )
         errs.append((sol.x[0] - case.r_y[k], sol.x[1] - case.r_z[k]))
     e = np.asarray(errs)
     return float(np.sqrt(np.mean(e[:, 0] ** 2))), float(np.sqrt(np.mean(e[:, 1] ** 2)))
@@ -131,6 +156,7 @@ def exact_tracking(case: Case) -> tuple[bool, float, float]:
 
         def residual(u: np.ndarray) -> list[float]:
             return case.rates(ry, rz, u[0], dd + u[1], u[2] * MZ_SCALE, psi)
+
         # Within the rising branch of the front tire: beyond its peak a steady state is not
         # one a law can hold (more steer, less force).
         lo_c = -alpha_peak - dd + (ry + case.l_f * rz) / case.v_x
@@ -140,8 +166,7 @@ def exact_tracking(case: Case) -> tuple[bool, float, float]:
         best: Any = None
         for start in (prev, [0.0, 0.5 * (lo[1] + hi[1]), 0.0]):
             x0 = np.clip(start, lo, hi)
-            sol = least_squares(residual, x0, bounds=(lo, hi), xtol=1e-14, ftol=1e-14,
-                                gtol=1e-14)
+            sol = least_squares(residual, x0, bounds=(lo, hi), xtol=1e-14, ftol=1e-14, gtol=1e-14)
             if best is None or np.max(np.abs(sol.fun)) < np.max(np.abs(best.fun)):
                 best = sol
         prev = list(best.x)
@@ -156,15 +181,21 @@ def bound(case: Case, reserve: float) -> tuple[float, float, float, int]:
     """``(ratio, ratio_y, ratio_z, times without an equilibrium)``: the best quasi-static
     tracking with the front tire at most ``reserve`` of its peak force."""
     tire = case.tire
-    alpha_cap = (tire.alpha_max_rad if reserve >= 1.0 else
-                 math.tan(math.asin(reserve) / tire.c) / tire.b)
+    alpha_cap = (
+        tire.alpha_max_rad if reserve >= 1.0 else math.tan(math.asin(reserve) / tire.c) / tire.b
+    )
     n_y, n_z = case.none_rms
     z = case.columns
     chosen: dict[float, list[tuple[float, float]]] = {lam: [] for lam in WEIGHTS}
     warm: dict[float, np.ndarray | None] = {lam: None for lam in WEIGHTS}
     missing = 0
-    bounds = [(-1.0, 1.0), (-0.5, 0.5), (-0.8, 0.8), (-case.afs_max, case.afs_max),
-              (-case.mz_max / MZ_SCALE, case.mz_max / MZ_SCALE)]
+    bounds = [
+        (-1.0, 1.0),
+        (-0.5, 0.5),
+        (-0.8, 0.8),
+        (-case.afs_max, case.afs_max),
+        (-case.mz_max / MZ_SCALE, case.mz_max / MZ_SCALE),
+    ]
     for k in case.index:
         dd, psi = float(z['delta_d_rad'][k]), float(case.psi_ref[k])
         ry, rz = float(case.r_y[k]), float(case.r_z[k])
@@ -174,20 +205,38 @@ def bound(case: Case, reserve: float) -> tuple[float, float, float, int]:
 
         def slip(u: np.ndarray) -> float:
             return case.alpha_f(int(k), u[0], u[1], u[3])
-        constraints = [{'type': 'eq', 'fun': equilibrium},
-                       {'type': 'ineq', 'fun': lambda u: alpha_cap - slip(u)},
-                       {'type': 'ineq', 'fun': lambda u: alpha_cap + slip(u)}]
-        starts = [[float(z['v_y_mps'][k]), float(z['yaw_rate_rps'][k]),
-                   float(z['hitch_angle_rad'][k]), 0.0, 0.0], [ry, rz, 0.0, 0.05, -2.5]]
+
+        constraints = [
+            {'type': 'eq', 'fun': equilibrium},
+            {'type': 'ineq', 'fun': lambda u: alpha_cap - slip(u)},
+            {'type': 'ineq', 'fun': lambda u: alpha_cap + slip(u)},
+        ]
+        starts = [
+            [
+                float(z['v_y_mps'][k]),
+                float(z['yaw_rate_rps'][k]),
+                float(z['hitch_angle_rad'][k]),
+                0.0,
+                0.0,
+            ],
+            [ry, rz, 0.0, 0.05, -2.5],
+        ]
         found = False
         for lam in WEIGHTS:
             best = None
             for x0 in ([warm[lam]] if warm[lam] is not None else []) + starts:
-                sol = minimize(lambda u: ((u[0] - ry) / n_y) ** 2 + lam * ((u[1] - rz) / n_z) ** 2,
-                               x0, method='SLSQP', bounds=bounds, constraints=constraints,
-                               options={'maxiter': 300, 'ftol': 1e-12})
-                ok = (np.max(np.abs(equilibrium(sol.x))) < 1e-7
-                      and abs(slip(sol.x)) <= alpha_cap + 1e-7)
+                sol = minimize(
+                    lambda u: ((u[0] - ry) / n_y) ** 2 + lam * ((u[1] - rz) / n_z) ** 2,
+                    x0,
+                    method='SLSQP',
+                    bounds=bounds,
+                    constraints=constraints,
+                    options={'maxiter': 300, 'ftol': 1e-12},
+                )
+                ok = (
+                    np.max(np.abs(equilibrium(sol.x))) < 1e-7
+                    and abs(slip(sol.x)) <= alpha_cap + 1e-7
+                )
                 if ok and (best is None or sol.fun < best.fun):
                     best = sol
             if best is not None:
@@ -208,13 +257,16 @@ def bound(case: Case, reserve: float) -> tuple[float, float, float, int]:
     return (*min(results), missing)
 
 
-HEADER = ('| front tire peak force | exact tracking | front tire use / yaw moment it needs '
-          '| none RMS e_y, e_z: simulated / quasi-static | grip kept | bound ratio (y, z) |\n'
-          '|---|---|---|---|---|---|')
+HEADER = (
+    '| front tire peak force | exact tracking | front tire use / yaw moment it needs '
+    '| none RMS e_y, e_z: simulated / quasi-static | grip kept | bound ratio (y, z) |\n'
+    '|---|---|---|---|---|---|'
+)
 
 
-def slope_bound_rows(scenario: str, front_factors: Sequence[float], reserves: Sequence[float],
-                     step_s: float) -> Iterator[str]:
+def slope_bound_rows(
+    scenario: str, front_factors: Sequence[float], reserves: Sequence[float], step_s: float
+) -> Iterator[str]:
     """One Markdown table row per (front factor, reserve), as each completes.
 
     Raises
@@ -229,17 +281,22 @@ def slope_bound_rows(scenario: str, front_factors: Sequence[float], reserves: Se
         for reserve in reserves:
             ratio, r_y, r_z, missing = bound(case, reserve)
             note = f'; no equilibrium at {missing} instants' if missing else ''
-            needs = (f'{use:.3f} / {mz / 1e3:.1f} kN·m' if feasible else
-                     'more than its peak force')
-            yield (f'| {factor:g} × | {"yes" if feasible else "no"} | {needs} | '
-                   f'{case.none_rms[0]:.4f}, {case.none_rms[1]:.4f} / '
-                   f'{qs[0]:.4f}, {qs[1]:.4f} | {1.0 - reserve:.0%} | {ratio:.3f} '
-                   f'({r_y:.3f}, {r_z:.3f}){note} |')
+            needs = f'{use:.3f} / {mz / 1e3:.1f} kN·m' if feasible else 'more than its peak force'
+            yield (
+                f'| {factor:g} × | {"yes" if feasible else "no"} | {needs} | '
+                f'{case.none_rms[0]:.4f}, {case.none_rms[1]:.4f} / '
+                f'{qs[0]:.4f}, {qs[1]:.4f} | {1.0 - reserve:.0%} | {ratio:.3f} '
+                f'({r_y:.3f}, {r_z:.3f}){note} |'
+            )
 
 
-def slope_bound_table(scenario: str, front_factors: Sequence[float],
-                      reserves: Sequence[float], step_s: float,
-                      progress: Callable[[str], None] | None = None) -> str:
+def slope_bound_table(
+    scenario: str,
+    front_factors: Sequence[float],
+    reserves: Sequence[float],
+    step_s: float,
+    progress: Callable[[str], None] | None = None,
+) -> str:
     """The Markdown table of doc/study.md's quasi-static bound, with its caption line."""
     start = time.perf_counter()
     rows = [HEADER]
@@ -250,6 +307,7 @@ def slope_bound_table(scenario: str, front_factors: Sequence[float],
     lim = resolve('double_step.yaml', scenario, {}).cfg.controller.limits
     return '\n'.join(rows) + (
         f'\n\n{scenario}: true plant of the scenario (perturbed), quasi-static every '
-        f'{step_s:g} s at the ideal tractor\'s heading; AFS within '
+        f"{step_s:g} s at the ideal tractor's heading; AFS within "
         f'±{lim.afs_angle_max_deg:g}°, yaw moment within ±{lim.yaw_moment_max_nm / 1e3:g} kN·m; '
-        f'wall time {time.perf_counter() - start:.0f} s.')
+        f'wall time {time.perf_counter() - start:.0f} s.'
+    )

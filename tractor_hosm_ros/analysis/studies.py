@@ -35,14 +35,27 @@ def plot_montecarlo(path: pathlib.Path, results: list[Any], title: str) -> pathl
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    keys = [r for r in MONTECARLO_ROWS if r[0] in (
-        'rms_e_y_mps', 'max_abs_e_y_mps', 'rms_e_z_rps', 'max_abs_e_z_rps',
-        'peak_afs_angle_rad', 'peak_yaw_moment_nm')]
+    keys = [
+        r
+        for r in MONTECARLO_ROWS
+        if r[0]
+        in (
+            'rms_e_y_mps',
+            'max_abs_e_y_mps',
+            'rms_e_z_rps',
+            'max_abs_e_z_rps',
+            'peak_afs_angle_rad',
+            'peak_yaw_moment_nm',
+        )
+    ]
     fig = Figure(figsize=(13, 7.5), layout='constrained')
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 3)
-    labels = [f"{r.config.controller.mode}\n{r.config.controller.period_s * 1e3:g} ms\n"
-              f"{r.diverged.mean() * 100:.0f} % diverged" for r in results]
+    labels = [
+        f'{r.config.controller.mode}\n{r.config.controller.period_s * 1e3:g} ms\n'
+        f'{r.diverged.mean() * 100:.0f} % diverged'
+        for r in results
+    ]
     for ax, (key, label, scale) in zip(axes.flat, keys):
         data = [r.metrics[key][~r.diverged] * scale for r in results]
         data = [d[np.isfinite(d)] for d in data]
@@ -56,8 +69,11 @@ def plot_montecarlo(path: pathlib.Path, results: list[Any], title: str) -> pathl
         ax.set_ylabel(label)
         ax.set_title(label.split(' (')[0], fontsize=10)
         ax.grid(True, which='both', axis='y', alpha=0.3)
-    fig.suptitle(title + '\nboxes: quartiles and median; whiskers: 5th-95th percentile; '
-                 'diverged runs left out', fontsize=10)
+    fig.suptitle(
+        title + '\nboxes: quartiles and median; whiskers: 5th-95th percentile; '
+        'diverged runs left out',
+        fontsize=10,
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path
@@ -92,26 +108,36 @@ def plot_study(path: pathlib.Path, result: Any) -> pathlib.Path:
                 summ = result.cell(s, m).summary()
                 med = summ['ratio']['median']
                 image[i, k] = math.log10(med) if math.isfinite(med) and med > 0 else 2.0
-                text = (f"{_short(summ['ratio']['median'])} / {_short(summ['ratio']['p95'])}"
-                        f"\n{summ['verdict']}"
-                        + (f", {summ['diverged']}/{summ['seeds']} diverged"
-                           if summ['diverged'] else ''))
-                ax.text(k, i, text, ha='center', va='center', fontsize=8.5,
-                        color='white' if abs(image[i, k]) > 1.2 else 'black')
-        shown = ax.imshow(np.clip(image, -2.0, 2.0), cmap='RdYlGn_r', norm=norm,
-                          aspect='auto')
+                text = (
+                    f'{_short(summ["ratio"]["median"])} / {_short(summ["ratio"]["p95"])}'
+                    f'\n{summ["verdict"]}'
+                    + (f', {summ["diverged"]}/{summ["seeds"]} diverged' if summ['diverged'] else '')
+                )
+                ax.text(
+                    k,
+                    i,
+                    text,
+                    ha='center',
+                    va='center',
+                    fontsize=8.5,
+                    color='white' if abs(image[i, k]) > 1.2 else 'black',
+                )
+        shown = ax.imshow(np.clip(image, -2.0, 2.0), cmap='RdYlGn_r', norm=norm, aspect='auto')
         bar = fig.colorbar(shown, ax=ax, shrink=0.9)
         bar.set_label('log10 median ratio')
         ax.set_xticks(range(len(corrected)), [f'{m} {p * 1e3:g} ms' for m, p in corrected])
         ax.set_yticks(range(len(scenarios)), scenarios)
         ax.grid(False)
-        ax.set_title('(a) ratio of the true RMS tracking error to no correction, max of the '
-                     'two channels: median / p95 over the seeds (< 1 helps, > 1 harms)')
+        ax.set_title(
+            '(a) ratio of the true RMS tracking error to no correction, max of the '
+            'two channels: median / p95 over the seeds (< 1 helps, > 1 harms)'
+        )
     else:
         ax.set_axis_off()
         ax.set_title('(a) no ratio: the study did not run the uncorrected tractor (none)')
-    for col, (key, label) in enumerate((('rms_e_y_mps', 'RMS e_y (m/s)'),
-                                        ('rms_e_z_rps', 'RMS e_z (rad/s)'))):
+    for col, (key, label) in enumerate(
+        (('rms_e_y_mps', 'RMS e_y (m/s)'), ('rms_e_z_rps', 'RMS e_z (rad/s)'))
+    ):
         axe = fig.add_subplot(grid[1, col])
         width = 0.8 / len(controllers)
         for k, (m, p) in enumerate(controllers):
@@ -122,16 +148,28 @@ def plot_study(path: pathlib.Path, result: Any) -> pathlib.Path:
                 med.append(np.nan if st is None else st['median'])
                 p95.append(np.nan if st is None else st['p95'])
             med_a, p95_a = np.asarray(med), np.asarray(p95)
-            axe.errorbar(x, med_a, yerr=[np.zeros_like(med_a), np.maximum(p95_a - med_a, 0)],
-                         fmt='o', capsize=2, label=f'{m} {p * 1e3:g} ms')
+            axe.errorbar(
+                x,
+                med_a,
+                yerr=[np.zeros_like(med_a), np.maximum(p95_a - med_a, 0)],
+                fmt='o',
+                capsize=2,
+                label=f'{m} {p * 1e3:g} ms',
+            )
         axe.set_yscale('log')
         axe.set_xticks(range(len(scenarios)), scenarios, rotation=25, ha='right', fontsize=9)
         axe.set_ylabel(label)
-        axe.set_title(f"({'bc'[col]}) {label.split(' (')[0]}: median, bar to p95; a missing "
-                      'point: every seed diverged', fontsize=10)
+        axe.set_title(
+            f'({"bc"[col]}) {label.split(" (")[0]}: median, bar to p95; a missing '
+            'point: every seed diverged',
+            fontsize=10,
+        )
         axe.legend(fontsize=8)
-    fig.suptitle(f'{spec.runs_per_cell} runs per cell; true state against the ideal tractor '
-                 'of the true inputs', fontsize=11)
+    fig.suptitle(
+        f'{spec.runs_per_cell} runs per cell; true state against the ideal tractor '
+        'of the true inputs',
+        fontsize=11,
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path

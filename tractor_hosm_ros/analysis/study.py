@@ -64,20 +64,42 @@ from .study_engine import (
     source_digest,
 )
 
-__all__ = ['DEFAULT_CONTROLLERS', 'POSE_COLUMNS', 'POSE_INTERVAL_S', 'STUDY_METRICS', 'Cell',
-           'StudyPlan', 'StudyResult', 'StudySpec', 'Variant', 'default_workers',
-           'describe', 'markdown_table', 'parameter_axis', 'plan_study', 'run_cell', 'run_study',
-           'study_document', 'variants', 'write_table']
+__all__ = [
+    'DEFAULT_CONTROLLERS',
+    'POSE_COLUMNS',
+    'POSE_INTERVAL_S',
+    'STUDY_METRICS',
+    'Cell',
+    'StudyPlan',
+    'StudyResult',
+    'StudySpec',
+    'Variant',
+    'default_workers',
+    'describe',
+    'markdown_table',
+    'parameter_axis',
+    'plan_study',
+    'run_cell',
+    'run_study',
+    'study_document',
+    'variants',
+    'write_table',
+]
 
 #: The study's controllers: (mode, control period in s). The continuous laws at the paper's
 #: 1 ms, the bus laws (sampled-data, predictive) at the 10 ms bus period they are designed for.
 DEFAULT_CONTROLLERS: tuple[tuple[str, float], ...] = (
-    ('none', 0.001), ('pi', 0.001), ('hosm', 0.001), ('sampled', 0.010),
-    ('predictive', 0.010))
+    ('none', 0.001),
+    ('pi', 0.001),
+    ('hosm', 0.001),
+    ('sampled', 0.010),
+    ('predictive', 0.010),
+)
 
 
-def no_correction_period(cfg: Config, law_period_s: float,
-                         default_s: float = DEFAULT_CONTROLLERS[0][1]) -> float:
+def no_correction_period(
+    cfg: Config, law_period_s: float, default_s: float = DEFAULT_CONTROLLERS[0][1]
+) -> float:
     """The control period of the no-correction run a bus law at ``law_period_s`` is compared
     with on the base configuration ``cfg`` (s).
 
@@ -144,17 +166,31 @@ class Cell:
         verdict."""
         ok = ~self.diverged
         out: dict[str, Any] = {
-            'scenario': self.scenario, 'variant': dict(self.dims), 'controller': self.mode,
+            'scenario': self.scenario,
+            'variant': dict(self.dims),
+            'controller': self.mode,
             'period_s': self.period_s,
-            'seeds': int(self.seeds.size), 'diverged': int(self.diverged.sum()),
-            'diverged_share': float(self.diverged.mean()), 'verdict': self.verdict(),
-            'wall_time_s': self.wall_time_s, 'cpu_time_s': self.cpu_time_s, 'metrics': {}}
+            'seeds': int(self.seeds.size),
+            'diverged': int(self.diverged.sum()),
+            'diverged_share': float(self.diverged.mean()),
+            'verdict': self.verdict(),
+            'wall_time_s': self.wall_time_s,
+            'cpu_time_s': self.cpu_time_s,
+            'metrics': {},
+        }
         for name, values in self.metrics.items():
             v = values[ok]
             v = v[np.isfinite(v)]
-            out['metrics'][name] = None if v.size == 0 else {
-                'unit': STUDY_METRICS[name], 'median': float(np.median(v)),
-                'p95': float(np.percentile(v, 95.0)), 'worst': float(np.max(v))}
+            out['metrics'][name] = (
+                None
+                if v.size == 0
+                else {
+                    'unit': STUDY_METRICS[name],
+                    'median': float(np.median(v)),
+                    'p95': float(np.percentile(v, 95.0)),
+                    'worst': float(np.max(v)),
+                }
+            )
         for name in ('ratio', 'ratio_y', 'ratio_z'):
             r = getattr(self, name)
             if r is not None:
@@ -278,8 +314,9 @@ class Variant:
     description: str
 
 
-def variant_label(scenario: str, sensors: str | None, actuators: str | None,
-                  values: tuple[tuple[str, Any], ...]) -> str:
+def variant_label(
+    scenario: str, sensors: str | None, actuators: str | None, values: tuple[tuple[str, Any], ...]
+) -> str:
     """``scenario``, then ``/sensors/actuators`` when presets replace the scenario's own,
     then ``name=value`` of each varied dimension."""
     label = scenario
@@ -288,8 +325,7 @@ def variant_label(scenario: str, sensors: str | None, actuators: str | None,
     return ' '.join([label, *(f'{name}={value}' for name, value in values)])
 
 
-def _scenario_with_presets(scenario: str, sensors: str | None,
-                           actuators: str | None) -> Any:
+def _scenario_with_presets(scenario: str, sensors: str | None, actuators: str | None) -> Any:
     from ..core.resources import scenario_path
 
     sc = read_scenario(scenario_path(scenario))
@@ -297,9 +333,11 @@ def _scenario_with_presets(scenario: str, sensors: str | None,
     for kind, name in (('sensors', sensors), ('actuators', actuators)):
         if name is not None:
             if name not in PRESETS[kind]:
-                raise ConfigError(f'unknown {kind} preset {name!r}'
-                                  f'{closest(name, tuple(PRESETS[kind]))} (known: '
-                                  f'{", ".join(PRESETS[kind])})')
+                raise ConfigError(
+                    f'unknown {kind} preset {name!r}'
+                    f'{closest(name, tuple(PRESETS[kind]))} (known: '
+                    f'{", ".join(PRESETS[kind])})'
+                )
             presets[kind] = name
     return replace(sc, presets=presets)
 
@@ -330,18 +368,28 @@ def variants(spec: StudySpec) -> list[Variant]:
                         overrides.update(ov)
                     cfg = load_scenario_config(sc, base, overrides)
                     mapping = to_mapping(cfg)
-                    mapping['scenario'] = {k: v for k, v in mapping['scenario'].items()
-                                           if k != 'name'}
+                    mapping['scenario'] = {
+                        k: v for k, v in mapping['scenario'].items() if k != 'name'
+                    }
                     same = json.dumps(mapping, sort_keys=True, default=str)
                     if same in seen:
                         continue
                     seen.add(same)
                     values = tuple((name, label) for name, label, _ in point)
-                    dims = {'scenario': scenario, 'sensors': sensors or sc.presets.get(
-                        'sensors'), 'actuators': actuators or sc.presets.get('actuators'),
-                        **dict(values)}
-                    out.append(Variant(variant_label(scenario, sensors, actuators, values),
-                                       dims, cfg, sc.description))
+                    dims = {
+                        'scenario': scenario,
+                        'sensors': sensors or sc.presets.get('sensors'),
+                        'actuators': actuators or sc.presets.get('actuators'),
+                        **dict(values),
+                    }
+                    out.append(
+                        Variant(
+                            variant_label(scenario, sensors, actuators, values),
+                            dims,
+                            cfg,
+                            sc.description,
+                        )
+                    )
     return out
 
 
@@ -356,8 +404,10 @@ def study_runs(spec: StudySpec, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     """``(factors (R, 7), seeds (R,))`` of every cell's runs (see :class:`StudySpec`)."""
     if spec.plants is not None:
         plants = draw_factors(spec.plants, spec.plant_spread, spec.plant_seed)
-        return (np.repeat(plants, spec.seeds, axis=0),
-                spec.first_seed + np.arange(spec.plants * spec.seeds))
+        return (
+            np.repeat(plants, spec.seeds, axis=0),
+            spec.first_seed + np.arange(spec.plants * spec.seeds),
+        )
     return study_factors(spec, cfg), spec.first_seed + np.arange(spec.seeds)
 
 
@@ -416,23 +466,49 @@ def plan_study(spec: StudySpec) -> StudyPlan:
     return StudyPlan(spec, found, factors, seeds, tasks, cells)
 
 
-def run_cell(cfg: Config, scenario: str, mode: str, period_s: float, factors: np.ndarray,
-             seeds: np.ndarray, engine: str | None = None) -> Cell:
+def run_cell(
+    cfg: Config,
+    scenario: str,
+    mode: str,
+    period_s: float,
+    factors: np.ndarray,
+    seeds: np.ndarray,
+    engine: str | None = None,
+) -> Cell:
     """Run one cell in this process: ``cfg`` with the controller set, every seed at once."""
     cfg = with_overrides(cfg, {'controller.mode': mode, 'controller.period_s': period_s})
-    return _cell(scenario, mode, period_s, {},
-                 run_task(Task(cfg, np.asarray(factors), np.asarray(seeds), engine)))
+    return _cell(
+        scenario,
+        mode,
+        period_s,
+        {},
+        run_task(Task(cfg, np.asarray(factors), np.asarray(seeds), engine)),
+    )
 
 
 def _cell(label: str, mode: str, period_s: float, dims: dict[str, Any], c: Chunk) -> Cell:
-    return Cell(label, mode, period_s, c.seeds, c.diverged, c.divergence_t_s, c.messages,
-                {name: c.metrics[name] for name in STUDY_METRICS}, c.wall_time_s, dims=dims,
-                cpu_time_s=c.cpu_time_s)
+    return Cell(
+        label,
+        mode,
+        period_s,
+        c.seeds,
+        c.diverged,
+        c.divergence_t_s,
+        c.messages,
+        {name: c.metrics[name] for name in STUDY_METRICS},
+        c.wall_time_s,
+        dims=dims,
+        cpu_time_s=c.cpu_time_s,
+    )
 
 
-def run_study(spec: StudySpec, client: Any = None, cells_dir: str | pathlib.Path | None = None,
-              progress: Callable[[Progress], None] | None = None,
-              plan: StudyPlan | None = None) -> StudyResult:
+def run_study(
+    spec: StudySpec,
+    client: Any = None,
+    cells_dir: str | pathlib.Path | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    plan: StudyPlan | None = None,
+) -> StudyResult:
     """Run every cell of ``spec``: in this process (``client`` ``None``) or on the Dask
     cluster of ``client``; finished tasks are read from and written to ``cells_dir``.
 
@@ -453,12 +529,18 @@ def run_study(spec: StudySpec, client: Any = None, cells_dir: str | pathlib.Path
     for v in plan.variants:
         for mode, _ in spec.controllers:
             parts = [chunks[k] for k in plan.cells[(v.label, mode)]]
-            cells[(v.label, mode)] = _cell(v.label, mode, periods[mode], v.dims,
-                                           concatenate(parts))
+            cells[(v.label, mode)] = _cell(v.label, mode, periods[mode], v.dims, concatenate(parts))
     _add_ratios(cells, spec)
-    return StudyResult(spec, cells, {v.label: v.description for v in plan.variants},
-                       {v.label: v.cfg for v in plan.variants}, plan.factors,
-                       time.perf_counter() - start, reused=reused, tasks=len(plan.tasks))
+    return StudyResult(
+        spec,
+        cells,
+        {v.label: v.description for v in plan.variants},
+        {v.label: v.cfg for v in plan.variants},
+        plan.factors,
+        time.perf_counter() - start,
+        reused=reused,
+        tasks=len(plan.tasks),
+    )
 
 
 def _add_ratios(cells: dict[tuple[str, str], Cell], spec: StudySpec) -> None:
@@ -482,6 +564,7 @@ def _add_ratios(cells: dict[tuple[str, str], Cell], spec: StudySpec) -> None:
 
 # --- reporting --------------------------------------------------------------------------------
 
+
 def _fmt(v: float | None, spec: str = '.2g') -> str:
     if v is None:
         return '—'
@@ -497,29 +580,40 @@ def markdown_table(result: StudyResult) -> str:
         '| max abs e_z (rad/s) p95 | ratio to none median / p95 | verdict | diverged '
         '| peak hitch (deg) | off-tracking (m) | peak δ_c (deg) | RMS M_z (kN m) '
         '| ticks at a limit (%) |',
-        '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+    ]
     for (scenario, _), cell in result.cells.items():
         s = cell.summary()
         m = s['metrics']
 
-        def q(name: str, which: str = 'median', scale: float = 1.0, fmt: str = '.2g',
-              m: dict[str, Any] = m) -> str:
+        def q(
+            name: str,
+            which: str = 'median',
+            scale: float = 1.0,
+            fmt: str = '.2g',
+            m: dict[str, Any] = m,
+        ) -> str:
             st = m.get(name)
             return '—' if st is None else _fmt(st[which] * scale, fmt)
+
         ratio = s.get('ratio')
-        ratio_s = '—' if ratio is None or cell.mode == 'none' else \
-            f"{_fmt(ratio['median'])} / {_fmt(ratio['p95'])}"
+        ratio_s = (
+            '—'
+            if ratio is None or cell.mode == 'none'
+            else f'{_fmt(ratio["median"])} / {_fmt(ratio["p95"])}'
+        )
         lines.append(
-            f"| {scenario} | {cell.label} "
-            f"| {q('rms_e_y_mps')} / {q('rms_e_y_mps', 'p95')} "
-            f"| {q('rms_e_z_rps')} / {q('rms_e_z_rps', 'p95')} "
-            f"| {q('max_abs_e_z_rps', 'p95')} | {ratio_s} | {s['verdict']} "
-            f"| {s['diverged']}/{s['seeds']} "
-            f"| {q('max_abs_hitch_angle_rad', 'worst', 180.0 / math.pi, '.3g')} "
-            f"| {q('max_abs_off_tracking_m', 'worst', 1.0, '.3g')} "
-            f"| {q('peak_afs_angle_rad', 'median', 180.0 / math.pi, '.2g')} "
-            f"| {q('rms_yaw_moment_nm', 'median', 1e-3, '.2g')} "
-            f"| {q('saturated_tick_share', 'median', 100.0, '.0f')} |")
+            f'| {scenario} | {cell.label} '
+            f'| {q("rms_e_y_mps")} / {q("rms_e_y_mps", "p95")} '
+            f'| {q("rms_e_z_rps")} / {q("rms_e_z_rps", "p95")} '
+            f'| {q("max_abs_e_z_rps", "p95")} | {ratio_s} | {s["verdict"]} '
+            f'| {s["diverged"]}/{s["seeds"]} '
+            f'| {q("max_abs_hitch_angle_rad", "worst", 180.0 / math.pi, ".3g")} '
+            f'| {q("max_abs_off_tracking_m", "worst", 1.0, ".3g")} '
+            f'| {q("peak_afs_angle_rad", "median", 180.0 / math.pi, ".2g")} '
+            f'| {q("rms_yaw_moment_nm", "median", 1e-3, ".2g")} '
+            f'| {q("saturated_tick_share", "median", 100.0, ".0f")} |'
+        )
     return '\n'.join(lines)
 
 
@@ -527,24 +621,31 @@ def describe(result: StudyResult) -> str:
     """The settings of a study in one paragraph (for the table's caption)."""
     spec = result.spec
     n_plants = spec.plants or spec.seeds
-    plants = (f'{n_plants} plants with every factor uniform in [{1 - spread:.2f}, '
-              f'{1 + spread:.2f}] (seed {spec.plant_seed})'
-              if (spread := spec.plant_spread) > 0 else "the configuration's true plant")
+    plants = (
+        f'{n_plants} plants with every factor uniform in [{1 - spread:.2f}, '
+        f'{1 + spread:.2f}] (seed {spec.plant_seed})'
+        if (spread := spec.plant_spread) > 0
+        else "the configuration's true plant"
+    )
     ctrl = ', '.join(f'{m} at {p * 1e3:g} ms' for m, p in spec.controllers)
     last = spec.first_seed + spec.runs_per_cell - 1
     per = f'{spec.seeds} per plant, ' if spec.plants else ''
     grid = [f'{len(spec.scenarios)} scenarios']
-    grid += [f'{len(x)} {kind} presets' for kind, x in (('sensor', spec.sensors),
-                                                       ('actuator', spec.actuators))
-             if x != (None,)]
+    grid += [
+        f'{len(x)} {kind} presets'
+        for kind, x in (('sensor', spec.sensors), ('actuator', spec.actuators))
+        if x != (None,)
+    ]
     grid += [f'{len(values)} values of {name}' for name, values in spec.vary]
-    return (f'{" × ".join(grid)} ({len(result.descriptions)} distinct variants) × '
-            f'{len(spec.controllers)} controllers ({ctrl}) '
-            f'on {spec.config}, noise seeds {spec.first_seed}–{last}'
-            f' ({per}{spec.runs_per_cell} runs per cell), {plants}'
-            + (f', overrides {dict(spec.overrides)}' if spec.overrides else '')
-            + (f', engine {spec.engine}' if spec.engine else '')
-            + f'; wall time {result.wall_time_s:.0f} s')
+    return (
+        f'{" × ".join(grid)} ({len(result.descriptions)} distinct variants) × '
+        f'{len(spec.controllers)} controllers ({ctrl}) '
+        f'on {spec.config}, noise seeds {spec.first_seed}–{last}'
+        f' ({per}{spec.runs_per_cell} runs per cell), {plants}'
+        + (f', overrides {dict(spec.overrides)}' if spec.overrides else '')
+        + (f', engine {spec.engine}' if spec.engine else '')
+        + f'; wall time {result.wall_time_s:.0f} s'
+    )
 
 
 def study_document(result: StudyResult) -> dict[str, Any]:
@@ -552,37 +653,51 @@ def study_document(result: StudyResult) -> dict[str, Any]:
     are under ``wall_time_s`` keys only)."""
     spec = result.spec
     any_cell = next(iter(result.cells.values()))
-    return json_safe({
-        'study': {
-            'scenarios': list(spec.scenarios),
-            'sensors': list(spec.sensors), 'actuators': list(spec.actuators),
-            'vary': {name: [label for label, _ in values] for name, values in spec.vary},
-            'controllers': [{'mode': m, 'period_s': p} for m, p in spec.controllers],
-            'seeds': [int(s) for s in any_cell.seeds],
-            'plants': spec.plants, 'plant_spread': spec.plant_spread,
-            'plant_seed': spec.plant_seed, 'config': spec.config,
-            'overrides': dict(spec.overrides), 'engine': spec.engine or 'default',
-            'ratio': 'per run max(RMS e_y / RMS e_y(none), RMS e_z / RMS e_z(none)); '
-                     'a diverged run counts as infinite (null in JSON)',
-            'wall_time_s': result.wall_time_s,
-        },
-        'factor_names': list(FACTOR_NAMES),
-        'factors': result.factors.tolist(),
-        'scenarios': {name: {'description': result.descriptions[name],
-                             'config': to_mapping(cfg)}
-                      for name, cfg in result.configs.items()},
-        'cells': [{
-            **cell.summary(),
-            'per_seed': {
-                'seed': [int(s) for s in cell.seeds],
-                'diverged': [bool(d) for d in cell.diverged],
-                'divergence_t_s': [float(v) for v in cell.divergence_t_s],
-                'message': cell.messages,
-                **{k: [float(x) for x in v] for k, v in cell.metrics.items()},
-                **{k: [float(x) for x in v] for k in ('ratio', 'ratio_y', 'ratio_z')
-                   if (v := getattr(cell, k)) is not None},
-            }} for cell in result.cells.values()],
-    })
+    return json_safe(
+        {
+            'study': {
+                'scenarios': list(spec.scenarios),
+                'sensors': list(spec.sensors),
+                'actuators': list(spec.actuators),
+                'vary': {name: [label for label, _ in values] for name, values in spec.vary},
+                'controllers': [{'mode': m, 'period_s': p} for m, p in spec.controllers],
+                'seeds': [int(s) for s in any_cell.seeds],
+                'plants': spec.plants,
+                'plant_spread': spec.plant_spread,
+                'plant_seed': spec.plant_seed,
+                'config': spec.config,
+                'overrides': dict(spec.overrides),
+                'engine': spec.engine or 'default',
+                'ratio': 'per run max(RMS e_y / RMS e_y(none), RMS e_z / RMS e_z(none)); '
+                'a diverged run counts as infinite (null in JSON)',
+                'wall_time_s': result.wall_time_s,
+            },
+            'factor_names': list(FACTOR_NAMES),
+            'factors': result.factors.tolist(),
+            'scenarios': {
+                name: {'description': result.descriptions[name], 'config': to_mapping(cfg)}
+                for name, cfg in result.configs.items()
+            },
+            'cells': [
+                {
+                    **cell.summary(),
+                    'per_seed': {
+                        'seed': [int(s) for s in cell.seeds],
+                        'diverged': [bool(d) for d in cell.diverged],
+                        'divergence_t_s': [float(v) for v in cell.divergence_t_s],
+                        'message': cell.messages,
+                        **{k: [float(x) for x in v] for k, v in cell.metrics.items()},
+                        **{
+                            k: [float(x) for x in v]
+                            for k in ('ratio', 'ratio_y', 'ratio_z')
+                            if (v := getattr(cell, k)) is not None
+                        },
+                    },
+                }
+                for cell in result.cells.values()
+            ],
+        }
+    )
 
 
 def write_table(path: str | pathlib.Path, table: str, begin: str, end: str) -> bool:
@@ -602,4 +717,4 @@ def replace_between_markers(text: str, table: str, begin: str, end: str) -> str 
     i, j = text.find(begin), text.find(end)
     if i < 0 or j < i or text.count(begin) != 1 or text.count(end) != 1:
         return None
-    return text[:i + len(begin)] + '\n' + table + '\n' + text[j:]
+    return text[: i + len(begin)] + '\n' + table + '\n' + text[j:]

@@ -37,11 +37,19 @@ from .geometry import implement_off_tracking_m
 
 #: Metrics of a cell, per run, with their units (those of the batch, then the study's own).
 STUDY_METRICS: dict[str, str] = {
-    'rms_e_y_mps': 'm/s', 'max_abs_e_y_mps': 'm/s', 'rms_e_z_rps': 'rad/s',
-    'max_abs_e_z_rps': 'rad/s', 'max_abs_hitch_angle_rad': 'rad',
-    'max_abs_off_tracking_m': 'm', 'peak_afs_angle_rad': 'rad', 'rms_afs_angle_rad': 'rad',
-    'peak_yaw_moment_nm': 'N m', 'rms_yaw_moment_nm': 'N m', 'saturated_tick_share': '',
-    'rms_chi2_minus_delta_y_after_1s': 'm/s^2', 'rms_chi2_minus_delta_z_after_1s': 'rad/s^2',
+    'rms_e_y_mps': 'm/s',
+    'max_abs_e_y_mps': 'm/s',
+    'rms_e_z_rps': 'rad/s',
+    'max_abs_e_z_rps': 'rad/s',
+    'max_abs_hitch_angle_rad': 'rad',
+    'max_abs_off_tracking_m': 'm',
+    'peak_afs_angle_rad': 'rad',
+    'rms_afs_angle_rad': 'rad',
+    'peak_yaw_moment_nm': 'N m',
+    'rms_yaw_moment_nm': 'N m',
+    'saturated_tick_share': '',
+    'rms_chi2_minus_delta_y_after_1s': 'm/s^2',
+    'rms_chi2_minus_delta_z_after_1s': 'rad/s^2',
     'rms_delta_y_true_after_1s': 'm/s^2',
 }
 
@@ -52,8 +60,13 @@ POSE_INTERVAL_S = 0.01
 STORE_FORMAT = 1
 """Version of the stored cell files; part of every key."""
 
-THREAD_VARIABLES = ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS',
-                    'NUMEXPR_NUM_THREADS', 'VECLIB_MAXIMUM_THREADS')
+THREAD_VARIABLES = (
+    'OMP_NUM_THREADS',
+    'OPENBLAS_NUM_THREADS',
+    'MKL_NUM_THREADS',
+    'NUMEXPR_NUM_THREADS',
+    'VECLIB_MAXIMUM_THREADS',
+)
 """Set to 1 in every worker before numpy is imported: one worker process, one core."""
 
 
@@ -66,6 +79,7 @@ class TaskFailed(TractorHosmError):
 
 
 # --- tasks ------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Task:
@@ -83,10 +97,17 @@ class Task:
 
     def key(self, source: str) -> str:
         """SHA-256 of everything that determines the result (``source``: :func:`source_digest`)."""
-        doc = {'format': STORE_FORMAT, 'source': source, 'engine': self.engine or 'default',
-               'config': to_mapping(self.cfg), 'factors': self.factors.tolist(),
-               'seeds': [int(s) for s in self.seeds], 'pose': list(POSE_COLUMNS),
-               'pose_interval_s': POSE_INTERVAL_S, 'metrics': list(STUDY_METRICS)}
+        doc = {
+            'format': STORE_FORMAT,
+            'source': source,
+            'engine': self.engine or 'default',
+            'config': to_mapping(self.cfg),
+            'factors': self.factors.tolist(),
+            'seeds': [int(s) for s in self.seeds],
+            'pose': list(POSE_COLUMNS),
+            'pose_interval_s': POSE_INTERVAL_S,
+            'metrics': list(STUDY_METRICS),
+        }
         text = json.dumps(doc, sort_keys=True, default=str, allow_nan=True)
         return hashlib.sha256(text.encode('utf-8')).hexdigest()
 
@@ -118,34 +139,48 @@ def run_task(task: Task) -> Chunk:
     every = max(1, round(POSE_INTERVAL_S / cfg.controller.period_s))
     extra: dict[str, Any] = {} if task.engine is None else {'engine': task.engine}
     cpu = time.process_time()
-    batch = simulate_batch(cfg, task.factors, seeds=task.seeds, record=POSE_COLUMNS,
-                           record_every=every, **extra)
+    batch = simulate_batch(
+        cfg, task.factors, seeds=task.seeds, record=POSE_COLUMNS, record_every=every, **extra
+    )
     n = batch.n_samples
-    metrics = {name: np.asarray(batch.metrics[name], dtype=float)
-               if name in batch.metrics else np.full(n, np.nan) for name in STUDY_METRICS}
+    metrics = {
+        name: np.asarray(batch.metrics[name], dtype=float)
+        if name in batch.metrics
+        else np.full(n, np.nan)
+        for name in STUDY_METRICS
+    }
     off = np.full(n, np.nan)
     cols = batch.columns or {}
     for j in np.flatnonzero(~batch.diverged):
         pose = {name: cols[name][:, j] for name in POSE_COLUMNS}
         off[j] = float(np.max(np.abs(implement_off_tracking_m(pose, cfg))))
     metrics['max_abs_off_tracking_m'] = off
-    return Chunk(np.asarray(task.seeds, dtype=np.int64), batch.diverged.copy(),
-                 batch.divergence_t_s.copy(), list(batch.messages), metrics,
-                 batch.wall_time_s, source_digest(), time.process_time() - cpu)
+    return Chunk(
+        np.asarray(task.seeds, dtype=np.int64),
+        batch.diverged.copy(),
+        batch.divergence_t_s.copy(),
+        list(batch.messages),
+        metrics,
+        batch.wall_time_s,
+        source_digest(),
+        time.process_time() - cpu,
+    )
 
 
 def concatenate(chunks: list[Chunk]) -> Chunk:
     """The chunks of one cell, in order, as one."""
     if len(chunks) == 1:
         return chunks[0]
-    return Chunk(np.concatenate([c.seeds for c in chunks]),
-                 np.concatenate([c.diverged for c in chunks]),
-                 np.concatenate([c.divergence_t_s for c in chunks]),
-                 [m for c in chunks for m in c.messages],
-                 {name: np.concatenate([c.metrics[name] for c in chunks])
-                  for name in STUDY_METRICS},
-                 sum(c.wall_time_s for c in chunks), chunks[0].source,
-                 sum(c.cpu_time_s for c in chunks))
+    return Chunk(
+        np.concatenate([c.seeds for c in chunks]),
+        np.concatenate([c.diverged for c in chunks]),
+        np.concatenate([c.divergence_t_s for c in chunks]),
+        [m for c in chunks for m in c.messages],
+        {name: np.concatenate([c.metrics[name] for c in chunks]) for name in STUDY_METRICS},
+        sum(c.wall_time_s for c in chunks),
+        chunks[0].source,
+        sum(c.cpu_time_s for c in chunks),
+    )
 
 
 # --- what determines a result -----------------------------------------------------------------
@@ -175,6 +210,7 @@ def source_digest() -> str:
 
 # --- the store --------------------------------------------------------------------------------
 
+
 class CellStore:
     """Finished tasks as ``DIR/KEY.npz`` (numpy arrays only, no pickles), written atomically."""
 
@@ -191,11 +227,16 @@ class CellStore:
             return None
         try:
             with np.load(self.path(key), allow_pickle=False) as z:
-                return Chunk(z['seeds'], z['diverged'], z['divergence_t_s'],
-                             [str(m) for m in z['messages']],
-                             {name: z[f'metric_{name}'] for name in STUDY_METRICS},
-                             float(z['wall_time_s']), str(z['source']),
-                             float(z['cpu_time_s']))
+                return Chunk(
+                    z['seeds'],
+                    z['diverged'],
+                    z['divergence_t_s'],
+                    [str(m) for m in z['messages']],
+                    {name: z[f'metric_{name}'] for name in STUDY_METRICS},
+                    float(z['wall_time_s']),
+                    str(z['source']),
+                    float(z['cpu_time_s']),
+                )
         except (OSError, KeyError, ValueError):
             return None
 
@@ -207,19 +248,24 @@ class CellStore:
         try:
             metrics: dict[str, Any] = {f'metric_{k}': v for k, v in chunk.metrics.items()}
             with open(tmp, 'wb') as f:
-                np.savez(f, seeds=chunk.seeds, diverged=chunk.diverged,
-                         divergence_t_s=chunk.divergence_t_s,
-                         messages=np.asarray(chunk.messages, dtype=str),
-                         wall_time_s=np.float64(chunk.wall_time_s),
-                         cpu_time_s=np.float64(chunk.cpu_time_s),
-                         source=np.str_(chunk.source),
-                         **metrics)
+                np.savez(
+                    f,
+                    seeds=chunk.seeds,
+                    diverged=chunk.diverged,
+                    divergence_t_s=chunk.divergence_t_s,
+                    messages=np.asarray(chunk.messages, dtype=str),
+                    wall_time_s=np.float64(chunk.wall_time_s),
+                    cpu_time_s=np.float64(chunk.cpu_time_s),
+                    source=np.str_(chunk.source),
+                    **metrics,
+                )
             os.replace(tmp, self.path(key))
         finally:
             tmp.unlink(missing_ok=True)
 
 
 # --- running ----------------------------------------------------------------------------------
+
 
 @dataclass
 class Progress:
@@ -235,8 +281,12 @@ class Progress:
     elapsed_s: float
 
 
-def run_tasks(tasks: Mapping[str, Task], store: CellStore, client: Any = None,
-              progress: Callable[[Progress], None] | None = None) -> tuple[dict[str, Chunk], int]:
+def run_tasks(
+    tasks: Mapping[str, Task],
+    store: CellStore,
+    client: Any = None,
+    progress: Callable[[Progress], None] | None = None,
+) -> tuple[dict[str, Chunk], int]:
     """Every task's chunk, keyed like ``tasks`` (by :meth:`Task.key`), and how many came
     from ``store``.
 
@@ -264,9 +314,17 @@ def run_tasks(tasks: Mapping[str, Task], store: CellStore, client: Any = None,
 
     def report() -> None:
         if progress is not None:
-            progress(Progress(len(out) + len(failures), len(tasks), reused, len(failures),
-                              sum(tasks[k].runs for k in out) - reused_runs, runs_total,
-                              time.perf_counter() - start))
+            progress(
+                Progress(
+                    len(out) + len(failures),
+                    len(tasks),
+                    reused,
+                    len(failures),
+                    sum(tasks[k].runs for k in out) - reused_runs,
+                    runs_total,
+                    time.perf_counter() - start,
+                )
+            )
 
     def arrived(key: str, chunk: Chunk) -> None:
         store.save(key, chunk)
@@ -280,13 +338,20 @@ def run_tasks(tasks: Mapping[str, Task], store: CellStore, client: Any = None,
     else:
         _run_on_cluster(client, {k: tasks[k] for k in todo}, arrived, failures, report)
     if failures:
-        raise TaskFailed(f'{len(failures)} of {len(tasks)} cells failed (the other '
-                         f'{len(out)} are kept); the first: {failures[0]}')
+        raise TaskFailed(
+            f'{len(failures)} of {len(tasks)} cells failed (the other '
+            f'{len(out)} are kept); the first: {failures[0]}'
+        )
     return out, reused
 
 
-def _run_on_cluster(client: Any, tasks: dict[str, Task], arrived: Callable[[str, Chunk], None],
-                    failures: list[str], report: Callable[[], None]) -> None:
+def _run_on_cluster(
+    client: Any,
+    tasks: dict[str, Task],
+    arrived: Callable[[str, Chunk], None],
+    failures: list[str],
+    report: Callable[[], None],
+) -> None:
     from concurrent.futures import CancelledError
 
     from distributed import wait
@@ -294,13 +359,18 @@ def _run_on_cluster(client: Any, tasks: dict[str, Task], arrived: Callable[[str,
     if not tasks:
         return
     address = client.scheduler.address
-    futures = {client.submit(run_task, task, key=f'study-{key}', pure=False, retries=0): key
-               for key, task in tasks.items()}
+    futures = {
+        client.submit(run_task, task, key=f'study-{key}', pure=False, retries=0): key
+        for key, task in tasks.items()
+    }
     pending = set(futures)
 
     def lost() -> SchedulerError:
-        return SchedulerError(f'lost the Dask scheduler at {address} ({len(pending)} of '
-                              f'{len(tasks)} cells unfinished; the finished ones are kept)')
+        return SchedulerError(
+            f'lost the Dask scheduler at {address} ({len(pending)} of '
+            f'{len(tasks)} cells unfinished; the finished ones are kept)'
+        )
+
     lost_since: float | None = None
     try:
         while pending:
@@ -312,8 +382,7 @@ def _run_on_cluster(client: Any, tasks: dict[str, Task], arrived: Callable[[str,
                 raise lost() from None
             if client.status != 'running':
                 lost_since = lost_since or time.monotonic()
-                if client.status in ('closed', 'closing') or \
-                        time.monotonic() - lost_since > 10.0:
+                if client.status in ('closed', 'closing') or time.monotonic() - lost_since > 10.0:
                     raise lost()
             else:
                 lost_since = None
@@ -325,8 +394,10 @@ def _run_on_cluster(client: Any, tasks: dict[str, Task], arrived: Callable[[str,
                 if fut.status == 'finished':
                     chunk = fut.result()
                     if chunk.source != source_digest():
-                        failures.append('a worker runs other package sources than this '
-                                        'machine (install the same commit on every machine)')
+                        failures.append(
+                            'a worker runs other package sources than this '
+                            'machine (install the same commit on every machine)'
+                        )
                         report()
                     else:
                         arrived(key, chunk)
@@ -371,11 +442,23 @@ def start_local_cluster(workers: int) -> tuple[Any, Any]:
     # inherit the ignored signal) and this process ends them, so one line says "interrupted".
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        with dask.config.set({'distributed.nanny.pre-spawn-environ': {
-                **dask.config.get('distributed.nanny.pre-spawn-environ', {}), **env}}):
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=':0', silence_logs=logging.ERROR,
-                                   host='127.0.0.1', env=env)
+        with dask.config.set(
+            {
+                'distributed.nanny.pre-spawn-environ': {
+                    **dask.config.get('distributed.nanny.pre-spawn-environ', {}),
+                    **env,
+                }
+            }
+        ):
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=':0',
+                silence_logs=logging.ERROR,
+                host='127.0.0.1',
+                env=env,
+            )
     finally:
         signal.signal(signal.SIGINT, previous)
     return cluster, Client(cluster)

@@ -51,11 +51,22 @@ STYLE: dict[str, dict[str, Any]] = {
     'implement': {'color': '#e07b00', 'linestyle': '-', 'linewidth': 1.6},
 }
 RC_PARAMS: dict[str, Any] = {
-    'font.size': 11, 'axes.titlesize': 11.5, 'axes.labelsize': 11, 'legend.fontsize': 10,
-    'xtick.labelsize': 10, 'ytick.labelsize': 10, 'figure.titlesize': 13,
-    'axes.grid': True, 'grid.alpha': 0.35, 'grid.linewidth': 0.6,
-    'axes.spines.top': False, 'axes.spines.right': False, 'axes.titlelocation': 'left',
-    'legend.frameon': False, 'axes.formatter.useoffset': False, 'axes.formatter.use_mathtext': True,
+    'font.size': 11,
+    'axes.titlesize': 11.5,
+    'axes.labelsize': 11,
+    'legend.fontsize': 10,
+    'xtick.labelsize': 10,
+    'ytick.labelsize': 10,
+    'figure.titlesize': 13,
+    'axes.grid': True,
+    'grid.alpha': 0.35,
+    'grid.linewidth': 0.6,
+    'axes.spines.top': False,
+    'axes.spines.right': False,
+    'axes.titlelocation': 'left',
+    'legend.frameon': False,
+    'axes.formatter.useoffset': False,
+    'axes.formatter.use_mathtext': True,
 }
 _SI_PREFIXES = {-9: 'n', -6: 'µ', -3: 'm', 3: 'k', 6: 'M'}
 _PREFIXABLE_UNITS = ('m', 'm/s', 'm/s²', 'N', 'N m', 'rad/s', 'rad/s²')
@@ -82,13 +93,12 @@ def scaled_unit(arrays: Iterable[np.ndarray], unit: str) -> tuple[float, str]:
     arrays = list(arrays)
     peaks = [float(np.max(np.abs(a))) for a in arrays if a.size]
     peak = max(peaks) if peaks else 0.0
-    if not math.isfinite(peak) or peak == 0.0 or 1e-2 <= peak < 1e4 \
-            or is_round_off(arrays, unit):
+    if not math.isfinite(peak) or peak == 0.0 or 1e-2 <= peak < 1e4 or is_round_off(arrays, unit):
         return 1.0, unit
     exp = 3 * math.floor(math.log10(peak) / 3)
     if unit in _PREFIXABLE_UNITS and exp in _SI_PREFIXES:
-        return 10.0 ** -exp, _SI_PREFIXES[exp] + unit
-    return 10.0 ** -exp, f'10{str(exp).translate(_SUPERSCRIPT)} {unit}'
+        return 10.0**-exp, _SI_PREFIXES[exp] + unit
+    return 10.0**-exp, f'10{str(exp).translate(_SUPERSCRIPT)} {unit}'
 
 
 def load_matplotlib() -> Any:
@@ -97,8 +107,9 @@ def load_matplotlib() -> Any:
         from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
         from matplotlib.figure import Figure  # noqa: F401
     except ModuleNotFoundError as err:
-        raise AnalysisError("figures need matplotlib: pip install '.[plot]' "
-                            f'(missing module {err.name})') from err
+        raise AnalysisError(
+            f"figures need matplotlib: pip install '.[plot]' (missing module {err.name})"
+        ) from err
     return matplotlib
 
 
@@ -120,19 +131,30 @@ class PlotContext:
 def plot_context(run: Run, cfg: Config | None) -> PlotContext:
     if cfg is not None:
         v_x = cfg.scenario.v_x_mps
-        mode = {'none': 'open loop', 'pi': 'PI law (no estimator)', 'hosm': 'HOSM law',
-                'sampled': 'sampled-data law'}[cfg.controller.mode]
-        label = (f'{mode} at {cfg.controller.period_s * 1e3:g} ms, {cfg.plant.model} plant, '
-                 f'v_x = {cfg.scenario.v_x_kmh:g} km/h')
+        mode = {
+            'none': 'open loop',
+            'pi': 'PI law (no estimator)',
+            'hosm': 'HOSM law',
+            'sampled': 'sampled-data law',
+        }[cfg.controller.mode]
+        label = (
+            f'{mode} at {cfg.controller.period_s * 1e3:g} ms, {cfg.plant.model} plant, '
+            f'v_x = {cfg.scenario.v_x_kmh:g} km/h'
+        )
         m = cfg.maneuver
-        events = {'double_step': [m.t_start_s, m.t_reverse_s, m.t_end_s],
-                  'step': [m.t_start_s], 'ramp': [m.t_start_s],
-                  'sine': [m.t_start_s, m.t_end_s], 'chirp': [m.t_start_s, m.t_end_s]
-                  }.get(m.kind, [])
+        events = {
+            'double_step': [m.t_start_s, m.t_reverse_s, m.t_end_s],
+            'step': [m.t_start_s],
+            'ramp': [m.t_start_s],
+            'sine': [m.t_start_s, m.t_end_s],
+            'chirp': [m.t_start_s, m.t_end_s],
+        }.get(m.kind, [])
     else:
         v_x = speed_from_path_mps(run.columns)
-        label = (f'{pathlib.Path(run.source).name}, configuration unknown, '
-                 f'v_x ≈ {v_x * 3.6:.3g} km/h (from the path)')
+        label = (
+            f'{pathlib.Path(run.source).name}, configuration unknown, '
+            f'v_x ≈ {v_x * 3.6:.3g} km/h (from the path)'
+        )
         events = []
     t = run.columns['t_s']
     events = [e for e in events if t[0] < e < t[-1]]
@@ -140,20 +162,30 @@ def plot_context(run: Run, cfg: Config | None) -> PlotContext:
 
 
 def suptitle(ctx: PlotContext, spec: FigureSpec) -> str:
-    return f"{spec.label}: {spec.title}   ·   {ctx.run_label.replace('v_x', '$v_x$')}"
+    return f'{spec.label}: {spec.title}   ·   {ctx.run_label.replace("v_x", "$v_x$")}'
 
 
-def new_figure(ctx: PlotContext, spec: FigureSpec, rows: int, cols: int = 1,
-                height_ratios: Sequence[float] | None = None,
-                panel_height_in: float = 2.3) -> tuple[Figure, np.ndarray]:
+def new_figure(
+    ctx: PlotContext,
+    spec: FigureSpec,
+    rows: int,
+    cols: int = 1,
+    height_ratios: Sequence[float] | None = None,
+    panel_height_in: float = 2.3,
+) -> tuple[Figure, np.ndarray]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     width = 10.0 if cols == 1 else 12.0
     fig = Figure(figsize=(width, 0.9 + panel_height_in * rows), layout='constrained')
     FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, cols, sharex=True, squeeze=False,
-                        gridspec_kw={'height_ratios': height_ratios} if height_ratios else None)
+    axes = fig.subplots(
+        rows,
+        cols,
+        sharex=True,
+        squeeze=False,
+        gridspec_kw={'height_ratios': height_ratios} if height_ratios else None,
+    )
     fig.suptitle(suptitle(ctx, spec))
     for ax in axes.flat:
         ax.set_xlim(float(ctx.t[0]), float(ctx.t[-1]))
@@ -172,17 +204,27 @@ def legend_above(ax: Axes) -> None:
     """Legend above the axes on the right, next to the panel title: it never covers data."""
     handles, labels = ax.get_legend_handles_labels()
     if handles:
-        ax.legend(handles, labels, loc='lower right', bbox_to_anchor=(1.0, 1.0),
-                  ncol=len(handles), borderaxespad=0.1, handlelength=2.6, columnspacing=1.2)
+        ax.legend(
+            handles,
+            labels,
+            loc='lower right',
+            bbox_to_anchor=(1.0, 1.0),
+            ncol=len(handles),
+            borderaxespad=0.1,
+            handlelength=2.6,
+            columnspacing=1.2,
+        )
 
 
-def plot_series(ax: Axes, t: np.ndarray, y: np.ndarray, role: str, label: str | None = None,
-          **kw: Any) -> None:
+def plot_series(
+    ax: Axes, t: np.ndarray, y: np.ndarray, role: str, label: str | None = None, **kw: Any
+) -> None:
     ax.plot(t, y, label=label, **{**STYLE[role], **kw})
 
 
-def signal_panel(ax: Axes, t: np.ndarray, series: Sequence[tuple[np.ndarray, str, str]],
-                  quantity: str, unit: str) -> float:
+def signal_panel(
+    ax: Axes, t: np.ndarray, series: Sequence[tuple[np.ndarray, str, str]], quantity: str, unit: str
+) -> float:
     """Plot ``(values, role, label)`` series on a common scaled unit; returns the factor."""
     factor, shown = scaled_unit([s[0] for s in series], unit)
     for values, role, label in series:
@@ -196,8 +238,9 @@ def signal_panel(ax: Axes, t: np.ndarray, series: Sequence[tuple[np.ndarray, str
     return factor
 
 
-def error_panel(ax: Axes, t: np.ndarray, err: np.ndarray, quantity: str, unit: str,
-                 label: str) -> None:
+def error_panel(
+    ax: Axes, t: np.ndarray, err: np.ndarray, quantity: str, unit: str, label: str
+) -> None:
     factor, shown = scaled_unit([err], unit)
     ax.axhline(0.0, color='0.4', linewidth=0.8)
     plot_series(ax, t, err * factor, 'error', label)
@@ -205,11 +248,15 @@ def error_panel(ax: Axes, t: np.ndarray, err: np.ndarray, quantity: str, unit: s
     legend_above(ax)
 
 
-def limit_lines(ax: Axes, values: np.ndarray, limit: float, factor: float,
-                 label: str) -> None:
+def limit_lines(ax: Axes, values: np.ndarray, limit: float, factor: float, label: str) -> None:
     """Dotted ±limit lines when the signal uses at least half of the limit."""
     if values.size and float(np.max(np.abs(values))) >= 0.5 * limit:
         for sign in (1.0, -1.0):
-            ax.axhline(sign * limit * factor, color='0.35', linewidth=1.0, linestyle=':',
-                       label=label if sign > 0 else None)
+            ax.axhline(
+                sign * limit * factor,
+                color='0.35',
+                linewidth=1.0,
+                linestyle=':',
+                label=label if sign > 0 else None,
+            )
         legend_above(ax)

@@ -22,8 +22,14 @@ from dataclasses import dataclass, field
 from typing import Any, BinaryIO, Iterator
 
 MAGIC = b'\x89MCAP0\r\n'
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, \
-    0x05, 0x06
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
+    0x01,
+    0x02,
+    0x03,
+    0x04,
+    0x05,
+    0x06,
+)
 OP_METADATA, OP_DATA_END = 0x0C, 0x0F
 # Records only the summary section holds (chunk, attachment and metadata indexes,
 # statistics, summary offsets).
@@ -93,8 +99,12 @@ class ScanResult:
     @property
     def ok(self) -> bool:
         """Every CRC present holds and the file is complete."""
-        return self.complete and not self.bad_chunks and self.data_crc_ok is not False \
+        return (
+            self.complete
+            and not self.bad_chunks
+            and self.data_crc_ok is not False
             and self.summary_crc_ok is not False
+        )
 
     def compressions(self) -> list[str]:
         return sorted({c.compression or 'none' for c in self.chunks})
@@ -124,7 +134,7 @@ class _Bytes:
     def raw(self, n: int) -> bytes:
         if self.pos + n > len(self.data):
             raise ValueError('field runs past its record')
-        v = self.data[self.pos:self.pos + n]
+        v = self.data[self.pos : self.pos + n]
         self.pos += n
         return v
 
@@ -171,8 +181,7 @@ def _message(body: bytes) -> Message:
     return Message(cid, seq, log, pub, body[22:])
 
 
-def _records(data: bytes, pos: int, end: int, where: str
-             ) -> Iterator[tuple[int, bytes]]:
+def _records(data: bytes, pos: int, end: int, where: str) -> Iterator[tuple[int, bytes]]:
     """``(opcode, body)`` of the records of ``data[pos:end]`` in order; ``ValueError`` when one
     runs past ``end`` (``where``: what ends there, for the message)."""
     while pos < end:
@@ -229,7 +238,7 @@ def _scan(p: pathlib.Path, fh: BinaryIO, keep: bool) -> ScanResult:
         if body_at + length > len(data):
             out.end_error = f'cut off at byte {pos}: a record of {length} bytes is incomplete'
             break
-        body = data[body_at:body_at + length]
+        body = data[body_at : body_at + length]
         pos = body_at + length
         try:
             if op == OP_HEADER:
@@ -279,8 +288,7 @@ def _chunk(out: ScanResult, body: bytes, offset: int, keep: bool) -> None:
     start_ns, end_ns, size, crc = b.u64(), b.u64(), b.u64(), b.u32()
     compression = b.string()
     records = b.raw(b.u64())
-    report = ChunkReport(len(out.chunks), offset, start_ns, end_ns, compression or 'none',
-                         None, 0)
+    report = ChunkReport(len(out.chunks), offset, start_ns, end_ns, compression or 'none', None, 0)
     out.chunks.append(report)
     try:
         plain = _decompress(compression, records, size)
@@ -334,7 +342,7 @@ def _footer(out: ScanResult, data: bytes) -> None:
     out.complete = True
     if crc:
         begin = summary_start if summary_start else at
-        out.summary_crc_ok = zlib.crc32(data[begin:at + 1 + 8 + 8 + 8]) == crc
+        out.summary_crc_ok = zlib.crc32(data[begin : at + 1 + 8 + 8 + 8]) == crc
 
 
 def describe(result: ScanResult) -> list[str]:
@@ -342,27 +350,36 @@ def describe(result: ScanResult) -> list[str]:
     r = result
     chunks = r.chunks
     with_crc = [c for c in chunks if c.crc_ok is not None]
-    lines = [f'{r.path}: {r.size} bytes, {len(chunks)} chunks '
-             f'({", ".join(r.compressions()) or "no chunks"}), '
-             f'{len(with_crc)} with a CRC']
+    lines = [
+        f'{r.path}: {r.size} bytes, {len(chunks)} chunks '
+        f'({", ".join(r.compressions()) or "no chunks"}), '
+        f'{len(with_crc)} with a CRC'
+    ]
     bad = r.bad_chunks
     if bad:
         first = bad[0]
         why = first.error or 'CRC mismatch'
-        lines.append(f'  first bad chunk: #{first.index} at byte {first.offset} '
-                     f'(log time {first.start_ns * 1e-9:.3f}-{first.end_ns * 1e-9:.3f} s): '
-                     f'{why}')
+        lines.append(
+            f'  first bad chunk: #{first.index} at byte {first.offset} '
+            f'(log time {first.start_ns * 1e-9:.3f}-{first.end_ns * 1e-9:.3f} s): '
+            f'{why}'
+        )
         if len(bad) > 1:
-            lines.append(f'  {len(bad)} bad chunks in all: '
-                         + ', '.join(f'#{c.index}' for c in bad[:20])
-                         + (' ...' if len(bad) > 20 else ''))
+            lines.append(
+                f'  {len(bad)} bad chunks in all: '
+                + ', '.join(f'#{c.index}' for c in bad[:20])
+                + (' ...' if len(bad) > 20 else '')
+            )
     else:
         lines.append(f'  chunk CRCs: {len(with_crc)} of {len(chunks)} checked, all hold')
 
     def word(ok: bool | None) -> str:
         return {True: 'holds', False: 'MISMATCH', None: 'not written'}[ok]
-    lines.append(f'  data-section CRC: {word(r.data_crc_ok)}; '
-                 f'summary CRC: {word(r.summary_crc_ok) if r.complete else "no summary"}')
+
+    lines.append(
+        f'  data-section CRC: {word(r.data_crc_ok)}; '
+        f'summary CRC: {word(r.summary_crc_ok) if r.complete else "no summary"}'
+    )
     if not r.complete:
         lines.append(f'  incomplete: {r.end_error}')
     elif r.end_error:

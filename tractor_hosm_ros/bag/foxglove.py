@@ -48,8 +48,13 @@ END_LINGER_S = 1.0
 BACKLOG_MESSAGES = 4096
 """Messages queued per client before the oldest are dropped (a slow or stalled client)."""
 _NO_SDK = '--foxglove needs the foxglove-sdk package: pip install "tractor_hosm_ros[live]"'
-_STAMP_FIELDS = ('std_msgs/Header', 'Header', 'std_msgs/msg/Header', 'builtin_interfaces/Time',
-                 'builtin_interfaces/msg/Time')
+_STAMP_FIELDS = (
+    'std_msgs/Header',
+    'Header',
+    'std_msgs/msg/Header',
+    'builtin_interfaces/Time',
+    'builtin_interfaces/msg/Time',
+)
 
 
 class PortInUse(InputError):
@@ -70,10 +75,15 @@ def check_port(host: str, port: int) -> None:
         try:
             s.bind((host, port))
         except OSError as err:
-            why = 'is in use (another Foxglove server or bridge?)' \
-                if err.errno == errno.EADDRINUSE else f'cannot be bound: {err.strerror}'
-            raise PortInUse(f'--foxglove-port {port}: {host}:{port} {why}; choose another '
-                            'port with --foxglove-port') from None
+            why = (
+                'is in use (another Foxglove server or bridge?)'
+                if err.errno == errno.EADDRINUSE
+                else f'cannot be bound: {err.strerror}'
+            )
+            raise PortInUse(
+                f'--foxglove-port {port}: {host}:{port} {why}; choose another '
+                'port with --foxglove-port'
+            ) from None
 
 
 def check_view(host: str | None, port: int | None) -> None:
@@ -111,9 +121,11 @@ def exposure_warning(host: str) -> str | None:
     """The warning for a server any machine on the network can reach (None: loopback)."""
     if is_loopback(host):
         return None
-    return (f'warning: the Foxglove server listens on {host}: anyone who can reach this '
-            'machine sees every topic of the run (no authentication); use 127.0.0.1 unless '
-            'the network is trusted')
+    return (
+        f'warning: the Foxglove server listens on {host}: anyone who can reach this '
+        'machine sees every topic of the run (no authentication); use 127.0.0.1 unless '
+        'the network is trusted'
+    )
 
 
 def foxglove_view_note(host: str, port: int, sim_time: bool = True) -> list[str]:
@@ -121,9 +133,11 @@ def foxglove_view_note(host: str, port: int, sim_time: bool = True) -> list[str]
     shown = f'[{host}]' if ':' in host else host
     if host in ('0.0.0.0', '::'):
         shown = socket.gethostname()
-    lines = [f'  Foxglove: open a connection to ws://{shown}:{port} (Foxglove WebSocket); '
-             f'layout config/foxglove/tractor_hosm.json (doc/foxglove.md); each topic at most '
-             f'{VIEW_RATE_HZ:g} Hz, on the {"simulated" if sim_time else "wall"} clock']
+    lines = [
+        f'  Foxglove: open a connection to ws://{shown}:{port} (Foxglove WebSocket); '
+        f'layout config/foxglove/tractor_hosm.json (doc/foxglove.md); each topic at most '
+        f'{VIEW_RATE_HZ:g} Hz, on the {"simulated" if sim_time else "wall"} clock'
+    ]
     warning = exposure_warning(host)
     if warning:
         lines.append('  ' + warning)
@@ -188,9 +202,14 @@ class FoxgloveView:
         If the port cannot be bound.
     """
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 name: str = 'tractor_hosm_ros', rate_hz: float = VIEW_RATE_HZ,
-                 listener: Any = None) -> None:
+    def __init__(
+        self,
+        host: str = DEFAULT_HOST,
+        port: int = DEFAULT_PORT,
+        name: str = 'tractor_hosm_ros',
+        rate_hz: float = VIEW_RATE_HZ,
+        listener: Any = None,
+    ) -> None:
         try:
             import foxglove
             from foxglove.websocket import Capability
@@ -202,12 +221,19 @@ class FoxgloveView:
         self.context = foxglove.Context()
         try:
             self.server = foxglove.start_server(
-                name=name, host=host, port=port, capabilities=[Capability.Time],
-                supported_encodings=['cdr'], context=self.context, server_listener=listener,
-                message_backlog_size=BACKLOG_MESSAGES)
+                name=name,
+                host=host,
+                port=port,
+                capabilities=[Capability.Time],
+                supported_encodings=['cdr'],
+                context=self.context,
+                server_listener=listener,
+                message_backlog_size=BACKLOG_MESSAGES,
+            )
         except Exception as err:  # the SDK's bind error (a port taken since the check)
-            raise PortInUse(f'--foxglove-port {port}: cannot serve on {host}:{port}: '
-                            f'{err}') from err
+            raise PortInUse(
+                f'--foxglove-port {port}: cannot serve on {host}:{port}: {err}'
+            ) from err
         self.host = host
         self.port = int(self.server.port)
         self.min_gap_ns = int(1e9 / rate_hz)
@@ -218,26 +244,27 @@ class FoxgloveView:
         host = f'[{self.host}]' if ':' in self.host else self.host
         return f'ws://{host}:{self.port}'
 
-    def add_topic(self, topic: str, msgtype: str, definition: str, latched: bool = False
-                  ) -> None:
+    def add_topic(self, topic: str, msgtype: str, definition: str, latched: bool = False) -> None:
         """Advertise ``topic`` (a ``pkg/msg/Type`` with its full ROS 2 definition)."""
         if topic in self.topics:
             return
         fg = self._foxglove
         schema = fg.Schema(name=msgtype, encoding='ros2msg', data=definition.encode())
-        channel = fg.Channel(topic, schema=schema, message_encoding='cdr',
-                             context=self.context)
-        self.topics[topic] = _Topic(channel, starts_with_stamp(definition),
-                                    topic not in EVENT_TOPICS and not latched, latched,
-                                    self.min_gap_ns)
+        channel = fg.Channel(topic, schema=schema, message_encoding='cdr', context=self.context)
+        self.topics[topic] = _Topic(
+            channel,
+            starts_with_stamp(definition),
+            topic not in EVENT_TOPICS and not latched,
+            latched,
+            self.min_gap_ns,
+        )
 
     def log_time(self, topic: str, data: bytes, fallback_ns: int) -> int:
         """The time a message is shown at: its stamp if it has one, else ``fallback_ns``."""
         t = self.topics[topic]
         return stamp_ns(data) if t.stamped and len(data) >= 12 else fallback_ns
 
-    def log(self, topic: str, data: bytes, log_ns: int, wall_ns: int, thin: bool = True
-            ) -> bool:
+    def log(self, topic: str, data: bytes, log_ns: int, wall_ns: int, thin: bool = True) -> bool:
         """Send one message; with ``thin``, not if its topic was sent less than
         ``1 / rate_hz`` ago on the clock of ``wall_ns`` (event topics are never thinned).
         Returns whether it was sent."""
@@ -245,8 +272,12 @@ class FoxgloveView:
         t.offered += 1
         if t.latched:
             t.last, t.last_resent_ns = (data, log_ns), wall_ns
-        if thin and t.thinned and t.last_sent_ns is not None and \
-                wall_ns - t.last_sent_ns < t.min_gap_ns:
+        if (
+            thin
+            and t.thinned
+            and t.last_sent_ns is not None
+            and wall_ns - t.last_sent_ns < t.min_gap_ns
+        ):
             t.held = (data, log_ns)
             return False
         t.last_sent_ns, t.held = wall_ns, None
@@ -274,8 +305,10 @@ class FoxgloveView:
         self.server.broadcast_time(int(ns))
 
     def stats(self) -> ViewStats:
-        return ViewStats({k: t.offered for k, t in self.topics.items()},
-                         {k: t.sent for k, t in self.topics.items()})
+        return ViewStats(
+            {k: t.offered for k, t in self.topics.items()},
+            {k: t.sent for k, t in self.topics.items()},
+        )
 
     def close(self) -> None:
         """Stop the server (clients are disconnected)."""
@@ -319,9 +352,14 @@ def summary_lines(stats: ViewStats, topics: Iterable[str] | None = None) -> list
     return [f'  {stats.sent.get(n, 0):8d} of {stats.offered.get(n, 0):8d}  {n}' for n in names]
 
 
-def play_bag(path: str, view: FoxgloveView, rate: float = 1.0, wait_client: bool = True,
-             progress: Callable[[str], None] | None = None,
-             watch: SubscriptionWatch | None = None) -> ViewStats:
+def play_bag(
+    path: str,
+    view: FoxgloveView,
+    rate: float = 1.0,
+    wait_client: bool = True,
+    progress: Callable[[str], None] | None = None,
+    watch: SubscriptionWatch | None = None,
+) -> ViewStats:
     """Stream a bag to ``view`` on the bag's clock, ``rate`` bag seconds per wall second.
 
     Each message goes out at its log time (the simulated time of a simulated run); the
@@ -337,8 +375,12 @@ def play_bag(path: str, view: FoxgloveView, rate: float = 1.0, wait_client: bool
 
     meta = info(path)
     for topic, t in sorted(meta['topics'].items()):
-        view.add_topic(topic, t['type'], t['definition'] or _definition(t['type']),
-                       latched=topic in EVENT_TOPICS)
+        view.add_topic(
+            topic,
+            t['type'],
+            t['definition'] or _definition(t['type']),
+            latched=topic in EVENT_TOPICS,
+        )
     say = progress or (lambda _line: None)
     if wait_client and watch is not None:
         say(f'waiting for a Foxglove client on {view.url} (Ctrl-C stops)')

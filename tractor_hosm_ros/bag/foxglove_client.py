@@ -70,14 +70,14 @@ def decoder(schema_name: str, definition: str) -> Any:
 
     def decode(data: bytes) -> Any:
         return store.deserialize_cdr(data, schema_name)
+
     return decode
 
 
 def as_dict(msg: Any) -> Any:
     """A decoded message as plain Python (fields by name)."""
     if hasattr(msg, '__dataclass_fields__'):
-        return {k: as_dict(getattr(msg, k)) for k in msg.__dataclass_fields__
-                if k != '__msgtype__'}
+        return {k: as_dict(getattr(msg, k)) for k in msg.__dataclass_fields__ if k != '__msgtype__'}
     if isinstance(msg, (list, tuple)):
         return [as_dict(m) for m in msg]
     if hasattr(msg, 'tolist'):
@@ -85,9 +85,13 @@ def as_dict(msg: Any) -> Any:
     return msg
 
 
-async def watch(url: str, seconds: float, topics: set[str] | None = None,
-                disconnect_after: float | None = None, until_count: int | None = None
-                ) -> Seen:
+async def watch(
+    url: str,
+    seconds: float,
+    topics: set[str] | None = None,
+    disconnect_after: float | None = None,
+    until_count: int | None = None,
+) -> Seen:
     """Receive for ``seconds`` (or until every subscribed topic has ``until_count``
     messages, or leave after ``disconnect_after`` seconds)."""
     import websockets
@@ -98,15 +102,16 @@ async def watch(url: str, seconds: float, topics: set[str] | None = None,
     decoders: dict[int, tuple[str, Any]] = {}
     t0 = time.monotonic()
     limit = seconds if disconnect_after is None else min(seconds, disconnect_after)
-    async with websockets.connect(url, subprotocols=[Subprotocol(p) for p in SUBPROTOCOLS],
-                                  proxy=None,
-                                  max_size=None) as ws:
+    async with websockets.connect(
+        url, subprotocols=[Subprotocol(p) for p in SUBPROTOCOLS], proxy=None, max_size=None
+    ) as ws:
         seen.subprotocol = ws.subprotocol
         next_id = 1
         while time.monotonic() - t0 < limit:
             try:
-                frame = await asyncio.wait_for(ws.recv(), timeout=max(
-                    0.01, limit - (time.monotonic() - t0)))
+                frame = await asyncio.wait_for(
+                    ws.recv(), timeout=max(0.01, limit - (time.monotonic() - t0))
+                )
             except asyncio.TimeoutError:
                 break
             except websockets.exceptions.ConnectionClosed:
@@ -122,9 +127,9 @@ async def watch(url: str, seconds: float, topics: set[str] | None = None,
                         if topics is not None and ch['topic'] not in topics:
                             continue
                         seen.topics[ch['topic']] = TopicSeen(
-                            ch['schemaName'], ch['encoding'], ch.get('schemaEncoding', ''))
-                        decoders[next_id] = (ch['topic'],
-                                             decoder(ch['schemaName'], ch['schema']))
+                            ch['schemaName'], ch['encoding'], ch.get('schemaEncoding', '')
+                        )
+                        decoders[next_id] = (ch['topic'], decoder(ch['schemaName'], ch['schema']))
                         subs.append({'id': next_id, 'channelId': ch['id']})
                         next_id += 1
                     if subs:  # everything at once
@@ -143,33 +148,56 @@ async def watch(url: str, seconds: float, topics: set[str] | None = None,
                     t.last = as_dict(decode(bytes(frame[13:])))
                 except Exception:  # counted: a payload that does not match its schema
                     t.errors += 1
-                if until_count and seen.topics and \
-                        all(x.count >= until_count for x in seen.topics.values()):
+                if (
+                    until_count
+                    and seen.topics
+                    and all(x.count >= until_count for x in seen.topics.values())
+                ):
                     break
     seen.wall_s = time.monotonic() - t0
     return seen
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog='python -m tractor_hosm_ros.bag.foxglove_client',
-                                description=__doc__.split('\n\n')[0])
+    p = argparse.ArgumentParser(
+        prog='python -m tractor_hosm_ros.bag.foxglove_client', description=__doc__.split('\n\n')[0]
+    )
     p.add_argument('url', help='ws://HOST:PORT of a Foxglove WebSocket server')
     p.add_argument('--seconds', type=float, default=5.0, help='how long to receive')
     p.add_argument('--topics', nargs='+', help='subscribe to these only (default: all)')
-    p.add_argument('--disconnect-after', type=float, metavar='SECONDS',
-                   help='close the connection after this long (a closed browser tab)')
-    p.add_argument('--until-count', type=int, metavar='N',
-                   help='stop once every subscribed topic has N messages')
-    p.add_argument('--connect-timeout', type=float, default=30.0, metavar='SECONDS',
-                   help='keep retrying the connection this long (a server still starting)')
+    p.add_argument(
+        '--disconnect-after',
+        type=float,
+        metavar='SECONDS',
+        help='close the connection after this long (a closed browser tab)',
+    )
+    p.add_argument(
+        '--until-count',
+        type=int,
+        metavar='N',
+        help='stop once every subscribed topic has N messages',
+    )
+    p.add_argument(
+        '--connect-timeout',
+        type=float,
+        default=30.0,
+        metavar='SECONDS',
+        help='keep retrying the connection this long (a server still starting)',
+    )
     p.add_argument('--json', metavar='FILE', help='write what was received as JSON')
     args = p.parse_args(argv)
     deadline = time.monotonic() + args.connect_timeout
     while True:
         try:
-            seen = asyncio.run(watch(args.url, args.seconds,
-                                     set(args.topics) if args.topics else None,
-                                     args.disconnect_after, args.until_count))
+            seen = asyncio.run(
+                watch(
+                    args.url,
+                    args.seconds,
+                    set(args.topics) if args.topics else None,
+                    args.disconnect_after,
+                    args.until_count,
+                )
+            )
             break
         except OSError as err:  # refused: not listening yet
             if time.monotonic() > deadline:
@@ -180,14 +208,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump(out, f)
-    print(f'{args.url}: subprotocol {seen.subprotocol}, {len(seen.topics)} channels, '
-          f'{sum(t.count for t in seen.topics.values())} messages in {seen.wall_s:.1f} s '
-          f'({time.process_time():.2f} s CPU)')
+    print(
+        f'{args.url}: subprotocol {seen.subprotocol}, {len(seen.topics)} channels, '
+        f'{sum(t.count for t in seen.topics.values())} messages in {seen.wall_s:.1f} s '
+        f'({time.process_time():.2f} s CPU)'
+    )
     for name, t in sorted(seen.topics.items()):
-        span = (f'{t.first_ns * 1e-9:.3f}..{t.last_ns * 1e-9:.3f} s'
-                if t.first_ns is not None and t.last_ns is not None else '-')
-        print(f'  {t.count:6d}  {name}  ({t.schema_name}, {t.encoding}; log time {span}'
-              + (f'; {t.errors} undecodable' if t.errors else '') + ')')
+        span = (
+            f'{t.first_ns * 1e-9:.3f}..{t.last_ns * 1e-9:.3f} s'
+            if t.first_ns is not None and t.last_ns is not None
+            else '-'
+        )
+        print(
+            f'  {t.count:6d}  {name}  ({t.schema_name}, {t.encoding}; log time {span}'
+            + (f'; {t.errors} undecodable' if t.errors else '')
+            + ')'
+        )
     return 0
 
 

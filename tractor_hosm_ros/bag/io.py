@@ -41,15 +41,17 @@ def qos_from_profile(profile: Any) -> dict[str, Any]:
     def name(policy: Any) -> str:
         return str(getattr(policy, 'name', policy)).lower()
 
-    return qos_dict(history=name(profile.history), depth=int(profile.depth),
-                    reliability=name(profile.reliability), durability=name(profile.durability),
-                    deadline_ns=int(profile.deadline.nanoseconds),
-                    lifespan_ns=int(profile.lifespan.nanoseconds),
-                    liveliness=name(profile.liveliness),
-                    liveliness_lease_duration_ns=int(
-                        profile.liveliness_lease_duration.nanoseconds),
-                    avoid_ros_namespace_conventions=bool(
-                        profile.avoid_ros_namespace_conventions))
+    return qos_dict(
+        history=name(profile.history),
+        depth=int(profile.depth),
+        reliability=name(profile.reliability),
+        durability=name(profile.durability),
+        deadline_ns=int(profile.deadline.nanoseconds),
+        lifespan_ns=int(profile.lifespan.nanoseconds),
+        liveliness=name(profile.liveliness),
+        liveliness_lease_duration_ns=int(profile.liveliness_lease_duration.nanoseconds),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
 
 
 # --- reading ---------------------------------------------------------------------------------
@@ -77,9 +79,11 @@ def bag_dir(path: str | pathlib.Path) -> pathlib.Path:
     if not (p / 'metadata.yaml').exists():
         mcaps = sorted(p.glob('*.mcap'))
         if mcaps:
-            raise BagError(f'{p}: no metadata.yaml - the recorder did not close this bag '
-                           f'(killed?); recover what it flushed with: '
-                           f'tractor-hosm bag recover {p} {p}_recovered')
+            raise BagError(
+                f'{p}: no metadata.yaml - the recorder did not close this bag '
+                f'(killed?); recover what it flushed with: '
+                f'tractor-hosm bag recover {p} {p}_recovered'
+            )
         raise BagError(f'{p}: not a rosbag2 bag (no metadata.yaml, no .mcap file)')
     return p
 
@@ -98,11 +102,14 @@ def mcap_file(path: str | pathlib.Path) -> pathlib.Path:
     except BagError:
         raise
     except Exception as err:  # yaml errors, missing keys, wrong types
-        raise BagError(f'{p}: cannot read this bag: metadata.yaml is not rosbag2\'s '
-                       f'({type(err).__name__}: {err})') from err
+        raise BagError(
+            f"{p}: cannot read this bag: metadata.yaml is not rosbag2's "
+            f'({type(err).__name__}: {err})'
+        ) from err
     if len(files) != 1:
-        raise BagError(f'{p}: cannot read this bag: {len(files)} storage files '
-                       '(split bags are not supported)')
+        raise BagError(
+            f'{p}: cannot read this bag: {len(files)} storage files (split bags are not supported)'
+        )
     if not files[0].is_file():
         raise BagError(f'{p}: cannot read this bag: {files[0].name} is missing')
     return files[0]
@@ -129,8 +136,10 @@ def _open(path: str | pathlib.Path) -> _Opened:
         summary = reader.get_summary()
     except Exception as err:  # bad magic, cut off, bad footer or summary, CRC
         fh.close()
-        raise BagError(f'{f.parent}: cannot read this bag: {type(err).__name__}: {err} '
-                       f'(tractor-hosm bag check {f.parent} tells more)') from err
+        raise BagError(
+            f'{f.parent}: cannot read this bag: {type(err).__name__}: {err} '
+            f'(tractor-hosm bag check {f.parent} tells more)'
+        ) from err
     if summary is None or summary.statistics is None:
         fh.close()
         raise BagError(f'{f.parent}: cannot read this bag: its MCAP file has no summary')
@@ -148,8 +157,7 @@ def _qos_of(channel: Any) -> list[dict[str, Any]]:
     return [q for q in value if isinstance(q, dict)] if isinstance(value, list) else []
 
 
-def iter_messages(path: str | pathlib.Path, topics: set[str] | None = None
-                  ) -> Iterator[BagMessage]:
+def iter_messages(path: str | pathlib.Path, topics: set[str] | None = None) -> Iterator[BagMessage]:
     """Every message of a complete bag in log-time order (raw CDR, with offered QoS); every
     chunk read is CRC-checked."""
     bag = _open(path)
@@ -158,16 +166,23 @@ def iter_messages(path: str | pathlib.Path, topics: set[str] | None = None
         qos_of = {cid: _qos_of(c) for cid, c in bag.summary.channels.items()}
         try:
             for schema, channel, message in bag.reader.iter_messages(
-                    topics=sorted(topics) if topics is not None else None,
-                    log_time_order=True):
-                msgtype = schema.name if schema is not None else \
-                    schemas.get(channel.schema_id).name
-                yield BagMessage(channel.topic, msgtype, message.log_time, bytes(message.data),
-                                 qos_of[channel.id], message.publish_time)
+                topics=sorted(topics) if topics is not None else None, log_time_order=True
+            ):
+                msgtype = schema.name if schema is not None else schemas.get(channel.schema_id).name
+                yield BagMessage(
+                    channel.topic,
+                    msgtype,
+                    message.log_time,
+                    bytes(message.data),
+                    qos_of[channel.id],
+                    message.publish_time,
+                )
         except Exception as err:
-            raise BagError(f'{bag.path}: bag is damaged or truncated: '
-                           f'{type(err).__name__}: {err} '
-                           f'(tractor-hosm bag check {bag.path} names the bad chunk)') from err
+            raise BagError(
+                f'{bag.path}: bag is damaged or truncated: '
+                f'{type(err).__name__}: {err} '
+                f'(tractor-hosm bag check {bag.path} names the bad chunk)'
+            ) from err
     finally:
         bag.close()
 
@@ -181,22 +196,33 @@ def info(path: str | pathlib.Path) -> dict[str, Any]:
         topics: dict[str, dict[str, Any]] = {}
         for cid, c in s.channels.items():
             schema = s.schemas.get(c.schema_id)
-            t = topics.setdefault(c.topic, {
-                'type': schema.name if schema is not None else '', 'count': 0,
-                'qos': _qos_of(c), 'type_hash': c.metadata.get('topic_type_hash', ''),
-                'definition': bytes(schema.data).decode() if schema is not None else ''})
+            t = topics.setdefault(
+                c.topic,
+                {
+                    'type': schema.name if schema is not None else '',
+                    'count': 0,
+                    'qos': _qos_of(c),
+                    'type_hash': c.metadata.get('topic_type_hash', ''),
+                    'definition': bytes(schema.data).decode() if schema is not None else '',
+                },
+            )
             t['count'] += stats.channel_message_counts.get(cid, 0)
         n = stats.message_count
         header = bag.reader.get_header()
         compressions = sorted({ci.compression or 'none' for ci in s.chunk_indexes})
-        return {'path': str(bag.path), 'message_count': n,
-                'start_ns': stats.message_start_time, 'end_ns': stats.message_end_time,
-                'duration_s': (stats.message_end_time - stats.message_start_time) * 1e-9
-                if n else 0.0,
-                'topics': topics, 'chunks': len(s.chunk_indexes),
-                'compression': ','.join(compressions) or 'none',
-                'profile': header.profile, 'library': header.library,
-                'size_bytes': mcap_file(path).stat().st_size}
+        return {
+            'path': str(bag.path),
+            'message_count': n,
+            'start_ns': stats.message_start_time,
+            'end_ns': stats.message_end_time,
+            'duration_s': (stats.message_end_time - stats.message_start_time) * 1e-9 if n else 0.0,
+            'topics': topics,
+            'chunks': len(s.chunk_indexes),
+            'compression': ','.join(compressions) or 'none',
+            'profile': header.profile,
+            'library': header.library,
+            'size_bytes': mcap_file(path).stat().st_size,
+        }
     finally:
         bag.close()
 
@@ -239,32 +265,45 @@ def read_partial(path: str | pathlib.Path) -> tuple[list[BagMessage], dict[str, 
     except (OSError, ValueError) as err:
         raise BagError(f'{f}: {err}') from err
     if not result.channels and not result.messages:
-        why = result.end_error or (f'all {len(result.chunks)} chunks damaged'
-                                   if result.chunks else 'no chunks')
+        why = result.end_error or (
+            f'all {len(result.chunks)} chunks damaged' if result.chunks else 'no chunks'
+        )
         raise BagError(f'{f}: no readable MCAP records ({why})')
-    by_id = {cid: (c.topic, result.schemas[c.schema_id].name
-                   if c.schema_id in result.schemas else '', c)
-             for cid, c in result.channels.items()}
-    out = [BagMessage(by_id[m.channel_id][0], by_id[m.channel_id][1], m.log_time_ns, m.data,
-                      publish_time_ns=m.publish_time_ns)
-           for m in result.messages]
+    by_id = {
+        cid: (c.topic, result.schemas[c.schema_id].name if c.schema_id in result.schemas else '', c)
+        for cid, c in result.channels.items()
+    }
+    out = [
+        BagMessage(
+            by_id[m.channel_id][0],
+            by_id[m.channel_id][1],
+            m.log_time_ns,
+            m.data,
+            publish_time_ns=m.publish_time_ns,
+        )
+        for m in result.messages
+    ]
     out.sort(key=lambda m: m.log_time_ns)  # stable: per-topic order is kept
     bad = result.bad_chunks
     status: dict[str, Any] = {
-        'complete': result.complete, 'error': result.end_error,
-        'chunks': len(result.chunks), 'dropped_chunks': len(bad),
+        'complete': result.complete,
+        'error': result.end_error,
+        'chunks': len(result.chunks),
+        'dropped_chunks': len(bad),
         'first_bad_chunk': bad[0] if bad else None,
         'dropped_messages': result.orphans,
         'qos': {t: _qos_of(c) for t, _, c in by_id.values()},
         'channels': {t: c for t, _, c in by_id.values()},
         'schemas': {s.name: (s.encoding, s.data.decode()) for s in result.schemas.values()},
         'compression': result.compressions()[0] if len(result.compressions()) == 1 else None,
-        'scan': result}
+        'scan': result,
+    }
     return out, status
 
 
-def recover(src: str | pathlib.Path, dst: str | pathlib.Path,
-            compression: str | None = None) -> dict[str, Any]:
+def recover(
+    src: str | pathlib.Path, dst: str | pathlib.Path, compression: str | None = None
+) -> dict[str, Any]:
     """Write what ``src`` holds in chunks whose CRC holds as a complete bag ``dst``.
 
     ``compression`` defaults to that of the source's chunks. Returns ``{'counts': per-topic
@@ -290,9 +329,14 @@ def recover(src: str | pathlib.Path, dst: str | pathlib.Path,
                 channel = status['channels'][m.topic]
                 encoding, definition = status['schemas'].get(m.msgtype, ('ros2msg', ''))
                 rihs01 = channel.metadata.get('topic_type_hash') or type_hash(m.msgtype, store)
-                topics[m.topic] = writer.add_topic(m.topic, m.msgtype, definition, rihs01,
-                                                   status['qos'][m.topic],
-                                                   schema_encoding=encoding)
+                topics[m.topic] = writer.add_topic(
+                    m.topic,
+                    m.msgtype,
+                    definition,
+                    rihs01,
+                    status['qos'][m.topic],
+                    schema_encoding=encoding,
+                )
                 counts[m.topic] = 0
             writer.write(topics[m.topic], m.log_time_ns, m.data, m.publish_time_ns)
             counts[m.topic] += 1
@@ -309,8 +353,9 @@ def decode(msgtype: str, data: bytes, store: Any | None = None) -> Any:
 # --- a recorded run as the simulator's rows -------------------------------------------------
 
 
-def read_columns(path: str | pathlib.Path) -> tuple[dict[str, Any], dict[str, Any] | None,
-                                                    dict[str, Any]]:
+def read_columns(
+    path: str | pathlib.Path,
+) -> tuple[dict[str, Any], dict[str, Any] | None, dict[str, Any]]:
     """The per-tick columns of ``tractor-hosm simulate`` assembled from a recorded run.
 
     Returns ``(columns, config_mapping_or_None, info)``. The period comes from the recorded
@@ -329,12 +374,13 @@ def read_columns(path: str | pathlib.Path) -> tuple[dict[str, Any], dict[str, An
         for m in iter_messages(path, {present[RUN_CONFIG]}):
             config = yaml.safe_load(decode(m.msgtype, m.data, store).data)
     if config is None:
-        raise BagError(f'{bag_info["path"]}: no {RUN_CONFIG} message, so the control period '
-                       'and the run configuration are unknown (was controller_node recorded?)')
+        raise BagError(
+            f'{bag_info["path"]}: no {RUN_CONFIG} message, so the control period '
+            'and the run configuration are unknown (was controller_node recorded?)'
+        )
     missing = [t for t in ROW_REQUIRED if t not in present]
     if missing:
-        raise BagError(f'{bag_info["path"]}: not a recorded tractor run: no '
-                       f'{", ".join(missing)}')
+        raise BagError(f'{bag_info["path"]}: not a recorded tractor run: no {", ".join(missing)}')
     period_s = float(config['controller']['period_s'])
     row_topics = tuple(t for t in ROW_STAMPED + ROW_ORDERED if t in present)
     assembler = RowAssembler(period_s, row_topics)
@@ -343,17 +389,25 @@ def read_columns(path: str | pathlib.Path) -> tuple[dict[str, Any], dict[str, An
         assembler.put(m.topic.lstrip('/'), decode(m.msgtype, m.data, store))
     cols = assembler.columns()
     if cols['t_s'].size == 0:
-        raise BagError(f'{bag_info["path"]}: no complete tick (waiting for '
-                       f'{", ".join(assembler.missing())})')
-    meta = {**bag_info, 'ticks': int(cols['t_s'].size), 'row_topics': list(row_topics),
-            'incomplete_tail_missing': assembler.missing()}
+        raise BagError(
+            f'{bag_info["path"]}: no complete tick (waiting for {", ".join(assembler.missing())})'
+        )
+    meta = {
+        **bag_info,
+        'ticks': int(cols['t_s'].size),
+        'row_topics': list(row_topics),
+        'incomplete_tail_missing': assembler.missing(),
+    }
     return cols, config, meta
 
 
-def tracking_from_bag(path: str | pathlib.Path, motion: str = '/tractor/twist',
-                      reference: str = '/reference/twist',
-                      engaged: str = '/controller/engaged',
-                      error: str = '/controller/tracking_error') -> dict[str, Any]:
+def tracking_from_bag(
+    path: str | pathlib.Path,
+    motion: str = '/tractor/twist',
+    reference: str = '/reference/twist',
+    engaged: str = '/controller/engaged',
+    error: str = '/controller/tracking_error',
+) -> dict[str, Any]:
     """Tracking errors of a by-wire run from its bag, from the first engagement on.
 
     Two measures: ``rms_e_*`` interpolates the reference onto the recorder's receive times
@@ -377,8 +431,10 @@ def tracking_from_bag(path: str | pathlib.Path, motion: str = '/tractor/twist',
         return np.array(rows)
 
     x, r, e = series(motion), series(reference), series(error)
-    changes = [(m.log_time_ns * 1e-9, bool(decode(m.msgtype, m.data, store).data))
-               for m in iter_messages(path, {engaged})]
+    changes = [
+        (m.log_time_ns * 1e-9, bool(decode(m.msgtype, m.data, store).data))
+        for m in iter_messages(path, {engaged})
+    ]
     on = [t for t, v in changes if v]
     if not on:
         raise BagError(f'{path}: the controller never engaged ({engaged})')
@@ -393,11 +449,14 @@ def tracking_from_bag(path: str | pathlib.Path, motion: str = '/tractor/twist',
             engaged_s += t - t_prev
         state, t_prev = v, t
     ctl = e[(e[:, 0] >= t0) & (e[:, 0] <= t1)]
-    return {'controller_rms_e_y_mps': float(np.sqrt(np.mean(ctl[:, 1] ** 2))),
-            'controller_rms_e_z_rps': float(np.sqrt(np.mean(ctl[:, 2] ** 2))),
-            'rms_e_y_mps': float(np.sqrt(np.mean(e_y ** 2))),
-            'max_abs_e_y_mps': float(np.max(np.abs(e_y))),
-            'rms_e_z_rps': float(np.sqrt(np.mean(e_z ** 2))),
-            'max_abs_e_z_rps': float(np.max(np.abs(e_z))),
-            'samples': int(keep.sum()), 'span_s': float(t1 - t0),
-            'engaged_fraction': engaged_s / (t1 - t0) if t1 > t0 else 0.0}
+    return {
+        'controller_rms_e_y_mps': float(np.sqrt(np.mean(ctl[:, 1] ** 2))),
+        'controller_rms_e_z_rps': float(np.sqrt(np.mean(ctl[:, 2] ** 2))),
+        'rms_e_y_mps': float(np.sqrt(np.mean(e_y**2))),
+        'max_abs_e_y_mps': float(np.max(np.abs(e_y))),
+        'rms_e_z_rps': float(np.sqrt(np.mean(e_z**2))),
+        'max_abs_e_z_rps': float(np.max(np.abs(e_z))),
+        'samples': int(keep.sum()),
+        'span_s': float(t1 - t0),
+        'engaged_fraction': engaged_s / (t1 - t0) if t1 > t0 else 0.0,
+    }

@@ -77,8 +77,9 @@ class SimTimeMapper:
         i = bisect.bisect_right(self.clock_source_ns, source_ns) - 1
         return self.clock_sim_ns[max(i, 0)]
 
-    def resolve(self, all_pending: bool = False, taken_before_s: float | None = None
-                ) -> list[tuple[int, Pending]]:
+    def resolve(
+        self, all_pending: bool = False, taken_before_s: float | None = None
+    ) -> list[tuple[int, Pending]]:
         """``(log_time_ns, message)`` of every message that can be placed, in publication
         order.
 
@@ -113,5 +114,5 @@ class SimTimeMapper:
         # Forget the oldest clocks once there are many (a message 100 000 ticks late would
         # be placed at the oldest clock kept).
         if len(self.clock_source_ns) > 2 * self.KEEP_CLOCKS:
-            del self.clock_source_ns[:-self.KEEP_CLOCKS]
-            del self.clock_sim_ns[:-self.KEEP_CLOCKS]
+            del self.clock_source_ns[: -self.KEEP_CLOCKS]
+            del self.clock_sim_ns[: -self.KEEP_CLOCKS]

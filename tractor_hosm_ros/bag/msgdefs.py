@@ -24,8 +24,22 @@ DELIMITER = '=' * 80 + '\n'
 # rosbag2's regular expressions, unchanged.
 _PACKAGE_TYPENAME = re.compile(r'^([a-zA-Z0-9_]+)/(?:msg/|srv/)?([a-zA-Z0-9_]+)$')
 _MSG_FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
-_PRIMITIVE = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
-              'int32', 'uint32', 'int64', 'uint64', 'string'}
+_PRIMITIVE = {
+    'bool',
+    'byte',
+    'char',
+    'float32',
+    'float64',
+    'int8',
+    'uint8',
+    'int16',
+    'uint16',
+    'int32',
+    'uint32',
+    'int64',
+    'uint64',
+    'string',
+}
 
 
 class DefinitionNotFound(LookupError):
@@ -33,8 +47,9 @@ class DefinitionNotFound(LookupError):
 
 
 def _prefixes() -> list[pathlib.Path]:
-    paths = [pathlib.Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
-             if p]
+    paths = [
+        pathlib.Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p
+    ]
     return paths + [pathlib.Path(sys.prefix)]
 
 
@@ -82,6 +97,7 @@ def installed_definition(msgtype: str) -> str:
                 seen.add(dep)
                 out += '\n' + DELIMITER + f'MSG: {dep}\n' + append(dep, depth - 1)
         return out
+
     return append(msgtype, 50)
 
 

@@ -59,29 +59,45 @@ def _library() -> str:
             return version(dist)
         except PackageNotFoundError:
             return 'unknown'
+
     return f'tractor_hosm_ros {v("tractor_hosm_ros")}, mcap-python {v("mcap")}'
 
 
 # --- QoS as rosbag2 writes it (metadata version 9) ---------------------------------------
 
 
-def qos_dict(history: str, depth: int, reliability: str, durability: str,
-             deadline_ns: int, lifespan_ns: int, liveliness: str,
-             liveliness_lease_duration_ns: int,
-             avoid_ros_namespace_conventions: bool) -> dict[str, Any]:
+def qos_dict(
+    history: str,
+    depth: int,
+    reliability: str,
+    durability: str,
+    deadline_ns: int,
+    lifespan_ns: int,
+    liveliness: str,
+    liveliness_lease_duration_ns: int,
+    avoid_ros_namespace_conventions: bool,
+) -> dict[str, Any]:
     """One offered QoS profile in rosbag2's version-9 form (policy names, durations sec/nsec).
 
     Policy names are rmw's (``keep_last``, ``reliable``, ``transient_local``, ``automatic``,
     ...); the key order is rosbag2's (``rosbag2_storage/src/rosbag2_storage/qos.cpp``).
     """
+
     def t(ns: int) -> dict[str, int]:
         ns = int(ns)
         return {'sec': ns // 1_000_000_000, 'nsec': ns % 1_000_000_000}
-    return {'history': history, 'depth': int(depth), 'reliability': reliability,
-            'durability': durability, 'deadline': t(deadline_ns), 'lifespan': t(lifespan_ns),
-            'liveliness': liveliness,
-            'liveliness_lease_duration': t(liveliness_lease_duration_ns),
-            'avoid_ros_namespace_conventions': bool(avoid_ros_namespace_conventions)}
+
+    return {
+        'history': history,
+        'depth': int(depth),
+        'reliability': reliability,
+        'durability': durability,
+        'deadline': t(deadline_ns),
+        'lifespan': t(lifespan_ns),
+        'liveliness': liveliness,
+        'liveliness_lease_duration': t(liveliness_lease_duration_ns),
+        'avoid_ros_namespace_conventions': bool(avoid_ros_namespace_conventions),
+    }
 
 
 def dump_yaml(data: Any) -> str:
@@ -105,10 +121,13 @@ class Topic:
     message_count: int = 0
 
     def metadata(self) -> dict[str, Any]:
-        return {'name': self.name, 'type': self.msgtype,
-                'serialization_format': MESSAGE_ENCODING,
-                'offered_qos_profiles': self.offered_qos_profiles,
-                'type_description_hash': self.type_description_hash}
+        return {
+            'name': self.name,
+            'type': self.msgtype,
+            'serialization_format': MESSAGE_ENCODING,
+            'offered_qos_profiles': self.offered_qos_profiles,
+            'type_description_hash': self.type_description_hash,
+        }
 
 
 @dataclass
@@ -141,13 +160,18 @@ class BagWriter:
         If ``path`` exists, cannot be created, or an option is invalid.
     """
 
-    def __init__(self, path: str | pathlib.Path, compression: str = DEFAULT_COMPRESSION,
-                 chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+    def __init__(
+        self,
+        path: str | pathlib.Path,
+        compression: str = DEFAULT_COMPRESSION,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+    ) -> None:
         from mcap.writer import CompressionType, Writer
 
         if compression not in COMPRESSIONS:
-            raise BagWriteError(f'compression {compression!r}: must be one of '
-                                f'{", ".join(COMPRESSIONS)}')
+            raise BagWriteError(
+                f'compression {compression!r}: must be one of {", ".join(COMPRESSIONS)}'
+            )
         if chunk_size <= 0:
             raise BagWriteError(f'chunk_size {chunk_size}: must be > 0')
         self.path = pathlib.Path(path)
@@ -160,10 +184,18 @@ class BagWriter:
             self._fh = (self.path / self.file_name).open('wb')
         except OSError as err:
             raise BagWriteError(f'cannot create {self.path}: {err}') from err
-        kind = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD,
-                'lz4': CompressionType.LZ4}[compression]
-        self._mcap = Writer(self._fh, chunk_size=chunk_size, compression=kind,
-                            enable_crcs=True, enable_data_crcs=True)
+        kind = {
+            'none': CompressionType.NONE,
+            'zstd': CompressionType.ZSTD,
+            'lz4': CompressionType.LZ4,
+        }[compression]
+        self._mcap = Writer(
+            self._fh,
+            chunk_size=chunk_size,
+            compression=kind,
+            enable_crcs=True,
+            enable_data_crcs=True,
+        )
         self._mcap.start(profile=PROFILE, library=_library())
         self._schemas: dict[str, int] = {}
         self.stats = WriteStats()
@@ -171,32 +203,49 @@ class BagWriter:
 
     # --- topics and messages ------------------------------------------------------------
 
-    def add_topic(self, name: str, msgtype: str, msgdef: str, type_description_hash: str,
-                  offered_qos_profiles: Iterable[dict[str, Any]],
-                  schema_encoding: str = SCHEMA_ENCODING) -> Topic:
+    def add_topic(
+        self,
+        name: str,
+        msgtype: str,
+        msgdef: str,
+        type_description_hash: str,
+        offered_qos_profiles: Iterable[dict[str, Any]],
+        schema_encoding: str = SCHEMA_ENCODING,
+    ) -> Topic:
         """Register a topic (channel, and its type's schema if new); returns its handle."""
         if name in self.stats.topics:
             raise BagWriteError(f'topic {name} added twice')
         schema_id = self._schemas.get(msgtype)
         if schema_id is None:
-            schema_id = self._mcap.register_schema(name=msgtype, encoding=schema_encoding,
-                                                   data=msgdef.encode())
+            schema_id = self._mcap.register_schema(
+                name=msgtype, encoding=schema_encoding, data=msgdef.encode()
+            )
             self._schemas[msgtype] = schema_id
         topic = Topic(name, msgtype, type_description_hash, list(offered_qos_profiles))
         topic.channel_id = self._mcap.register_channel(
-            topic=name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
-            metadata={'offered_qos_profiles': dump_yaml(topic.offered_qos_profiles),
-                      'topic_type_hash': type_description_hash})
+            topic=name,
+            message_encoding=MESSAGE_ENCODING,
+            schema_id=schema_id,
+            metadata={
+                'offered_qos_profiles': dump_yaml(topic.offered_qos_profiles),
+                'topic_type_hash': type_description_hash,
+            },
+        )
         self.stats.topics[name] = topic
         return topic
 
-    def write(self, topic: Topic, log_time_ns: int, data: bytes,
-              publish_time_ns: int | None = None) -> None:
+    def write(
+        self, topic: Topic, log_time_ns: int, data: bytes, publish_time_ns: int | None = None
+    ) -> None:
         """Append one serialised message (``publish_time`` defaults to ``log_time``)."""
         log_time_ns = int(log_time_ns)
-        self._mcap.add_message(channel_id=topic.channel_id, log_time=log_time_ns, data=data,
-                               publish_time=log_time_ns if publish_time_ns is None
-                               else int(publish_time_ns), sequence=0)
+        self._mcap.add_message(
+            channel_id=topic.channel_id,
+            log_time=log_time_ns,
+            data=data,
+            publish_time=log_time_ns if publish_time_ns is None else int(publish_time_ns),
+            sequence=0,
+        )
         topic.message_count += 1
         s = self.stats
         s.message_count += 1
@@ -225,14 +274,21 @@ class BagWriter:
             'message_count': s.message_count,
             'topics_with_message_count': [
                 {'topic_metadata': t.metadata(), 'message_count': t.message_count}
-                for t in s.topics.values()],
+                for t in s.topics.values()
+            ],
             # rosbag2's own file/message compression; MCAP chunk compression is not listed here
             # (it is a storage option), as with ros2 bag record --storage-config-file.
             'compression_format': '',
             'compression_mode': '',
             'relative_file_paths': [self.file_name],
-            'files': [{'path': self.file_name, 'starting_time': dict(starting),
-                       'duration': dict(duration), 'message_count': s.message_count}],
+            'files': [
+                {
+                    'path': self.file_name,
+                    'starting_time': dict(starting),
+                    'duration': dict(duration),
+                    'message_count': s.message_count,
+                }
+            ],
             'custom_data': None,
             'ros_distro': ROS_DISTRO,
         }
@@ -247,12 +303,14 @@ class BagWriter:
         self.closed = True
         meta = self.bag_metadata()
         try:
-            self._mcap.add_metadata(METADATA_RECORD, {'serialized_metadata': dump_yaml(meta),
-                                                      'ROS_DISTRO': ROS_DISTRO})
+            self._mcap.add_metadata(
+                METADATA_RECORD, {'serialized_metadata': dump_yaml(meta), 'ROS_DISTRO': ROS_DISTRO}
+            )
             self._mcap.finish()
             self._fh.close()
             (self.path / 'metadata.yaml').write_text(
-                dump_yaml({'rosbag2_bagfile_information': meta}))
+                dump_yaml({'rosbag2_bagfile_information': meta})
+            )
         except OSError as err:
             raise BagWriteError(f'cannot finish {self.path}: {err}') from err
         return meta
@@ -268,4 +326,3 @@ class BagWriter:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
-

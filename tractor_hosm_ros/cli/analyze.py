@@ -9,7 +9,7 @@ import sys
 from ..core.errors import ExitCode
 from .args import float_in
 
-HELP = 'metrics, the paper\'s Figures 3-9, a field view and a report page of a run'
+HELP = "metrics, the paper's Figures 3-9, a field view and a report page of a run"
 DESCRIPTION = """\
 Analyse one closed-loop run: a CSV written by `tractor-hosm simulate --csv` or
 `tractor-hosm launch --csv`, or a recorded rosbag2 bag (directory or .mcap file).
@@ -37,23 +37,41 @@ Exit status: 0 done, 2 bad input (a message names the file, line and column).
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``tractor-hosm analyze``."""
-    p.add_argument('run', metavar='RUN',
-                   help='the run: a CSV file (one row per control tick, the columns of '
-                        'tractor-hosm simulate) or a rosbag2 bag (directory or .mcap file)')
-    p.add_argument('--json', metavar='SUMMARY.json',
-                   help='JSON summary of the run (tractor-hosm simulate --json); its "config" '
-                        'entry gives the configuration (default: RUN.json next to RUN.csv, '
-                        'if it exists)')
-    p.add_argument('--config', metavar='FILE.yaml',
-                   help="ROS 2 parameter file the run was made with; wins over the summary's "
-                        "and the bag's configuration (a shipped name such as "
-                        'double_step.yaml is found in the package)')
-    p.add_argument('--out', metavar='DIR',
-                   help='output directory (default: RUN_analysis/ next to the run)')
-    p.add_argument('--report', choices=('md', 'html', 'both'), default='both',
-                   help='report page(s) to write: report.md, report.html or both (default)')
-    p.add_argument('--dpi', type=float_in(20.0, 600.0, 'dpi'), default=110.0,
-                   help='resolution of the PNG figures in dots per inch (default 110)')
+    p.add_argument(
+        'run',
+        metavar='RUN',
+        help='the run: a CSV file (one row per control tick, the columns of '
+        'tractor-hosm simulate) or a rosbag2 bag (directory or .mcap file)',
+    )
+    p.add_argument(
+        '--json',
+        metavar='SUMMARY.json',
+        help='JSON summary of the run (tractor-hosm simulate --json); its "config" '
+        'entry gives the configuration (default: RUN.json next to RUN.csv, '
+        'if it exists)',
+    )
+    p.add_argument(
+        '--config',
+        metavar='FILE.yaml',
+        help="ROS 2 parameter file the run was made with; wins over the summary's "
+        "and the bag's configuration (a shipped name such as "
+        'double_step.yaml is found in the package)',
+    )
+    p.add_argument(
+        '--out', metavar='DIR', help='output directory (default: RUN_analysis/ next to the run)'
+    )
+    p.add_argument(
+        '--report',
+        choices=('md', 'html', 'both'),
+        default='both',
+        help='report page(s) to write: report.md, report.html or both (default)',
+    )
+    p.add_argument(
+        '--dpi',
+        type=float_in(20.0, 600.0, 'dpi'),
+        default=110.0,
+        help='resolution of the PNG figures in dots per inch (default 110)',
+    )
     p.add_argument('--quiet', action='store_true', help='no progress output')
 
 
@@ -67,23 +85,32 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             print(f'  {msg}', file=sys.stderr, flush=True)
 
     say(f'reading {args.run}')
-    run = analysis.load_run(args.run, summary_path=args.json,
-                            config_file=config_path(args.config) if args.config else None)
+    run = analysis.load_run(
+        args.run,
+        summary_path=args.json,
+        config_file=config_path(args.config) if args.config else None,
+    )
     n = run.columns['t_s'].size
-    print(f"run {run.source}: {n} ticks, {run.columns['t_s'][0]:g} to "
-          f"{run.columns['t_s'][-1]:g} s; configuration: "
-          f"{run.info.get('config_source') or 'not known'}")
+    print(
+        f'run {run.source}: {n} ticks, {run.columns["t_s"][0]:g} to '
+        f'{run.columns["t_s"][-1]:g} s; configuration: '
+        f'{run.info.get("config_source") or "not known"}'
+    )
     out_dir = pathlib.Path(args.out) if args.out else analysis.default_out_dir(args.run)
     reports = ('md', 'html') if args.report == 'both' else (args.report,)
     result = analysis.analyze(run, out_dir, dpi=args.dpi, reports=reports, progress=say)
     m = result.metrics
-    print(f"  RMS e_y {m['rms_e_y_mps']:.3e} m/s, RMS e_z {m['rms_e_z_rps']:.3e} rad/s, peak "
-          f"yaw moment {m['peak_yaw_moment_nm']:.1f} N m")
+    print(
+        f'  RMS e_y {m["rms_e_y_mps"]:.3e} m/s, RMS e_z {m["rms_e_z_rps"]:.3e} rad/s, peak '
+        f'yaw moment {m["peak_yaw_moment_nm"]:.1f} N m'
+    )
     for note in result.notes:
         print(f'note: {note}')
     print(f'metrics: {result.metrics_path}')
-    print(f'figures ({len(result.figures)}): {out_dir}/'
-          + ', '.join(p.name for p in result.figures.values()))
+    print(
+        f'figures ({len(result.figures)}): {out_dir}/'
+        + ', '.join(p.name for p in result.figures.values())
+    )
     for path in result.reports:
         print(f'report: {path}')
     return ExitCode.OK

@@ -27,14 +27,25 @@ Exit status: 0 done, 2 bad input (configuration, override, scenario).
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``tractor-hosm compare``."""
     add_config_options(p)
-    p.add_argument('--model-setting', action='store_true',
-                   help="add the rows in doc/model.md §7's setting (held driver angle, "
-                        'explicit estimator, lambda = 2)')
-    p.add_argument('--workers', type=int_at_least(1), default=None, metavar='N',
-                   help='parallel simulations (default: one per core)')
-    p.add_argument('--markdown', metavar='FILE',
-                   help='write the table into FILE (between its results-table markers if it '
-                        'has them, else as the whole file)')
+    p.add_argument(
+        '--model-setting',
+        action='store_true',
+        help="add the rows in doc/model.md §7's setting (held driver angle, "
+        'explicit estimator, lambda = 2)',
+    )
+    p.add_argument(
+        '--workers',
+        type=int_at_least(1),
+        default=None,
+        metavar='N',
+        help='parallel simulations (default: one per core)',
+    )
+    p.add_argument(
+        '--markdown',
+        metavar='FILE',
+        help='write the table into FILE (between its results-table markers if it '
+        'has them, else as the whole file)',
+    )
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -44,8 +55,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     cfg = resolve(args.config, args.scenario, dict(args.set or [])).cfg
     runs = len(ROWS) * (2 if args.model_setting else 1)
-    print(f'simulating {runs} runs of {cfg.scenario.duration_s:g} s...', file=sys.stderr,
-          flush=True)
+    print(
+        f'simulating {runs} runs of {cfg.scenario.duration_s:g} s...', file=sys.stderr, flush=True
+    )
     text = compare_table(cfg, model_setting=args.model_setting, workers=args.workers)
     print(text)
     if args.markdown:

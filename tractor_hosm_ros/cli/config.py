@@ -31,22 +31,34 @@ Exit status: 0 done, 2 bad input (the file names the parameter, its value and th
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Actions of ``tractor-hosm config``."""
     sub = p.add_subparsers(dest='config_command', required=True, metavar='ACTION')
-    c = sub.add_parser('check', help='validate a parameter file (and scenario, overrides)',
-                       description='Load the parameter file as every command does and print '
-                                   'the first bad parameter (name, value, allowed range, file) '
-                                   'or "valid".')
+    c = sub.add_parser(
+        'check',
+        help='validate a parameter file (and scenario, overrides)',
+        description='Load the parameter file as every command does and print '
+        'the first bad parameter (name, value, allowed range, file) '
+        'or "valid".',
+    )
     add_config_options(c)
     c.set_defaults(func=cmd_check)
-    s = sub.add_parser('schema', help='write the JSON Schema of the parameter files',
-                       description='Write the JSON Schema generated from the parameter '
-                                   'records (default: print it).')
+    s = sub.add_parser(
+        'schema',
+        help='write the JSON Schema of the parameter files',
+        description='Write the JSON Schema generated from the parameter '
+        'records (default: print it).',
+    )
     s.add_argument('--out', metavar='FILE', help='file to write (e.g. config/schema.json)')
-    s.add_argument('--scenario', action='store_true',
-                   help='the schema of scenario files instead (config/scenario.schema.json)')
+    s.add_argument(
+        '--scenario',
+        action='store_true',
+        help='the schema of scenario files instead (config/scenario.schema.json)',
+    )
     s.set_defaults(func=cmd_schema)
-    d = sub.add_parser('doc', help='rewrite the generated tables of doc/parameters.md',
-                       description='Replace the generated part of the page with the tables '
-                                   'made from the parameter records (default: print them).')
+    d = sub.add_parser(
+        'doc',
+        help='rewrite the generated tables of doc/parameters.md',
+        description='Replace the generated part of the page with the tables '
+        'made from the parameter records (default: print them).',
+    )
     d.add_argument('--out', metavar='FILE', help='page to update (e.g. doc/parameters.md)')
     d.set_defaults(func=cmd_doc)
 

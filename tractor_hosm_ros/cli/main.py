@@ -32,9 +32,18 @@ from . import (
 # function, '-' in the name as '_' (or, for a command with actions, add_arguments setting
 # func per action).
 COMMANDS: dict[str, ModuleType] = {
-    'simulate': simulate, 'launch': launch, 'paper': paper, 'bag': bag, 'analyze': analyze,
-    'montecarlo': montecarlo, 'shadow': shadow, 'study': study, 'config': config,
-    'slope-bound': slope_bound, 'compare': compare, 'doc-figures': doc_figures,
+    'simulate': simulate,
+    'launch': launch,
+    'paper': paper,
+    'bag': bag,
+    'analyze': analyze,
+    'montecarlo': montecarlo,
+    'shadow': shadow,
+    'study': study,
+    'config': config,
+    'slope-bound': slope_bound,
+    'compare': compare,
+    'doc-figures': doc_figures,
 }
 
 
@@ -42,16 +51,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='tractor-hosm',
         description='Robust AFS/RTV control of a tractor with towed implement '
-                    '(super-twisting estimator + cancelling PI law), offline and over ROS 2.',
+        '(super-twisting estimator + cancelling PI law), offline and over ROS 2.',
         epilog='Exit status: 0 done, 1 the work failed (diverged, a node failed), 2 bad input '
-               '(arguments, configuration, files), 130 interrupted. "tractor-hosm COMMAND -h" '
-               'explains each command.')
+        '(arguments, configuration, files), 130 interrupted. "tractor-hosm COMMAND -h" '
+        'explains each command.',
+    )
     sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
     for name, module in COMMANDS.items():
-        p = sub.add_parser(name, help=module.HELP, description=module.DESCRIPTION,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p = sub.add_parser(
+            name,
+            help=module.HELP,
+            description=module.DESCRIPTION,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         module.add_arguments(p)
-        cmd = getattr(module, f"cmd_{name.replace('-', '_')}", None)
+        cmd = getattr(module, f'cmd_{name.replace("-", "_")}', None)
         if cmd is not None:
             p.set_defaults(func=cmd)
     return parser

@@ -38,15 +38,28 @@ Exit status: 0 done, 1 a node failed, a tick went unanswered or the run was inte
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``tractor-hosm shadow``."""
-    p.add_argument('bag', metavar='BAG', type=pathlib.Path,
-                   help='bag directory (or its .mcap file) of a lockstep run')
-    p.add_argument('--out', metavar='DIR', type=pathlib.Path,
-                   help='output folder (default: BAG_shadow next to the bag); must not hold '
-                        'a bag/ already')
-    p.add_argument('--set', action='append', type=override, default=[], metavar='NAME=VALUE',
-                   help="override a parameter of the bag's configuration by its dotted "
-                        'name, e.g. --set controller.k_p_z=20 (repeatable; the control '
-                        'period must stay that of the recorded ticks)')
+    p.add_argument(
+        'bag',
+        metavar='BAG',
+        type=pathlib.Path,
+        help='bag directory (or its .mcap file) of a lockstep run',
+    )
+    p.add_argument(
+        '--out',
+        metavar='DIR',
+        type=pathlib.Path,
+        help='output folder (default: BAG_shadow next to the bag); must not hold a bag/ already',
+    )
+    p.add_argument(
+        '--set',
+        action='append',
+        type=override,
+        default=[],
+        metavar='NAME=VALUE',
+        help="override a parameter of the bag's configuration by its dotted "
+        'name, e.g. --set controller.k_p_z=20 (repeatable; the control '
+        'period must stay that of the recorded ticks)',
+    )
 
 
 def cmd_shadow(args: argparse.Namespace) -> int:

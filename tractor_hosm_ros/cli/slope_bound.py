@@ -27,31 +27,52 @@ Exit status: 0 done, 2 bad input (the scenario needs a constant speed and unifor
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``tractor-hosm slope-bound``."""
-    p.add_argument('--scenario', default='side_slope_wet',
-                   help='shipped scenario name or file (constant speed, uniform ground; '
-                        'default %(default)s)')
-    p.add_argument('--front-factor', type=float_list(0.0, 2.0), default=[1.0, 0.95, 0.9],
-                   metavar='F[,F...]',
-                   help="factors on the true front tire's peak force, in (0, 2] "
-                        '(default 1,0.95,0.9)')
-    p.add_argument('--reserve', type=float_list(0.0, 1.0), default=[1.0, 0.9],
-                   metavar='R[,R...]',
-                   help="most of the front tire's peak force the bound may use, in (0, 1] "
-                        '(default 1,0.9: none kept, a tenth kept)')
-    p.add_argument('--step-s', type=float_in(0.001, 10.0, 's'), default=0.25, metavar='S',
-                   help='time between the evaluated instants, s, in [0.001, 10] '
-                        '(default %(default)s)')
-    p.add_argument('--markdown', metavar='FILE',
-                   help='write the table into FILE (between its slope-bound markers if it '
-                        'has them, else as the whole file)')
+    p.add_argument(
+        '--scenario',
+        default='side_slope_wet',
+        help='shipped scenario name or file (constant speed, uniform ground; default %(default)s)',
+    )
+    p.add_argument(
+        '--front-factor',
+        type=float_list(0.0, 2.0),
+        default=[1.0, 0.95, 0.9],
+        metavar='F[,F...]',
+        help="factors on the true front tire's peak force, in (0, 2] (default 1,0.95,0.9)",
+    )
+    p.add_argument(
+        '--reserve',
+        type=float_list(0.0, 1.0),
+        default=[1.0, 0.9],
+        metavar='R[,R...]',
+        help="most of the front tire's peak force the bound may use, in (0, 1] "
+        '(default 1,0.9: none kept, a tenth kept)',
+    )
+    p.add_argument(
+        '--step-s',
+        type=float_in(0.001, 10.0, 's'),
+        default=0.25,
+        metavar='S',
+        help='time between the evaluated instants, s, in [0.001, 10] (default %(default)s)',
+    )
+    p.add_argument(
+        '--markdown',
+        metavar='FILE',
+        help='write the table into FILE (between its slope-bound markers if it '
+        'has them, else as the whole file)',
+    )
 
 
 def cmd_slope_bound(args: argparse.Namespace) -> int:
     from ..analysis.slope_bound import BEGIN, END, slope_bound_table
     from ..analysis.study import write_table
 
-    text = slope_bound_table(args.scenario, args.front_factor, args.reserve, args.step_s,
-                             progress=lambda row: print(row, flush=True))
+    text = slope_bound_table(
+        args.scenario,
+        args.front_factor,
+        args.reserve,
+        args.step_s,
+        progress=lambda row: print(row, flush=True),
+    )
     print(text.rsplit('\n', 1)[-1])
     if args.markdown:
         md = pathlib.Path(args.markdown)

@@ -40,8 +40,16 @@ class Actuator:
         The initial command and output (``0.0``, or an ``(N,)`` array of zeros).
     """
 
-    def __init__(self, lag_s: float, dead_time_s: float, dead_band: float, limit: float,
-                 substep_s: float, backend: Backend = SCALAR, zero: Any = 0.0) -> None:
+    def __init__(
+        self,
+        lag_s: float,
+        dead_time_s: float,
+        dead_band: float,
+        limit: float,
+        substep_s: float,
+        backend: Backend = SCALAR,
+        zero: Any = 0.0,
+    ) -> None:
         if not substep_s > 0.0:
             raise ValueError(f'substep must be > 0, got {substep_s!r}')
         self.xp = backend

@@ -106,15 +106,47 @@ class Backend:
 
 
 SCALAR = Backend(
-    name='scalar', batched=False, sin=math.sin, cos=math.cos, tan=math.tan, atan=math.atan,
-    asin=math.asin, sqrt=math.sqrt, fabs=abs, floor=math.floor, copysign=math.copysign,
-    minimum=min, maximum=max, sign=_scalar_sign, where=_scalar_where, isfinite=math.isfinite, full_like=_scalar_full,
-    any=_scalar_any, logical_not=operator.not_)
+    name='scalar',
+    batched=False,
+    sin=math.sin,
+    cos=math.cos,
+    tan=math.tan,
+    atan=math.atan,
+    asin=math.asin,
+    sqrt=math.sqrt,
+    fabs=abs,
+    floor=math.floor,
+    copysign=math.copysign,
+    minimum=min,
+    maximum=max,
+    sign=_scalar_sign,
+    where=_scalar_where,
+    isfinite=math.isfinite,
+    full_like=_scalar_full,
+    any=_scalar_any,
+    logical_not=operator.not_,
+)
 """Python floats and :mod:`math`."""
 
 BATCH = Backend(
-    name='batch', batched=True, sin=np.sin, cos=np.cos, tan=np.tan, atan=np.arctan,
-    asin=np.arcsin, sqrt=np.sqrt, fabs=np.abs, floor=np.floor, copysign=np.copysign,
-    minimum=np.fmin, maximum=np.fmax, sign=_batch_sign, where=np.where, isfinite=np.isfinite,
-    full_like=np.full_like, any=np.any, logical_not=np.logical_not)
+    name='batch',
+    batched=True,
+    sin=np.sin,
+    cos=np.cos,
+    tan=np.tan,
+    atan=np.arctan,
+    asin=np.arcsin,
+    sqrt=np.sqrt,
+    fabs=np.abs,
+    floor=np.floor,
+    copysign=np.copysign,
+    minimum=np.fmin,
+    maximum=np.fmax,
+    sign=_batch_sign,
+    where=np.where,
+    isfinite=np.isfinite,
+    full_like=np.full_like,
+    any=np.any,
+    logical_not=np.logical_not,
+)
 """numpy arrays of shape ``(N,)``."""

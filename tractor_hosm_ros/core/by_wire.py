@@ -77,14 +77,31 @@ from .errors import ConfigError
 from .estimator import Estimate
 from .observer import ObserverEstimate, health_recovery_s
 from .params import Config
-from .safety import (ESTIMATE, HITCH_ANGLE, IMPLEMENT_TWIST, REFERENCE, ROAD_WHEEL_ANGLE,
-                     TRACTOR_ACCEL, TRACTOR_TWIST, GateError, GateState, GateStatus,
-                     InputCheck, SafetyGate, SpeedRange)
+from .safety import (
+    ESTIMATE,
+    HITCH_ANGLE,
+    IMPLEMENT_TWIST,
+    REFERENCE,
+    ROAD_WHEEL_ANGLE,
+    TRACTOR_ACCEL,
+    TRACTOR_TWIST,
+    GateError,
+    GateState,
+    GateStatus,
+    InputCheck,
+    SafetyGate,
+    SpeedRange,
+)
 from .sensors import ChannelValues
 from .tick import EstimatorStage, ObserverStage, ReferenceStage
 
-LAW_INPUTS: tuple[str, ...] = (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL_ANGLE,
-                               REFERENCE)
+LAW_INPUTS: tuple[str, ...] = (
+    TRACTOR_TWIST,
+    IMPLEMENT_TWIST,
+    HITCH_ANGLE,
+    ROAD_WHEEL_ANGLE,
+    REFERENCE,
+)
 """Gate channels the law needs in every mode (``hosm`` and ``predictive`` add
 :data:`core.safety.ESTIMATE`)."""
 
@@ -119,7 +136,8 @@ def health_clear_level(cfg: Config) -> float:
         raise ConfigError(
             f'safety.health_clear_ratio x observer.health_limit must be above 1 (the health '
             f'average of sensors that match their noise model), got '
-            f'{cfg.safety.health_clear_ratio:g} x {cfg.observer.health_limit:g} = {level:g}')
+            f'{cfg.safety.health_clear_ratio:g} x {cfg.observer.health_limit:g} = {level:g}'
+        )
     return level
 
 
@@ -246,7 +264,10 @@ class ByWireEstimator:
         self._t_usable: float | None = None
         self._quarantine_since: float | None = None
         self.rejected: dict[str, dict[str, int]] = {
-            'tractor_twist': {}, 'reference': {}, 'nominal_rate': {}}
+            'tractor_twist': {},
+            'reference': {},
+            'nominal_rate': {},
+        }
         """Rejected input samples per input and reason."""
         self.restarts: dict[str, int] = {'no_usable_input': 0, 'implausible_state': 0}
         """Re-initialisations on its own, per cause (each followed by a quarantine)."""
@@ -336,8 +357,10 @@ class ByWireEstimator:
         self.stage.set_input(*self._nu[0])
         out = self.stage.update(e_y, e_z, self.period_s)
         self._t_usable = t_s
-        if not (self.check.accepts(ESTIMATE, (out.chi2_y, out.chi2_z, 0.0))
-                and self.check.error_plausible(out.chi1_y, out.chi1_z)):
+        if not (
+            self.check.accepts(ESTIMATE, (out.chi2_y, out.chi2_z, 0.0))
+            and self.check.error_plausible(out.chi1_y, out.chi1_z)
+        ):
             # Not published: χ₂ of an update that drove χ₁ away may still look plausible.
             self._restart('implausible_state', e_y, e_z, t_s)
             return None
@@ -367,9 +390,14 @@ class ObserverOutput(NamedTuple):
     published as the health flag; the gate faults while it is False."""
 
 
-FUSED_FROM = {'tractor_v_y': TRACTOR_TWIST, 'tractor_yaw_rate': TRACTOR_TWIST,
-              'tractor_a_y': TRACTOR_ACCEL, 'implement_v_y': IMPLEMENT_TWIST,
-              'implement_yaw_rate': IMPLEMENT_TWIST, 'hitch_angle': HITCH_ANGLE}
+FUSED_FROM = {
+    'tractor_v_y': TRACTOR_TWIST,
+    'tractor_yaw_rate': TRACTOR_TWIST,
+    'tractor_a_y': TRACTOR_ACCEL,
+    'implement_v_y': IMPLEMENT_TWIST,
+    'implement_yaw_rate': IMPLEMENT_TWIST,
+    'hitch_angle': HITCH_ANGLE,
+}
 """The bus channel each fused observer channel (:data:`core.tick.OBSERVER_CHANNELS`) comes
 in."""
 
@@ -423,8 +451,10 @@ class ByWireObserver:
         p = cfg.safety
         self.timeout_s = p.estimate_timeout_s
         self.quarantine_max_s = QUARANTINE_TIMEOUTS * p.estimate_timeout_s
-        self.timeouts = {TRACTOR_TWIST: p.tractor_twist_timeout_s,
-                         ROAD_WHEEL_ANGLE: p.road_wheel_angle_timeout_s}
+        self.timeouts = {
+            TRACTOR_TWIST: p.tractor_twist_timeout_s,
+            ROAD_WHEEL_ANGLE: p.road_wheel_angle_timeout_s,
+        }
         self._latest: dict[str, tuple[tuple[float, ...], float]] = {}
         self._arrived: set[str] = set()
         self._command = (0.0, 0.0)
@@ -439,8 +469,9 @@ class ByWireObserver:
         self._t_restart = -math.inf
         self.speed = SpeedRange(p)
         """The gate's speed rule on the accepted tractor twist: held restarted outside it."""
-        self.rejected: dict[str, dict[str, int]] = {ch: {} for ch in
-                                                    self.CHANNELS + (REFERENCE, 'command')}
+        self.rejected: dict[str, dict[str, int]] = {
+            ch: {} for ch in self.CHANNELS + (REFERENCE, 'command')
+        }
         self.restarts: dict[str, int] = {'no_usable_input': 0, 'implausible_state': 0}
 
     def _reject(self, what: str, reason: str) -> None:
@@ -463,8 +494,7 @@ class ByWireObserver:
 
     def on_command(self, afs_angle_rad: float, yaw_moment_nm: float, t_s: float) -> bool:
         """The gated command on the bus (what the actuators were told); accepted if finite."""
-        if not (math.isfinite(afs_angle_rad) and math.isfinite(yaw_moment_nm)
-                and _finite(t_s)):
+        if not (math.isfinite(afs_angle_rad) and math.isfinite(yaw_moment_nm) and _finite(t_s)):
             self._reject('command', 'non_finite')
             return False
         self._command = (afs_angle_rad, yaw_moment_nm)
@@ -501,9 +531,12 @@ class ByWireObserver:
             self._quarantine_since = None
             self.degraded = False
             v_x = max(measured.tractor_v_x, self.cfg.safety.min_speed_mps)
-            return ObserverOutput(self._held_estimate(measured), v_x,
-                                  (measured.tractor_v_y - parsed[0],
-                                   measured.tractor_yaw_rate - parsed[1]), True)
+            return ObserverOutput(
+                self._held_estimate(measured),
+                v_x,
+                (measured.tractor_v_y - parsed[0], measured.tractor_yaw_rate - parsed[1]),
+                True,
+            )
         if self._t_usable is None or not 0.0 <= t_s - self._t_usable <= self.timeout_s:
             if self._t_usable is not None:
                 self._restart('no_usable_input', t_s)
@@ -515,7 +548,8 @@ class ByWireObserver:
             skipped = round((t_s - self._t_usable) / self.period_s) - 1
             for j in range(skipped):
                 delta = self._delta_d + (measured.road_wheel_angle - self._delta_d) * (
-                    (j + 1) / (skipped + 1))
+                    (j + 1) / (skipped + 1)
+                )
                 stage.set_commands(delta, *self._command)
                 stage.coast()
             stage.set_commands(self._delta_d, *self._command)
@@ -525,9 +559,9 @@ class ByWireObserver:
         self._delta_d = measured.road_wheel_angle
         self._t_usable = t_s
         v_y, w = float(est.v_y[0]), float(est.yaw_rate[0])
-        plausible = (self.check.accepts(ESTIMATE, (float(est.d_y[0]), float(est.d_z[0]),
-                                                   float(est.d_i[0])))
-                     and self.check.accepts(TRACTOR_TWIST, (measured.tractor_v_x, v_y, w)))
+        plausible = self.check.accepts(
+            ESTIMATE, (float(est.d_y[0]), float(est.d_z[0]), float(est.d_i[0]))
+        ) and self.check.accepts(TRACTOR_TWIST, (measured.tractor_v_x, v_y, w))
         if not plausible:
             self._restart('implausible_state', t_s)
             self._start_afresh(measured, t_s)
@@ -537,8 +571,9 @@ class ByWireObserver:
             if t_s - self._quarantine_since <= self.quarantine_max_s:
                 return None
             self._quarantine_since = None
-        return ObserverOutput(est, float(stage.v_x_mps), (v_y - parsed[0], w - parsed[1]),
-                              not self.degraded)
+        return ObserverOutput(
+            est, float(stage.v_x_mps), (v_y - parsed[0], w - parsed[1]), not self.degraded
+        )
 
     def _start_afresh(self, measured: ChannelValues, t_s: float) -> None:
         self.stage.restart(measured)
@@ -553,8 +588,11 @@ class ByWireObserver:
         since_restart = t_s - self._t_restart
         if not bool(est.healthy[0]):
             self.degraded = True
-        elif self.degraded and float(est.nis[0]) <= self.clear_level \
-                and since_restart >= self.window_s:
+        elif (
+            self.degraded
+            and float(est.nis[0]) <= self.clear_level
+            and since_restart >= self.window_s
+        ):
             self.degraded = False
         if self.degraded and since_restart >= self.window_s:
             self._start_afresh(measured, t_s)
@@ -562,24 +600,45 @@ class ByWireObserver:
     def _held_estimate(self, measured: ChannelValues) -> ObserverEstimate:
         """The estimate of an observer held restarted: the measured motion, no disturbance,
         a fresh health average (what :meth:`core.tick.ObserverStage.restart` starts from)."""
+
         def one(v: float) -> np.ndarray:
             return np.asarray([float(v)])
+
         zero = one(0.0)
         return ObserverEstimate(
-            one(measured.tractor_v_y), one(measured.tractor_yaw_rate),
-            one(measured.implement_yaw_rate), one(measured.hitch_angle), zero, zero,
-            one(math.nan), zero, zero, one(1.0), np.asarray([True]), zero, zero)
+            one(measured.tractor_v_y),
+            one(measured.tractor_yaw_rate),
+            one(measured.implement_yaw_rate),
+            one(measured.hitch_angle),
+            zero,
+            zero,
+            one(math.nan),
+            zero,
+            zero,
+            one(1.0),
+            np.asarray([True]),
+            zero,
+            zero,
+        )
 
     def _measured(self) -> ChannelValues:
         """The latest accepted value of every channel (zero for one never received: it is
         then never new, so never fused)."""
+
         def value(ch: str, j: int) -> float:
             sample = self._latest.get(ch)
             return sample[0][j] if sample is not None else 0.0
-        return ChannelValues(value(TRACTOR_TWIST, 0), value(TRACTOR_TWIST, 1), value(TRACTOR_TWIST, 2),
-                     value(TRACTOR_ACCEL, 0), value(IMPLEMENT_TWIST, 1),
-                     value(IMPLEMENT_TWIST, 2), value(HITCH_ANGLE, 0),
-                     value(ROAD_WHEEL_ANGLE, 0))
+
+        return ChannelValues(
+            value(TRACTOR_TWIST, 0),
+            value(TRACTOR_TWIST, 1),
+            value(TRACTOR_TWIST, 2),
+            value(TRACTOR_ACCEL, 0),
+            value(IMPLEMENT_TWIST, 1),
+            value(IMPLEMENT_TWIST, 2),
+            value(HITCH_ANGLE, 0),
+            value(ROAD_WHEEL_ANGLE, 0),
+        )
 
     def _restart(self, cause: str, t_s: float) -> None:
         self.restarts[cause] += 1
@@ -642,10 +701,12 @@ class ByWireController:
         self.gate = SafetyGate.from_config(cfg)
         self.needed = LAW_INPUTS + ((ESTIMATE,) if self.estimated else ())
         self.estimate_timeout_s = cfg.safety.estimate_timeout_s
-        self.health_recovery_s = min(
-            health_recovery_s(cfg, health_clear_level(cfg)),
-            cfg.observer.health_window_s) + cfg.observer.health_window_s \
-            if self.predictive else 0.0
+        self.health_recovery_s = (
+            min(health_recovery_s(cfg, health_clear_level(cfg)), cfg.observer.health_window_s)
+            + cfg.observer.health_window_s
+            if self.predictive
+            else 0.0
+        )
         """Predictive: the longest a degraded verdict outlasts sensors that match their noise
         model again: the wait for the observer's next restart (or its average decaying below
         the clear level, if sooner) and a health window of evidence (s)."""
@@ -675,8 +736,9 @@ class ByWireController:
         accepted = self.gate.observe(channel, values, t_s)
         return accepted and self.estimated and channel == ESTIMATE
 
-    def on_reference_part(self, part: str, values: Iterable[float], key: object,
-                          t_s: float) -> bool:
+    def on_reference_part(
+        self, part: str, values: Iterable[float], key: object, t_s: float
+    ) -> bool:
         """Half of a reference sample: ``part`` ``'twist'`` ``(v_y,ref, ω_ref)`` or ``'rate'``
         ``(v̇_y,ref, ω̇_ref)``, with ``key`` identifying the sample (its stamp).
 
@@ -728,19 +790,24 @@ class ByWireController:
         self._law_inputs = None
         samples = [g.last_sample(ch) for ch in self.needed]
         if law and not self._stopping and all(s is not None for s in samples):
-            s = dict(zip(self.needed, samples))
-            _, v_y, w = s[TRACTOR_TWIST][0]  # type: ignore[index]
-            m = Measurement(v_y, w, s[IMPLEMENT_TWIST][0][2],  # type: ignore[index]
-                            s[HITCH_ANGLE][0][0])  # type: ignore[index]
-            delta_d = s[ROAD_WHEEL_ANGLE][0][0]  # type: ignore[index]
-            r_y, r_z, rd_y, rd_z = s[REFERENCE][0]  # type: ignore[index]
-            chi = s[ESTIMATE][0] if self.estimated else (0.0, 0.0, 0.0)  # type: ignore[index]
+            s = {ch: smp for ch, smp in zip(self.needed, samples) if smp is not None}
+            _, v_y, w = s[TRACTOR_TWIST][0]
+            m = Measurement(
+                v_y,
+                w,
+                s[IMPLEMENT_TWIST][0][2],
+                s[HITCH_ANGLE][0][0],
+            )
+            delta_d = s[ROAD_WHEEL_ANGLE][0][0]
+            r_y, r_z, rd_y, rd_z = s[REFERENCE][0]
+            chi = s[ESTIMATE][0] if self.estimated else (0.0, 0.0, 0.0)
             observer = None
             if self.predictive:  # the law runs only with its observer's estimate
                 observer, m = self._observer_estimate(m, s[ESTIMATE][1])  # type: ignore
             if observer is not None or not self.predictive:
-                cmd = self.law.compute(m, delta_d, (r_y, r_z), (rd_y, rd_z),
-                                       (chi[0], chi[1]), observer)
+                cmd = self.law.compute(
+                    m, delta_d, (r_y, r_z), (rd_y, rd_z), (chi[0], chi[1]), observer
+                )
                 self._request = (cmd.delta_c_rad, cmd.yaw_moment_nm)
                 self._law_inputs = (m, delta_d, (rd_y, rd_z), cmd)
         t = clock()
@@ -755,11 +822,13 @@ class ByWireController:
             self.law.reset()  # integrators and held values start afresh on engagement
             self._request = (0.0, 0.0)
         self._output = (out.afs_angle_rad, out.yaw_moment_nm)
-        return Issued(t, out.afs_angle_rad, out.yaw_moment_nm, out.state,
-                      self._law_inputs is not None)
+        return Issued(
+            t, out.afs_angle_rad, out.yaw_moment_nm, out.state, self._law_inputs is not None
+        )
 
-    def _observer_estimate(self, m: Measurement, t_estimate: float
-                           ) -> tuple[ObserverEstimate | None, Measurement]:
+    def _observer_estimate(
+        self, m: Measurement, t_estimate: float
+    ) -> tuple[ObserverEstimate | None, Measurement]:
         """The observer's estimate that came with the last accepted estimate sample (None if
         there is none within the estimate timeout)."""
         if self._observer is None:
@@ -770,9 +839,26 @@ class ByWireController:
         chi = self.gate.last_sample(ESTIMATE)
         assert chi is not None
         # One vehicle: floats where the batch has (N,) arrays (the law takes either).
-        est = ObserverEstimate(*(np.asarray(v) for v in (
-            v_y, w, m.implement_yaw_rate_rps, m.hitch_angle_rad, chi[0][0], chi[0][1],
-            math.nan, s_y, s_z, nis, healthy > 0.5, chi[0][2], s_i)))
+        est = ObserverEstimate(
+            *(
+                np.asarray(v)
+                for v in (
+                    v_y,
+                    w,
+                    m.implement_yaw_rate_rps,
+                    m.hitch_angle_rad,
+                    chi[0][0],
+                    chi[0][1],
+                    math.nan,
+                    s_y,
+                    s_z,
+                    nis,
+                    healthy > 0.5,
+                    chi[0][2],
+                    s_i,
+                )
+            )
+        )
         return est, Measurement(v_y, w, m.implement_yaw_rate_rps, m.hitch_angle_rad, v_x)
 
     def follow_up(self, issued: Issued) -> FollowUp:
@@ -781,8 +867,9 @@ class ByWireController:
         if self._law_inputs is not None:
             m, delta_d, r_dot, cmd = self._law_inputs
             # ν from the input actually applied: the gated output.
-            nu = self.law.nominal_rate(m, delta_d, r_dot, issued.afs_angle_rad,
-                                       issued.yaw_moment_nm)
+            nu = self.law.nominal_rate(
+                m, delta_d, r_dot, issued.afs_angle_rad, issued.yaw_moment_nm
+            )
             error = (cmd.e_y_mps, cmd.e_z_rps)
         active = issued.state in (GateState.ARMING, GateState.ENGAGED)
         changed: bool | None = None
@@ -790,13 +877,23 @@ class ByWireController:
             self._active = changed = active
         status = self.gate.status()
         if self._stopping:
-            status = replace(status, message='stopping, corrections ramping to zero before '
-                                             'the node exits; ' + status.message)
-        key = (status.state, status.level, status.fault_causes, status.stale_channels,
-               self._stopping)
+            status = replace(
+                status,
+                message='stopping, corrections ramping to zero before '
+                'the node exits; ' + status.message,
+            )
+        key = (
+            status.state,
+            status.level,
+            status.fault_causes,
+            status.stale_channels,
+            self._stopping,
+        )
         diag = None
-        if key != self._diag_key or \
-                issued.t_s - self._t_diag >= DIAGNOSTICS_PERIOD_S - self.period_s:
+        if (
+            key != self._diag_key
+            or issued.t_s - self._t_diag >= DIAGNOSTICS_PERIOD_S - self.period_s
+        ):
             self._diag_key = key
             self._t_diag = issued.t_s
             diag = status
@@ -849,8 +946,9 @@ class ByWireController:
             For an unknown cause.
         """
         if cause not in RECOVERY_CAUSES:
-            raise ValueError(f'unknown recovery cause {cause!r}; known: '
-                             f'{", ".join(RECOVERY_CAUSES)}')
+            raise ValueError(
+                f'unknown recovery cause {cause!r}; known: {", ".join(RECOVERY_CAUSES)}'
+            )
         p = self.gate.p
         if cause in ('speed', 'request') or not self.estimated:
             return p.hold_s + 2.0 * self.period_s

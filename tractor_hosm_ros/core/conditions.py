@@ -21,7 +21,6 @@ G_MPS2 = 9.80665
 """Standard gravity (m/s²)."""
 
 
-
 def load_speed_profile(path: str | pathlib.Path) -> tuple[list[float], list[float]]:
     """Read a speed profile CSV with columns ``t_s`` and ``v_x_kmh`` or ``v_x_mps``.
 
@@ -43,8 +42,10 @@ def load_speed_profile(path: str | pathlib.Path) -> tuple[list[float], list[floa
             reader = csv.DictReader(fh)
             cols = reader.fieldnames or []
             if 't_s' not in cols or not ({'v_x_kmh', 'v_x_mps'} & set(cols)):
-                raise ConfigError(f'{p}: speed profile needs columns t_s and v_x_kmh or '
-                                  f'v_x_mps, found {", ".join(cols) or "none"}')
+                raise ConfigError(
+                    f'{p}: speed profile needs columns t_s and v_x_kmh or '
+                    f'v_x_mps, found {", ".join(cols) or "none"}'
+                )
             col = 'v_x_kmh' if 'v_x_kmh' in cols else 'v_x_mps'
             scale = 3.6 if col == 'v_x_kmh' else 1.0
             times: list[float] = []
@@ -60,8 +61,10 @@ def load_speed_profile(path: str | pathlib.Path) -> tuple[list[float], list[floa
                 if times and t <= times[-1]:
                     raise ConfigError(f'{p}:{line}: t_s = {t:g} does not increase')
                 if not v > 0.0:
-                    raise ConfigError(f'{p}:{line}: speed {row[col]} must be > 0 (the model '
-                                      'assumes forward travel)')
+                    raise ConfigError(
+                        f'{p}:{line}: speed {row[col]} must be > 0 (the model '
+                        'assumes forward travel)'
+                    )
                 times.append(t)
                 speeds.append(v)
     except OSError as err:
@@ -144,15 +147,16 @@ class Terrain:
         self._outside = self._ground(p.slope_deg, p.friction_factor)
         self._inside = self._ground(p.patch_slope_deg, p.patch_friction_factor)
         self.has_patch = p.patch_end > p.patch_start
-        self.flat = (p.slope_deg == 0.0 and (not self.has_patch or p.patch_slope_deg == 0.0))
+        self.flat = p.slope_deg == 0.0 and (not self.has_patch or p.patch_slope_deg == 0.0)
         self.uniform = not self.has_patch or self._inside == self._outside
         self.trivial = self.flat and self.uniform and p.friction_factor == 1.0
         """Flat, uniform ground with the nominal friction: no term of the plant changes."""
 
     def _ground(self, slope_deg: float, friction: float) -> Ground:
         phi = math.radians(slope_deg)
-        return Ground(G_MPS2 * math.sin(phi), math.radians(self.p.downhill_heading_deg),
-                      friction, phi)
+        return Ground(
+            G_MPS2 * math.sin(phi), math.radians(self.p.downhill_heading_deg), friction, phi
+        )
 
     def at(self, t_s: float) -> Ground:
         """The ground at time ``t_s``."""
@@ -173,8 +177,9 @@ class Conditions:
         """Constant speed on flat, uniform ground with the nominal friction: the paper's
         world."""
 
-    def substeps(self, t0_s: float, dt_s: float, n_sub: int
-                 ) -> tuple[list[float], list[float], list[float], list[float]]:
+    def substeps(
+        self, t0_s: float, dt_s: float, n_sub: int
+    ) -> tuple[list[float], list[float], list[float], list[float]]:
         """Per substep ``i`` (from ``t0 + i dt``): ``v_x``, friction factor, ``g sin φ`` and
         the downhill heading."""
         vx, mu, gs, psi = [], [], [], []

@@ -112,13 +112,22 @@ class Controller:
         vehicles, one for a single one); required in that mode.
     """
 
-    def __init__(self, p: ControllerParams, nominal: PlantModel, reference: ReferenceModel,
-                 form: str = 'angle', max_step_s: float = 0.001,
-                 extrapolate_steer: bool = True, n: int | None = None,
-                 predictive: PredictiveLaw | None = None) -> None:
+    def __init__(
+        self,
+        p: ControllerParams,
+        nominal: PlantModel,
+        reference: ReferenceModel,
+        form: str = 'angle',
+        max_step_s: float = 0.001,
+        extrapolate_steer: bool = True,
+        n: int | None = None,
+        predictive: PredictiveLaw | None = None,
+    ) -> None:
         if p.mode == 'predictive' and (predictive is None or form != 'angle'):
-            raise ConfigError('controller.mode predictive needs its law and plant.form: angle '
-                              '(it commands a steer angle through the actuator model)')
+            raise ConfigError(
+                'controller.mode predictive needs its law and plant.form: angle '
+                '(it commands a steer angle through the actuator model)'
+            )
         self.predictive = predictive
         self.extrapolate_steer = extrapolate_steer
         self.p = p
@@ -161,9 +170,13 @@ class Controller:
 
         def z(a: Any) -> Any:
             return where(mask, 0.0, a)
+
         self.i_y, self.i_z = z(self.i_y), z(self.i_z)
         self.delta_c_rad, self.yaw_moment_nm, self.afs_cmd = (
-            z(self.delta_c_rad), z(self.yaw_moment_nm), z(self.afs_cmd))
+            z(self.delta_c_rad),
+            z(self.yaw_moment_nm),
+            z(self.afs_cmd),
+        )
         if self._last is not None:
             m, dd, afs, mz = self._last
             self._last = (Measurement(*(z(v) for v in m)), dd, z(afs), z(mz))
@@ -173,9 +186,15 @@ class Controller:
 
     # --- the tick -------------------------------------------------------------------------
 
-    def compute(self, m: Measurement, delta_d_rad: float, r: tuple[float, float],
-                r_dot: tuple[float, float], chi2: tuple[Any, Any] = ZERO_ESTIMATE,
-                observer: Any = None) -> Command:
+    def compute(
+        self,
+        m: Measurement,
+        delta_d_rad: float,
+        r: tuple[float, float],
+        r_dot: tuple[float, float],
+        chi2: tuple[Any, Any] = ZERO_ESTIMATE,
+        observer: Any = None,
+    ) -> Command:
         """One control tick at measurement ``m``, driver angle ``δ_d`` and reference ``r, ṙ``.
 
         ``chi2`` is the estimator's ``(χ₂,y, χ₂,z)``; it is used only in ``hosm`` mode.
@@ -186,8 +205,14 @@ class Controller:
         h = p.period_s
         e_y = m.v_y_mps - r[0]
         e_z = m.yaw_rate_rps - r[1]
-        phi_y, phi_z = self.nominal.drift(m.v_y_mps, m.yaw_rate_rps, m.implement_yaw_rate_rps,
-                                          m.hitch_angle_rad, delta_d_rad, m.v_x_mps)
+        phi_y, phi_z = self.nominal.drift(
+            m.v_y_mps,
+            m.yaw_rate_rps,
+            m.implement_yaw_rate_rps,
+            m.hitch_angle_rad,
+            delta_d_rad,
+            m.v_x_mps,
+        )
         mode = p.mode
         if mode == 'predictive':
             return self._predictive(m, delta_d_rad, r, r_dot, e_y, e_z, phi_y, phi_z, observer)
@@ -196,8 +221,9 @@ class Controller:
         elif mode == 'sampled':
             # The driver's angle over the coming period, extrapolated from the last two
             # samples (the plant sees it move continuously, not held).
-            last = delta_d_rad if self._last is None or not self.extrapolate_steer \
-                else self._last[1]
+            last = (
+                delta_d_rad if self._last is None or not self.extrapolate_steer else self._last[1]
+            )
             delta_d_next = 2.0 * delta_d_rad - last
             force_des, mz_des = self._sampled_request(m, delta_d_rad, delta_d_next, r, e_y, e_z)
         else:
@@ -206,9 +232,13 @@ class Controller:
             a_z = -p.k_p_z * e_z - p.k_i_z * self.i_z + r_dot[1] - chi_z - phi_z
             force_des, mz_des = self.nominal.input_for(a_y, a_z)
 
-        delta_c, force, mz, saturated = self._limit(m, delta_d_rad, force_des, mz_des,
-                                                    angle_request=(mode == 'sampled'
-                                                                   and self.form == 'angle'))
+        delta_c, force, mz, saturated = self._limit(
+            m,
+            delta_d_rad,
+            force_des,
+            mz_des,
+            angle_request=(mode == 'sampled' and self.form == 'angle'),
+        )
         self.afs_cmd = delta_c if self.form == 'angle' else force
         if mode != 'none':
             where = self.xp.where
@@ -217,34 +247,80 @@ class Controller:
         if mode == 'sampled':
             self._last = (m, delta_d_rad, self.afs_cmd, mz)
         gu_y, gu_z = self.nominal.input_effect(force, mz)
-        return Command(delta_c, force, mz, e_y, e_z, phi_y + gu_y - r_dot[0],
-                       phi_z + gu_z - r_dot[1], saturated, phi_y, phi_z)
+        return Command(
+            delta_c,
+            force,
+            mz,
+            e_y,
+            e_z,
+            phi_y + gu_y - r_dot[0],
+            phi_z + gu_z - r_dot[1],
+            saturated,
+            phi_y,
+            phi_z,
+        )
 
-    def _predictive(self, m: Measurement, delta_d_rad: Any, r: tuple[Any, Any],
-                    r_dot: tuple[Any, Any], e_y: Any, e_z: Any, phi_y: Any, phi_z: Any,
-                    observer: Any) -> Command:
+    def _predictive(
+        self,
+        m: Measurement,
+        delta_d_rad: Any,
+        r: tuple[Any, Any],
+        r_dot: tuple[Any, Any],
+        e_y: Any,
+        e_z: Any,
+        phi_y: Any,
+        phi_z: Any,
+        observer: Any,
+    ) -> Command:
         law = self.predictive
         assert law is not None
         if observer is None:
-            raise ConfigError('controller.mode predictive needs the observer\'s estimate')
-        req = law.request(delta_d_rad, m.v_x_mps, r, (observer.d_y, observer.d_z),
-                          (observer.sigma_d_y, observer.sigma_d_z), observer.healthy,
-                          (e_y, e_z), implement=(observer.d_i, observer.sigma_d_i),
-                          tractor=(m.v_y_mps, m.yaw_rate_rps))
+            raise ConfigError("controller.mode predictive needs the observer's estimate")
+        req = law.request(
+            delta_d_rad,
+            m.v_x_mps,
+            r,
+            (observer.d_y, observer.d_z),
+            (observer.sigma_d_y, observer.sigma_d_z),
+            observer.healthy,
+            (e_y, e_z),
+            implement=(observer.d_i, observer.sigma_d_i),
+            tractor=(m.v_y_mps, m.yaw_rate_rps),
+        )
         batched = self.xp.batched
-        dc_req, mz_req = (req.delta_c_rad, req.yaw_moment_nm) if batched else \
-            (float(req.delta_c_rad[0]), float(req.yaw_moment_nm[0]))
-        delta_c, force, mz, saturated = self._limit(m, delta_d_rad, dc_req, mz_req,
-                                                    angle_request=True)
+        dc_req, mz_req = (
+            (req.delta_c_rad, req.yaw_moment_nm)
+            if batched
+            else (float(req.delta_c_rad[0]), float(req.yaw_moment_nm[0]))
+        )
+        delta_c, force, mz, saturated = self._limit(
+            m, delta_d_rad, dc_req, mz_req, angle_request=True
+        )
         law.commit(delta_c, mz)
         self.afs_cmd = delta_c
         self.engagement = req.engagement if batched else float(req.engagement[0])
         gu_y, gu_z = self.nominal.input_effect(force, mz)
-        return Command(delta_c, force, mz, e_y, e_z, phi_y + gu_y - r_dot[0],
-                       phi_z + gu_z - r_dot[1], saturated, phi_y, phi_z)
+        return Command(
+            delta_c,
+            force,
+            mz,
+            e_y,
+            e_z,
+            phi_y + gu_y - r_dot[0],
+            phi_z + gu_z - r_dot[1],
+            saturated,
+            phi_y,
+            phi_z,
+        )
 
-    def nominal_rate(self, m: Measurement, delta_d_rad: float, r_dot: tuple[float, float],
-                     delta_c_rad: Any, yaw_moment_nm: Any) -> tuple[Any, Any]:
+    def nominal_rate(
+        self,
+        m: Measurement,
+        delta_d_rad: float,
+        r_dot: tuple[float, float],
+        delta_c_rad: Any,
+        yaw_moment_nm: Any,
+    ) -> tuple[Any, Any]:
         """``ν = φ(x) + G u − ṙ`` for an AFS angle and yaw moment actually applied.
 
         What the estimator needs when the applied input differs from the law's request
@@ -253,8 +329,14 @@ class Controller:
         """
         nom = self.nominal
         force = self._front_force(m, delta_d_rad, delta_c_rad)
-        phi_y, phi_z = nom.drift(m.v_y_mps, m.yaw_rate_rps, m.implement_yaw_rate_rps,
-                                 m.hitch_angle_rad, delta_d_rad, m.v_x_mps)
+        phi_y, phi_z = nom.drift(
+            m.v_y_mps,
+            m.yaw_rate_rps,
+            m.implement_yaw_rate_rps,
+            m.hitch_angle_rad,
+            delta_d_rad,
+            m.v_x_mps,
+        )
         gu_y, gu_z = nom.input_effect(force, yaw_moment_nm)
         return phi_y + gu_y - r_dot[0], phi_z + gu_z - r_dot[1]
 
@@ -273,8 +355,9 @@ class Controller:
         alpha_d = self._alpha_d(m, delta_d_rad)
         return pacejka(b, c, d, alpha_d + delta_c_rad, xp) - pacejka(b, c, d, alpha_d, xp)
 
-    def _limit(self, m: Measurement, delta_d_rad: float, afs_request: Any, mz_des: Any,
-               angle_request: bool) -> tuple[Any, Any, Any, Any]:
+    def _limit(
+        self, m: Measurement, delta_d_rad: float, afs_request: Any, mz_des: Any, angle_request: bool
+    ) -> tuple[Any, Any, Any, Any]:
         """Apply the actuator limits; returns ``(δ_c, Δ_f applied, M_z, saturated)``.
 
         ``afs_request`` is an angle ``δ_c`` if ``angle_request`` else a force ``Δ_f``, which is
@@ -308,25 +391,53 @@ class Controller:
 
     # --- sampled-data law -----------------------------------------------------------------
 
-    def _predict(self, m: Measurement, delta_d_rad: float, delta_d_next_rad: float,
-                 afs_cmd: Any, mz: Any) -> tuple[Any, Any]:
+    def _predict(
+        self, m: Measurement, delta_d_rad: float, delta_d_next_rad: float, afs_cmd: Any, mz: Any
+    ) -> tuple[Any, Any]:
         """Nominal ``(v_y, ω_t)`` one period ahead with ``(afs_cmd, M_z)`` held and the
         driver's angle ramping to ``delta_d_next_rad``."""
         zero = 0.0
-        x = (m.v_y_mps, m.yaw_rate_rps, m.implement_yaw_rate_rps, m.hitch_angle_rad,
-             zero, zero, zero)
+        x = (
+            m.v_y_mps,
+            m.yaw_rate_rps,
+            m.implement_yaw_rate_rps,
+            m.hitch_angle_rad,
+            zero,
+            zero,
+            zero,
+        )
         ramp = delta_d_next_rad - delta_d_rad
         if self.form == 'angle':
-            x1 = self.nominal.step_dynamics(x, self.p.period_s, delta_d_rad + afs_cmd, 0.0, mz,
-                                            self.max_step_s, delta_d_rad + afs_cmd + ramp,
-                                            m.v_x_mps)
+            x1 = self.nominal.step_dynamics(
+                x,
+                self.p.period_s,
+                delta_d_rad + afs_cmd,
+                0.0,
+                mz,
+                self.max_step_s,
+                delta_d_rad + afs_cmd + ramp,
+                m.v_x_mps,
+            )
         else:
-            x1 = self.nominal.step_dynamics(x, self.p.period_s, delta_d_rad, afs_cmd, mz,
-                                            self.max_step_s, delta_d_next_rad, m.v_x_mps)
+            x1 = self.nominal.step_dynamics(
+                x,
+                self.p.period_s,
+                delta_d_rad,
+                afs_cmd,
+                mz,
+                self.max_step_s,
+                delta_d_next_rad,
+                m.v_x_mps,
+            )
         return x1[0], x1[1]
 
-    def _predict_candidates(self, m: Measurement, delta_d_rad: float, delta_d_next_rad: float,
-                            candidates: list[tuple[Any, Any]]) -> list[tuple[Any, Any]]:
+    def _predict_candidates(
+        self,
+        m: Measurement,
+        delta_d_rad: float,
+        delta_d_next_rad: float,
+        candidates: list[tuple[Any, Any]],
+    ) -> list[tuple[Any, Any]]:
         """:meth:`_predict` for several ``(afs_cmd, M_z)``; a batch stacks them into one
         prediction of ``len(candidates) × N`` samples (fewer, larger array operations)."""
         if not self.xp.batched:
@@ -336,14 +447,22 @@ class Controller:
 
         def tile(v: Any) -> Any:
             return np.tile(np.broadcast_to(v, (n,)), k) if np.ndim(v) else v
+
         stacked = Measurement(*(tile(v) if v is not None else None for v in m))
         afs = np.concatenate([np.broadcast_to(a, (n,)) for a, _ in candidates])
         mz = np.concatenate([np.broadcast_to(z, (n,)) for _, z in candidates])
         f_y, f_z = self._predict(stacked, tile(delta_d_rad), tile(delta_d_next_rad), afs, mz)
-        return [(f_y[j * n:(j + 1) * n], f_z[j * n:(j + 1) * n]) for j in range(k)]
+        return [(f_y[j * n : (j + 1) * n], f_z[j * n : (j + 1) * n]) for j in range(k)]
 
-    def _sampled_request(self, m: Measurement, delta_d_rad: float, delta_d_next_rad: float,
-                         r: tuple[float, float], e_y: Any, e_z: Any) -> tuple[Any, Any]:
+    def _sampled_request(
+        self,
+        m: Measurement,
+        delta_d_rad: float,
+        delta_d_next_rad: float,
+        r: tuple[float, float],
+        e_y: Any,
+        e_z: Any,
+    ) -> tuple[Any, Any]:
         p = self.p
         h = p.period_s
         xp = self.xp
@@ -356,8 +475,9 @@ class Controller:
             self.mismatch = (m.v_y_mps - pred[0], m.yaw_rate_rps - pred[1])
         d_y, d_z = self.mismatch
         # Desired next state: the reference one period ahead plus the desired next error.
-        r_next = self.reference.step(r, h, delta_d_rad, self.max_step_s, delta_d_next_rad,
-                                     m.v_x_mps)
+        r_next = self.reference.step(
+            r, h, delta_d_rad, self.max_step_s, delta_d_next_rad, m.v_x_mps
+        )
         want_y = r_next[0] + e_y + h * (-p.k_p_y * e_y - p.k_i_y * self.i_y) - d_y
         want_z = r_next[1] + e_z + h * (-p.k_p_z * e_z - p.k_i_z * self.i_z) - d_z
         u0 = self.afs_cmd
@@ -367,7 +487,8 @@ class Controller:
         active: Any = True
         for _ in range(p.newton_steps):
             f0, fa, fb = self._predict_candidates(
-                m, delta_d_rad, delta_d_next_rad, [(u0, u1), (u0 + eps0, u1), (u0, u1 + eps1)])
+                m, delta_d_rad, delta_d_next_rad, [(u0, u1), (u0 + eps0, u1), (u0, u1 + eps1)]
+            )
             j00, j10 = (fa[0] - f0[0]) / eps0, (fa[1] - f0[1]) / eps0
             j01, j11 = (fb[0] - f0[0]) / eps1, (fb[1] - f0[1]) / eps1
             det = j00 * j11 - j01 * j10

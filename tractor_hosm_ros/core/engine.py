@@ -114,11 +114,13 @@ def warm_up(announce: bool = True) -> float:
 
 # --- the records unpacked -------------------------------------------------------------------
 
+
 class _Run:
     """One vehicle (``factors`` None) or ``N`` (an ``(N, 7)`` array), advanced in blocks."""
 
-    def __init__(self, cfg: Config, mod: Any, factors: Any, seeds: Any,
-                 bounds: tuple[float, float, float]) -> None:
+    def __init__(
+        self, cfg: Config, mod: Any, factors: Any, seeds: Any, bounds: tuple[float, float, float]
+    ) -> None:
         from .tick import exact_reference_inputs
 
         self.cfg = cfg
@@ -136,8 +138,9 @@ class _Run:
         self.run = run_constants(cfg, exact_reference_inputs(cfg), bounds)
         if seeds is None:
             seeds = cfg.sensors.seed
-        self.devices = Devices(cfg, np.broadcast_to(np.asarray(seeds, dtype=np.int64),
-                                                     (self.n,)).copy())
+        self.devices = Devices(
+            cfg, np.broadcast_to(np.asarray(seeds, dtype=np.int64), (self.n,)).copy()
+        )
         self.run[K.U_SENSORS_IDEAL] = self.devices.ideal_sensors
         self.run[K.U_ACTUATORS_IDEAL] = self.devices.ideal_actuators
         self.states = np.zeros((self.n, K.STATE_SIZE))
@@ -156,17 +159,41 @@ class _Run:
         dev = self.devices
         draws = dev.draws(k1 - k0)
         if not self.batch:
-            done = self.mod.advance(self.states[0], self.plants[0], self.nom, self.q,
-                                    self.law, self.run, *inp, dev.arrays(draws, 0),
-                                    rows[0], keep, self.accs[0])
+            done = self.mod.advance(
+                self.states[0],
+                self.plants[0],
+                self.nom,
+                self.q,
+                self.law,
+                self.run,
+                *inp,
+                dev.arrays(draws, 0),
+                rows[0],
+                keep,
+                self.accs[0],
+            )
             dev.used()
             if done < k1 - k0:
                 self.alive[0] = False
                 self.died[0] = k0 + done
             return rows, int(done)
-        self.mod.advance_batch(self.states, self.plants, self.nom, self.q, self.law,
-                               self.run, *inp, dev.arrays(draws, None), rows, keep,
-                               self.accs, self.alive, self.died, k0, self.bad)
+        self.mod.advance_batch(
+            self.states,
+            self.plants,
+            self.nom,
+            self.q,
+            self.law,
+            self.run,
+            *inp,
+            dev.arrays(draws, None),
+            rows,
+            keep,
+            self.accs,
+            self.alive,
+            self.died,
+            k0,
+            self.bad,
+        )
         dev.used()
         return rows, k1 - k0
 
@@ -180,9 +207,13 @@ def accumulator(acc: np.ndarray) -> Any:
     # the counts are per sample; a batch's samples all count the same ticks while alive
     rows = int(np.max(acc[..., K.A_ROWS])) if acc.size else 0
     late = int(np.max(acc[..., K.A_LATE_ROWS])) if acc.size else 0
-    return MetricAccumulator.of_sums(acc[..., K.A_SUMS:K.A_SUMS + 4],
-                                     acc[..., K.A_LATE:K.A_LATE + 4],
-                                     acc[..., K.A_PEAKS:K.A_PEAKS + 6], rows, late)
+    return MetricAccumulator.of_sums(
+        acc[..., K.A_SUMS : K.A_SUMS + 4],
+        acc[..., K.A_LATE : K.A_LATE + 4],
+        acc[..., K.A_PEAKS : K.A_PEAKS + 6],
+        rows,
+        late,
+    )
 
 
 def blocks(total: int, size: int = BLOCK_TICKS) -> Iterator[tuple[int, int]]:
@@ -203,11 +234,16 @@ class KernelRun:
     wall_time_s: float
 
 
-def run(cfg: Config, total: int, bounds: tuple[float, float, float],
-        engine: str = 'compiled', keep: bool = True,
-        on_rows: Callable[[np.ndarray], None] | None = None,
-        progress: Callable[[float], None] | None = None,
-        block_ticks: int = BLOCK_TICKS) -> KernelRun:
+def run(
+    cfg: Config,
+    total: int,
+    bounds: tuple[float, float, float],
+    engine: str = 'compiled',
+    keep: bool = True,
+    on_rows: Callable[[np.ndarray], None] | None = None,
+    progress: Callable[[float], None] | None = None,
+    block_ticks: int = BLOCK_TICKS,
+) -> KernelRun:
     """``total`` ticks of the closed loop of ``cfg`` on the kernels of ``engine``
     (``compiled`` or ``python``), stopping at the first outside the validity ``bounds``
     (:func:`.simulate.validity_bounds`).
@@ -253,10 +289,17 @@ class KernelBatch:
     wall_time_s: float
 
 
-def run_batch(cfg: Config, factors: np.ndarray, total: int,
-              bounds: tuple[float, float, float], engine: str = 'compiled',
-              record: bool = False, progress: Callable[[float], None] | None = None,
-              block_ticks: int = BLOCK_TICKS, seeds: Any = None) -> KernelBatch:
+def run_batch(
+    cfg: Config,
+    factors: np.ndarray,
+    total: int,
+    bounds: tuple[float, float, float],
+    engine: str = 'compiled',
+    record: bool = False,
+    progress: Callable[[float], None] | None = None,
+    block_ticks: int = BLOCK_TICKS,
+    seeds: Any = None,
+) -> KernelBatch:
     """``total`` ticks of ``N`` true plants (``factors``: ``(N, 7)``,
     :data:`~.plant.FACTOR_NAMES`; ``seeds``: their measurement-noise seeds, default
     ``cfg.sensors.seed``; ``bounds``: the model's validity) on the kernels of

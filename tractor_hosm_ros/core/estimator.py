@@ -35,8 +35,9 @@ class SuperTwisting:
         Floats (:data:`~.backend.SCALAR`, default) or ``(N,)`` arrays.
     """
 
-    def __init__(self, lambda1: float, lambda2: float, implicit: bool = True,
-                 backend: Backend = SCALAR) -> None:
+    def __init__(
+        self, lambda1: float, lambda2: float, implicit: bool = True, backend: Backend = SCALAR
+    ) -> None:
         if not (lambda1 > 0.0 and lambda2 > 0.0):
             raise ValueError(f'gains must be > 0, got λ1={lambda1!r}, λ2={lambda2!r}')
         self.lambda1 = lambda1

@@ -16,8 +16,12 @@ from .params import Config
 from .plant import PlantModel
 from .units import DEG
 
-KERNEL_MODES = {'none': K.MODE_NONE, 'pi': K.MODE_PI, 'hosm': K.MODE_HOSM,
-                'sampled': K.MODE_SAMPLED}
+KERNEL_MODES = {
+    'none': K.MODE_NONE,
+    'pi': K.MODE_PI,
+    'hosm': K.MODE_HOSM,
+    'sampled': K.MODE_SAMPLED,
+}
 """The laws the kernels run (``controller.mode`` → its number)."""
 
 
@@ -35,15 +39,15 @@ def law_constants(cfg: Config) -> np.ndarray:
     out[K.L_MZ_STEP] = lim.yaw_moment_rate_max_nm_s * c.period_s
     out[[K.L_TB, K.L_TC, K.L_TD, K.L_TAMAX]] = tire.b, tire.c, tire.d_n, tire.alpha_max_rad
     out[K.L_FORCE_FORM] = cfg.plant.form == 'force'
-    out[[K.L_L1Y, K.L_L2Y, K.L_L1Z, K.L_L2Z]] = e.lambda1_y, e.lambda2_y, e.lambda1_z, \
-        e.lambda2_z
+    out[[K.L_L1Y, K.L_L2Y, K.L_L1Z, K.L_L2Z]] = e.lambda1_y, e.lambda2_y, e.lambda1_z, e.lambda2_z
     out[K.L_IMPLICIT] = e.discretisation == 'implicit'
     out[K.L_NEWTON] = c.newton_steps
     return out
 
 
-def run_constants(cfg: Config, exact_reference: bool,
-                  bounds: tuple[float, float, float]) -> np.ndarray:
+def run_constants(
+    cfg: Config, exact_reference: bool, bounds: tuple[float, float, float]
+) -> np.ndarray:
     """The run's scalars; ``bounds``: the model's validity, ``|v_y|``, yaw rates and hitch
     angle (:func:`.simulate.validity_bounds`)."""
     h = cfg.controller.period_s
@@ -84,8 +88,18 @@ class Devices:
         hist = 1
         for c, ch in enumerate(self.channels):
             p = ch.p
-            self.par[c] = (ch.ideal, ch.random, ch._lag_ticks, ch._update_dt, p.noise_std,
-                           p.bias, p.bias_rw, p.quantum, p.dropout, ch._history.maxlen)
+            self.par[c] = (
+                ch.ideal,
+                ch.random,
+                ch._lag_ticks,
+                ch._update_dt,
+                p.noise_std,
+                p.bias,
+                p.bias_rw,
+                p.quantum,
+                p.dropout,
+                ch._history.maxlen,
+            )
             hist = max(hist, int(ch._history.maxlen or 1))
         self.state = np.zeros((n, K.N_CHANNELS, K.SENSOR_STATE))
         self.hist = np.zeros((n, K.N_CHANNELS, hist))
@@ -118,8 +132,9 @@ class Devices:
                 while left.shape[0] < ticks:
                     rng = rngs[i]
                     b = self.block_updates
-                    left = np.concatenate((left, np.column_stack(
-                        (rng.standard_normal((b, 2)), rng.random(b)))))
+                    left = np.concatenate(
+                        (left, np.column_stack((rng.standard_normal((b, 2)), rng.random(b))))
+                    )
                 out[i, c] = left[:ticks]
                 self._left[i, c] = left
         return out
@@ -134,10 +149,24 @@ class Devices:
 
     def arrays(self, draws: np.ndarray, i: int | None) -> tuple[np.ndarray, ...]:
         if i is None:
-            return (self.par, self.state, self.hist, draws, self.act_par, self.act_state,
-                    self.act_line)
-        return (self.par, self.state[i], self.hist[i], draws[i], self.act_par,
-                self.act_state[i], self.act_line[i])
+            return (
+                self.par,
+                self.state,
+                self.hist,
+                draws,
+                self.act_par,
+                self.act_state,
+                self.act_line,
+            )
+        return (
+            self.par,
+            self.state[i],
+            self.hist[i],
+            draws[i],
+            self.act_par,
+            self.act_state[i],
+            self.act_line[i],
+        )
 
 
 class Inputs:
@@ -169,8 +198,9 @@ class Inputs:
         target = self.driver._target
         limiter = self.driver._limiter
         targets = np.array([target(tj) for tj in times.tolist()])
-        limiter.value = self.rate_limit(times, targets, limiter.rate_per_s, limiter.value,
-                                        limiter._t, steer[1:])
+        limiter.value = self.rate_limit(
+            times, targets, limiter.rate_per_s, limiter.value, limiter._t, steer[1:]
+        )
         limiter._t = float(times[-1])
         road[1:] = steer[1:] / self.ratio
         self._next = (float(steer[-1]), float(road[-1]))
@@ -190,8 +220,7 @@ class Inputs:
                 clock = self._clock
                 g = terrain.at(clock)
                 v_x[j] = speed(clock)
-                ground[j] = g.g_slope_mps2, g.downhill_heading_rad, g.friction_factor, \
-                    g.slope_rad
+                ground[j] = g.g_slope_mps2, g.downhill_heading_rad, g.friction_factor, g.slope_rad
                 field[j] = self.cond.substeps(clock, dt, ns)
                 self._clock = clock + h
         self._k = k1

@@ -26,6 +26,7 @@ def _double_step(p: ManeuverParams) -> Callable[[float], float]:
         if t < p.t_start_s or t >= p.t_end_s:
             return 0.0
         return a if t < p.t_reverse_s else -a
+
     return target
 
 
@@ -42,6 +43,7 @@ def _ramp(p: ManeuverParams) -> Callable[[float], float]:
         if t < p.t_start_s:
             return 0.0
         return math.copysign(min(abs(rate) * (t - p.t_start_s), a), rate)
+
     return target
 
 
@@ -52,6 +54,7 @@ def _sine(p: ManeuverParams) -> Callable[[float], float]:
         if t < p.t_start_s or t >= p.t_end_s:
             return 0.0
         return a * math.sin(2.0 * math.pi * p.frequency_hz * (t - p.t_start_s))
+
     return target
 
 
@@ -65,6 +68,7 @@ def _chirp(p: ManeuverParams) -> Callable[[float], float]:
             return 0.0
         tau = t - p.t_start_s
         return a * math.sin(2.0 * math.pi * (p.frequency_hz * tau + 0.5 * k * tau * tau))
+
     return target
 
 
@@ -88,8 +92,10 @@ def load_profile(path: str | pathlib.Path) -> tuple[list[float], list[float]]:
             reader = csv.DictReader(fh)
             cols = reader.fieldnames or []
             if 't_s' not in cols or not ({'steer_wheel_deg', 'steer_wheel_rad'} & set(cols)):
-                raise ConfigError(f'{p}: need columns t_s and steer_wheel_deg or '
-                                  f'steer_wheel_rad, found {", ".join(cols) or "none"}')
+                raise ConfigError(
+                    f'{p}: need columns t_s and steer_wheel_deg or '
+                    f'steer_wheel_rad, found {", ".join(cols) or "none"}'
+                )
             col = 'steer_wheel_deg' if 'steer_wheel_deg' in cols else 'steer_wheel_rad'
             scale = DEG if col == 'steer_wheel_deg' else 1.0
             times: list[float] = []
@@ -124,12 +130,18 @@ def _profile(p: ManeuverParams) -> Callable[[float], float]:
         j = bisect.bisect_right(times, t)
         t0, t1 = times[j - 1], times[j]
         return angles[j - 1] + (angles[j] - angles[j - 1]) * (t - t0) / (t1 - t0)
+
     return target
 
 
 _KINDS: dict[str, Callable[[ManeuverParams], Callable[[float], float]]] = {
-    'double_step': _double_step, 'step': _step, 'ramp': _ramp, 'sine': _sine,
-    'chirp': _chirp, 'csv': _profile}
+    'double_step': _double_step,
+    'step': _step,
+    'ramp': _ramp,
+    'sine': _sine,
+    'chirp': _chirp,
+    'csv': _profile,
+}
 
 
 def target_function(p: ManeuverParams) -> Callable[[float], float]:

@@ -21,12 +21,21 @@ T_SETTLE_S = 1.0
 """Estimator metrics start after this time (s): the estimator's finite-time transient."""
 
 METRIC_UNITS: dict[str, str] = {
-    'rms_e_y_mps': 'm/s', 'max_abs_e_y_mps': 'm/s', 'rms_e_z_rps': 'rad/s',
-    'max_abs_e_z_rps': 'rad/s', 'peak_afs_angle_rad': 'rad', 'peak_afs_force_n': 'N',
-    'peak_yaw_moment_nm': 'N m', 'rms_afs_angle_rad': 'rad', 'rms_yaw_moment_nm': 'N m',
-    'max_abs_hitch_angle_rad': 'rad', 'rms_delta_y_true_after_1s': 'm/s^2',
-    'rms_delta_z_true_after_1s': 'rad/s^2', 'rms_chi2_minus_delta_y_after_1s': 'm/s^2',
-    'rms_chi2_minus_delta_z_after_1s': 'rad/s^2'}
+    'rms_e_y_mps': 'm/s',
+    'max_abs_e_y_mps': 'm/s',
+    'rms_e_z_rps': 'rad/s',
+    'max_abs_e_z_rps': 'rad/s',
+    'peak_afs_angle_rad': 'rad',
+    'peak_afs_force_n': 'N',
+    'peak_yaw_moment_nm': 'N m',
+    'rms_afs_angle_rad': 'rad',
+    'rms_yaw_moment_nm': 'N m',
+    'max_abs_hitch_angle_rad': 'rad',
+    'rms_delta_y_true_after_1s': 'm/s^2',
+    'rms_delta_z_true_after_1s': 'rad/s^2',
+    'rms_chi2_minus_delta_y_after_1s': 'm/s^2',
+    'rms_chi2_minus_delta_z_after_1s': 'rad/s^2',
+}
 """Every metric of :meth:`MetricAccumulator.metrics`, with its SI unit. The actuator metrics
 are those of the law's commands (``δ_c``, ``Δ_f``, ``M_z``); the hitch angle is the true one."""
 
@@ -80,8 +89,14 @@ class MetricAccumulator:
         self.late_rows = 0
 
     @classmethod
-    def of_sums(cls, squares: np.ndarray, late_squares: np.ndarray, peaks: np.ndarray,
-                rows: int, late_rows: int) -> 'MetricAccumulator':
+    def of_sums(
+        cls,
+        squares: np.ndarray,
+        late_squares: np.ndarray,
+        peaks: np.ndarray,
+        rows: int,
+        late_rows: int,
+    ) -> 'MetricAccumulator':
         """An accumulator holding sums kept elsewhere (the compiled kernels'): the last axis
         of each array in the order of the module's _SQUARES, _LATE_SQUARES and _PEAKS."""
         out = cls(squares.shape[:-1])
@@ -128,6 +143,7 @@ class MetricAccumulator:
     def metrics(self) -> dict[str, Any]:
         """Every metric of :data:`METRIC_UNITS`: floats for one run, arrays for a batch; NaN
         where no tick counted (no tick at all, or none after ``t_settle_s``)."""
+
         def rms(total: np.ndarray, n: int) -> Any:
             return np.sqrt(total / n) if n else np.full_like(total, np.nan)
 
@@ -154,8 +170,9 @@ class MetricAccumulator:
         return {k: (float(v) if np.ndim(v) == 0 else v) for k, v in out.items()}
 
 
-def metrics_of_columns(cols: Mapping[str, np.ndarray], estimator: bool,
-                       t_settle_s: float = T_SETTLE_S) -> dict[str, Any]:
+def metrics_of_columns(
+    cols: Mapping[str, np.ndarray], estimator: bool, t_settle_s: float = T_SETTLE_S
+) -> dict[str, Any]:
     """Tracking, actuator and estimator metrics of a run's columns (SI units).
 
     ``cols`` has the columns of :data:`~.simulate.COLUMNS`; without an estimator the two
@@ -164,14 +181,27 @@ def metrics_of_columns(cols: Mapping[str, np.ndarray], estimator: bool,
     run does not have those columns, e.g. one recorded before they existed).
     """
     ref_y = cols['v_y_ref_true_mps'] if 'v_y_ref_true_mps' in cols else cols['v_y_ref_mps']
-    ref_z = cols['yaw_rate_ref_true_rps'] if 'yaw_rate_ref_true_rps' in cols \
+    ref_z = (
+        cols['yaw_rate_ref_true_rps']
+        if 'yaw_rate_ref_true_rps' in cols
         else cols['yaw_rate_ref_rps']
+    )
     acc = MetricAccumulator(t_settle_s=t_settle_s)
-    acc.add_block(cols['t_s'], Terms(
-        cols['v_y_mps'] - ref_y, cols['yaw_rate_rps'] - ref_z, cols['delta_c_rad'],
-        cols['afs_force_n'], cols['yaw_moment_nm'], cols['hitch_angle_rad'],
-        cols['delta_y_true'], cols['delta_z_true'], cols['chi2_y'] - cols['delta_y_true'],
-        cols['chi2_z'] - cols['delta_z_true']))
+    acc.add_block(
+        cols['t_s'],
+        Terms(
+            cols['v_y_mps'] - ref_y,
+            cols['yaw_rate_rps'] - ref_z,
+            cols['delta_c_rad'],
+            cols['afs_force_n'],
+            cols['yaw_moment_nm'],
+            cols['hitch_angle_rad'],
+            cols['delta_y_true'],
+            cols['delta_z_true'],
+            cols['chi2_y'] - cols['delta_y_true'],
+            cols['chi2_z'] - cols['delta_z_true'],
+        ),
+    )
     out: dict[str, Any] = acc.metrics()
     if not estimator:
         for k in ESTIMATOR_METRICS:
@@ -191,31 +221,36 @@ def format_metrics(m: Mapping[str, Any], source: str = '') -> str:
     def num(key: str, unit: str) -> str:
         v = m.get(key)
         return 'n/a' if v is None else f'{v:.3e} {unit}'
+
     where = f' {source}' if source else ''
-    scenario = f", scenario {m['scenario']}" if m.get('scenario') else ''
+    scenario = f', scenario {m["scenario"]}' if m.get('scenario') else ''
     lines = [
-        f"controller {m['controller']} at {m['period_s'] * 1e3:g} ms on the {m['plant']} plant "
-        f"({m['plant_form']} form){scenario}, {m['ticks']} ticks{where}: {m['message']}",
-        f"  lateral velocity error  RMS {num('rms_e_y_mps', 'm/s')}   max "
-        f"{num('max_abs_e_y_mps', 'm/s')}",
-        f"  yaw rate error          RMS {num('rms_e_z_rps', 'rad/s')} max "
-        f"{num('max_abs_e_z_rps', 'rad/s')}",
-        f"  peak AFS angle {_math.degrees(m['peak_afs_angle_rad']):.3f} deg, peak AFS force "
-        f"{m['peak_afs_force_n']:.1f} N, peak yaw moment {m['peak_yaw_moment_nm']:.1f} N m",
+        f'controller {m["controller"]} at {m["period_s"] * 1e3:g} ms on the {m["plant"]} plant '
+        f'({m["plant_form"]} form){scenario}, {m["ticks"]} ticks{where}: {m["message"]}',
+        f'  lateral velocity error  RMS {num("rms_e_y_mps", "m/s")}   max '
+        f'{num("max_abs_e_y_mps", "m/s")}',
+        f'  yaw rate error          RMS {num("rms_e_z_rps", "rad/s")} max '
+        f'{num("max_abs_e_z_rps", "rad/s")}',
+        f'  peak AFS angle {_math.degrees(m["peak_afs_angle_rad"]):.3f} deg, peak AFS force '
+        f'{m["peak_afs_force_n"]:.1f} N, peak yaw moment {m["peak_yaw_moment_nm"]:.1f} N m',
     ]
     if m.get('any_limit_saturated') is not None:
-        lines.append(f"  any actuator limit saturated: "
-                     f"{'yes' if m['any_limit_saturated'] else 'no'} ({m['saturated_ticks']} "
-                     'ticks)')
+        lines.append(
+            f'  any actuator limit saturated: '
+            f'{"yes" if m["any_limit_saturated"] else "no"} ({m["saturated_ticks"]} '
+            'ticks)'
+        )
     if m.get('rms_chi2_minus_delta_y_after_1s') is not None:
         lines.append(
-            f"  estimator RMS(chi2 - delta) after 1 s: y "
-            f"{num('rms_chi2_minus_delta_y_after_1s', 'm/s^2')} (RMS delta_y "
-            f"{num('rms_delta_y_true_after_1s', 'm/s^2')}), z "
-            f"{num('rms_chi2_minus_delta_z_after_1s', 'rad/s^2')} (RMS delta_z "
-            f"{num('rms_delta_z_true_after_1s', 'rad/s^2')})")
+            f'  estimator RMS(chi2 - delta) after 1 s: y '
+            f'{num("rms_chi2_minus_delta_y_after_1s", "m/s^2")} (RMS delta_y '
+            f'{num("rms_delta_y_true_after_1s", "m/s^2")}), z '
+            f'{num("rms_chi2_minus_delta_z_after_1s", "rad/s^2")} (RMS delta_z '
+            f'{num("rms_delta_z_true_after_1s", "rad/s^2")})'
+        )
     if m.get('wall_time_s') is not None:
-        lines.append(f"  wall time {m['wall_time_s']:.2f} s"
-                     + (f" ({m['real_time_factor']:.1f}x real time)"
-                        if m.get('real_time_factor') else ''))
+        lines.append(
+            f'  wall time {m["wall_time_s"]:.2f} s'
+            + (f' ({m["real_time_factor"]:.1f}x real time)' if m.get('real_time_factor') else '')
+        )
     return '\n'.join(lines)

@@ -40,8 +40,16 @@ from .tick import ClosedLoop, TickRecord
 Vec = npt.NDArray[np.float64]
 Mask = npt.NDArray[np.bool_]
 
-__all__ = ['FACTOR_NAMES', 'METRIC_UNITS', 'BatchResult', 'check_factors', 'check_seeds',
-           'draw_factors', 'sample_config', 'simulate_batch']
+__all__ = [
+    'FACTOR_NAMES',
+    'METRIC_UNITS',
+    'BatchResult',
+    'check_factors',
+    'check_seeds',
+    'draw_factors',
+    'sample_config',
+    'simulate_batch',
+]
 
 
 NUMPY_FROM_SAMPLES = 500
@@ -80,13 +88,16 @@ def draw_factors(n_samples: int, spread: float, seed: int | None = None) -> Vec:
     ConfigError
         If ``n_samples`` is not a positive integer or ``spread`` is outside ``[0, 1)``.
     """
-    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) \
-            or n_samples < 1:
+    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
         raise ConfigError(f'number of samples must be an integer >= 1, got {n_samples!r}')
-    if isinstance(spread, bool) or not isinstance(spread, (int, float)) \
-            or not (math.isfinite(spread) and 0.0 <= spread < 1.0):
-        raise ConfigError(f'spread must be a number in [0, 1) (a fraction: 0.10 = +-10 %), '
-                          f'got {spread!r}')
+    if (
+        isinstance(spread, bool)
+        or not isinstance(spread, (int, float))
+        or not (math.isfinite(spread) and 0.0 <= spread < 1.0)
+    ):
+        raise ConfigError(
+            f'spread must be a number in [0, 1) (a fraction: 0.10 = +-10 %), got {spread!r}'
+        )
     rng = np.random.default_rng(seed)
     return rng.uniform(1.0 - spread, 1.0 + spread, size=(int(n_samples), len(FACTOR_NAMES)))
 
@@ -116,7 +127,7 @@ def check_seeds(seeds: Any, n: int) -> np.ndarray:
         arr = np.full(n, arr)
     if arr.shape != (n,):
         raise ConfigError(f'need one noise seed per sample ({n}), got shape {arr.shape}')
-    if not np.issubdtype(arr.dtype, np.integer) or (arr < 0).any() or (arr >= 2 ** 31).any():
+    if not np.issubdtype(arr.dtype, np.integer) or (arr < 0).any() or (arr >= 2**31).any():
         raise ConfigError(f'noise seeds must be integers in [0, 2^31), got {arr[:5]!r}...')
     return arr.astype(np.int64)
 
@@ -180,25 +191,42 @@ class BatchResult:
         out: dict[str, Any] = {
             'controller': self.config.controller.mode,
             'period_s': self.config.controller.period_s,
-            'samples': self.n_samples, 'diverged': int(self.diverged.sum()),
+            'samples': self.n_samples,
+            'diverged': int(self.diverged.sum()),
             'diverged_share': float(self.diverged.mean()),
-            'ticks_per_run': self.ticks, 'wall_time_s': self.wall_time_s,
-            'plant_runs_per_s': (self.n_samples / self.wall_time_s
-                                 if self.wall_time_s > 0 else None),
-            'metrics': {}}
+            'ticks_per_run': self.ticks,
+            'wall_time_s': self.wall_time_s,
+            'plant_runs_per_s': (
+                self.n_samples / self.wall_time_s if self.wall_time_s > 0 else None
+            ),
+            'metrics': {},
+        }
         for name, values in self.metrics.items():
             v = values[ok]
             v = v[np.isfinite(v)]
-            out['metrics'][name] = None if v.size == 0 else {
-                'unit': METRIC_UNITS[name], 'median': float(np.median(v)),
-                'p95': float(np.percentile(v, 95.0)), 'worst': float(np.max(v))}
+            out['metrics'][name] = (
+                None
+                if v.size == 0
+                else {
+                    'unit': METRIC_UNITS[name],
+                    'median': float(np.median(v)),
+                    'p95': float(np.percentile(v, 95.0)),
+                    'worst': float(np.max(v)),
+                }
+            )
         return out
 
 
-def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
-                   record: bool | Sequence[str] = False, record_every: int = 1,
-                   progress: Callable[[float], None] | None = None,
-                   engine: str = 'auto') -> BatchResult:
+def simulate_batch(
+    cfg: Config,
+    factors: Any,
+    *,
+    seeds: Any = None,
+    record: bool | Sequence[str] = False,
+    record_every: int = 1,
+    progress: Callable[[float], None] | None = None,
+    engine: str = 'auto',
+) -> BatchResult:
     """Run the closed loop of ``cfg`` for every true plant of ``factors`` at once.
 
     Parameters
@@ -283,23 +311,43 @@ def simulate_batch(cfg: Config, factors: Any, *, seeds: Any = None,
                 for name, i in zip(kept, index):
                     columns[name][k // record_every] = np.where(alive, values[i], np.nan)
             c, e, truth = rec.command, rec.estimate, rec.truth
-            acc.add_tick(rec.t_s, Terms(
-                rec.x[0] - rec.r_true[0], rec.x[1] - rec.r_true[1], c.delta_c_rad,
-                c.afs_force_n, c.yaw_moment_nm, rec.x[3], truth.delta_y, truth.delta_z,
-                e.chi2_y - truth.delta_y, e.chi2_z - truth.delta_z))
+            acc.add_tick(
+                rec.t_s,
+                Terms(
+                    rec.x[0] - rec.r_true[0],
+                    rec.x[1] - rec.r_true[1],
+                    c.delta_c_rad,
+                    c.afs_force_n,
+                    c.yaw_moment_nm,
+                    rec.x[3],
+                    truth.delta_y,
+                    truth.delta_z,
+                    e.chi2_y - truth.delta_y,
+                    e.chi2_z - truth.delta_z,
+                ),
+            )
             saturated += c.saturated & alive
             if new.any():
                 loop.retire(new)
             if progress is not None and k % every == 0:
                 progress(k / total)
     wall = time.perf_counter() - start
-    return _result(cfg, f, seed_arr, ~alive, died_t, messages, acc, saturated, total, wall,
-                   columns)
+    return _result(cfg, f, seed_arr, ~alive, died_t, messages, acc, saturated, total, wall, columns)
 
 
-def _result(cfg: Config, f: Vec, seeds: np.ndarray, diverged: Mask, died_t: Vec,
-            messages: list[str], acc: MetricAccumulator, saturated: np.ndarray, total: int,
-            wall: float, columns: dict[str, np.ndarray] | None) -> BatchResult:
+def _result(
+    cfg: Config,
+    f: Vec,
+    seeds: np.ndarray,
+    diverged: Mask,
+    died_t: Vec,
+    messages: list[str],
+    acc: MetricAccumulator,
+    saturated: np.ndarray,
+    total: int,
+    wall: float,
+    columns: dict[str, np.ndarray] | None,
+) -> BatchResult:
     n = f.shape[0]
     metrics = acc.metrics()
     if cfg.controller.mode not in ESTIMATOR_MODES:
@@ -308,19 +356,28 @@ def _result(cfg: Config, f: Vec, seeds: np.ndarray, diverged: Mask, died_t: Vec,
     metrics['saturated_tick_share'] = saturated / total if total else np.full(n, np.nan)
     for v in metrics.values():
         v[diverged] = np.nan
-    return BatchResult(cfg, f, diverged, died_t, messages, metrics, saturated, total, wall,
-                       columns, seeds)
+    return BatchResult(
+        cfg, f, diverged, died_t, messages, metrics, saturated, total, wall, columns, seeds
+    )
 
 
-def _batch_kernels(cfg: Config, f: Vec, seeds: np.ndarray, kept: tuple[str, ...],
-                   record_every: int, progress: Callable[[float], None] | None, engine: str,
-                   total: int) -> BatchResult:
+def _batch_kernels(
+    cfg: Config,
+    f: Vec,
+    seeds: np.ndarray,
+    kept: tuple[str, ...],
+    record_every: int,
+    progress: Callable[[float], None] | None,
+    engine: str,
+    total: int,
+) -> BatchResult:
     """:func:`simulate_batch` on the kernels (:func:`.engine.run_batch`)."""
     from . import kernels as K
     from .engine import accumulator, run_batch
 
-    kb = run_batch(cfg, f, total, validity_bounds(), engine, record=bool(kept),
-                   progress=progress, seeds=seeds)
+    kb = run_batch(
+        cfg, f, total, validity_bounds(), engine, record=bool(kept), progress=progress, seeds=seeds
+    )
     diverged = ~kb.alive
     died_t = np.where(diverged, kb.died * cfg.controller.period_s, np.nan)
     messages = ['completed'] * f.shape[0]
@@ -335,12 +392,24 @@ def _batch_kernels(cfg: Config, f: Vec, seeds: np.ndarray, kept: tuple[str, ...]
     columns = None
     if kept:
         assert kb.columns is not None
-        columns = {name: np.ascontiguousarray(kb.columns[:, ::record_every,
-                                                         COLUMNS.index(name)].T)
-                   for name in kept}
+        columns = {
+            name: np.ascontiguousarray(kb.columns[:, ::record_every, COLUMNS.index(name)].T)
+            for name in kept
+        }
     saturated = kb.accs[:, K.A_SAT].astype(np.int64)
-    return _result(cfg, f, seeds, diverged, died_t, messages, accumulator(kb.accs), saturated,
-                   total, kb.wall_time_s, columns)
+    return _result(
+        cfg,
+        f,
+        seeds,
+        diverged,
+        died_t,
+        messages,
+        accumulator(kb.accs),
+        saturated,
+        total,
+        kb.wall_time_s,
+        columns,
+    )
 
 
 def _divergence_message(rec: TickRecord, values: tuple[Any, ...], j: int) -> str:

@@ -49,16 +49,30 @@ from .backend import BATCH
 from .params import Config
 from .plant import PlantModel
 
-STATE_NAMES: tuple[str, ...] = ('v_y', 'yaw_rate', 'implement_yaw_rate', 'hitch_angle',
-                                'd_y', 'd_z', 'd_i', 'a_y_offset')
+STATE_NAMES: tuple[str, ...] = (
+    'v_y',
+    'yaw_rate',
+    'implement_yaw_rate',
+    'hitch_angle',
+    'd_y',
+    'd_z',
+    'd_i',
+    'a_y_offset',
+)
 """The observer's state, in order (SI units: m/s, rad/s, rad/s, rad, m/s², rad/s², rad/s²,
 m/s²)."""
 
 N_STATES = len(STATE_NAMES)
 N_DYN = 4  # v_y, ω_t, ω_i, θ
 
-MEASURED: tuple[str, ...] = ('tractor_v_y', 'tractor_yaw_rate', 'implement_yaw_rate',
-                             'hitch_angle', 'tractor_a_y', 'implement_v_y')
+MEASURED: tuple[str, ...] = (
+    'tractor_v_y',
+    'tractor_yaw_rate',
+    'implement_yaw_rate',
+    'hitch_angle',
+    'tractor_a_y',
+    'implement_v_y',
+)
 """Sensor channels (doc/model.md §9) the observer fuses; ``tractor_v_x`` and the road-wheel
 angle are inputs of its model."""
 
@@ -66,8 +80,14 @@ OUTLIER_RUN = 3
 """Rejections in a row after which a channel's next sample is fused whatever its
 innovation."""
 
-R_FLOOR = {'tractor_v_y': 1e-4, 'tractor_yaw_rate': 1e-5, 'implement_yaw_rate': 1e-5,
-           'hitch_angle': 1e-5, 'tractor_a_y': 1e-3, 'implement_v_y': 1e-4}
+R_FLOOR = {
+    'tractor_v_y': 1e-4,
+    'tractor_yaw_rate': 1e-5,
+    'implement_yaw_rate': 1e-5,
+    'hitch_angle': 1e-5,
+    'tractor_a_y': 1e-3,
+    'implement_v_y': 1e-4,
+}
 """Smallest standard deviation assumed per channel (SI): an exact sensor still gets a finite
 variance, so the filter's gains stay bounded."""
 
@@ -84,7 +104,7 @@ def health_recovery_s(cfg: Config, limit: float | None = None) -> float:
     ``window · ln((σ_o² − 1)/(limit − 1))``."""
     p = cfg.observer
     limit = p.health_limit if limit is None else limit
-    top = p.outlier_sigma ** 2
+    top = p.outlier_sigma**2
     if top <= limit:
         return 0.0  # the average never exceeds the limit
     return p.health_window_s * math.log((top - 1.0) / (limit - 1.0))
@@ -100,7 +120,7 @@ def expm_batch(a: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     norm = np.max(np.sum(np.abs(a), axis=-2), axis=-1)  # 1-norm per matrix
     s = np.maximum(0, np.ceil(np.log2(np.maximum(norm, 1e-300) / 0.5))).astype(int)
-    scaled = a / (2.0 ** s)[:, None, None]
+    scaled = a / (2.0**s)[:, None, None]
     k = a.shape[-1]
     eye = np.broadcast_to(np.eye(k), a.shape)
     out = eye.copy()
@@ -171,24 +191,33 @@ class LateralObserver:
         self.model = PlantModel(cfg.vehicle, cfg.scenario.v_x_mps, backend=BATCH)
         v = cfg.vehicle
         self._geometry = (v.l_p_m, v.l_f_i_m)
-        q = np.array([p.q_state, p.q_state, p.q_state, p.q_state, p.q_d_y, p.q_d_z,
-                      p.q_d_i, p.q_a_y_offset])
+        q = np.array(
+            [p.q_state, p.q_state, p.q_state, p.q_state, p.q_d_y, p.q_d_z, p.q_d_i, p.q_a_y_offset]
+        )
         self.q = np.diag(q)
         self.outlier_sigma = p.outlier_sigma
         self.health_limit = p.health_limit
         # The health average forgets over health_window_s of time, whatever a channel's rate.
-        self._nis_decay = {name: float(np.exp(-max(self.h_s, sample_interval_s(
-            getattr(cfg.sensors, name).rate_hz)) / p.health_window_s)) for name in MEASURED}
+        self._nis_decay = {
+            name: float(
+                np.exp(
+                    -max(self.h_s, sample_interval_s(getattr(cfg.sensors, name).rate_hz))
+                    / p.health_window_s
+                )
+            )
+            for name in MEASURED
+        }
         self.r: dict[str, float] = {}
         self.lag_ticks: dict[str, int] = {}
         for name in MEASURED:
             c = getattr(cfg.sensors, name)
-            var = c.noise_std ** 2 + c.quantum ** 2 / 12.0 + c.bias ** 2
+            var = c.noise_std**2 + c.quantum**2 / 12.0 + c.bias**2
             self.r[name] = max(var, R_FLOOR[name] ** 2)
             self.lag_ticks[name] = int(round(c.latency_s / self.h_s))
         self._p0 = np.diag([1.0, 0.1, 0.1, 0.1, 10.0, 10.0, 10.0, 1.0])
         self._history: deque[dict[str, np.ndarray]] = deque(
-            maxlen=max(1, max(self.lag_ticks.values())))
+            maxlen=max(1, max(self.lag_ticks.values()))
+        )
         # The posterior estimate of each channel at the last ticks, newest last.
         self._input: tuple[np.ndarray, np.ndarray] = (np.zeros(n), np.zeros(n))
         self._rejected_run = {name: np.zeros(n, dtype=int) for name in MEASURED}
@@ -221,21 +250,25 @@ class LateralObserver:
     def set_input(self, delta_f_rad: Any, yaw_moment_nm: Any) -> None:
         """The front road-wheel angle (driver's measured angle + AFS output) and the yaw
         moment applied over the coming period (``(N,)`` or scalars)."""
-        self._input = (np.broadcast_to(np.asarray(delta_f_rad, float), (self.n,)).copy(),
-                       np.broadcast_to(np.asarray(yaw_moment_nm, float), (self.n,)).copy())
+        self._input = (
+            np.broadcast_to(np.asarray(delta_f_rad, float), (self.n,)).copy(),
+            np.broadcast_to(np.asarray(yaw_moment_nm, float), (self.n,)).copy(),
+        )
 
     # --- the filter -------------------------------------------------------------------
 
-    def _rates(self, s: np.ndarray, delta_f: np.ndarray, mz: np.ndarray,
-               v_x: np.ndarray) -> np.ndarray:
+    def _rates(
+        self, s: np.ndarray, delta_f: np.ndarray, mz: np.ndarray, v_x: np.ndarray
+    ) -> np.ndarray:
         """``(v̇_y, ω̇_t, ω̇_i, θ̇)`` of the states ``s`` (``(M, 8)``; inputs ``(M,)``)."""
-        a = self.model.accelerations(s[:, 0], s[:, 1], s[:, 2], s[:, 3], delta_f, 0.0, mz,
-                                     v_x)
-        return np.stack((a[0] + s[:, 4], a[1] + s[:, 5], a[2] + s[:, 6], s[:, 1] - s[:, 2]),
-                        axis=-1)
+        a = self.model.accelerations(s[:, 0], s[:, 1], s[:, 2], s[:, 3], delta_f, 0.0, mz, v_x)
+        return np.stack(
+            (a[0] + s[:, 4], a[1] + s[:, 5], a[2] + s[:, 6], s[:, 1] - s[:, 2]), axis=-1
+        )
 
-    def jacobian(self, s: np.ndarray, delta_f: np.ndarray, mz: np.ndarray,
-                 v_x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def jacobian(
+        self, s: np.ndarray, delta_f: np.ndarray, mz: np.ndarray, v_x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``(rates, A)``: the rates at ``s`` and their Jacobian ``(N, 4, 8)`` (central
         differences on the four dynamic states, exact ones for ``d``)."""
         n = s.shape[0]
@@ -252,9 +285,9 @@ class LateralObserver:
         f0 = rates[:n]
         a = np.zeros((n, N_DYN, N_STATES))
         for j in range(N_DYN):
-            plus = rates[n * (1 + 2 * j):n * (2 + 2 * j)]
-            minus = rates[n * (2 + 2 * j):n * (3 + 2 * j)]
-            a[:, :, j] = (plus - minus) / (2.0 * steps[:, j:j + 1])
+            plus = rates[n * (1 + 2 * j) : n * (2 + 2 * j)]
+            minus = rates[n * (2 + 2 * j) : n * (3 + 2 * j)]
+            a[:, :, j] = (plus - minus) / (2.0 * steps[:, j : j + 1])
         a[:, 0, 4] = a[:, 1, 5] = a[:, 2, 6] = 1.0
         return f0, a
 
@@ -289,8 +322,9 @@ class LateralObserver:
             v_x = self._v_x
             h[:, 0], h[:, 1], h[:, 2], h[:, 3] = 1.0, -l_p, -l_fi, v_x
             return s[:, 0] - l_p * s[:, 1] - l_fi * s[:, 2] + v_x * s[:, 3], h
-        j = {'tractor_v_y': 0, 'tractor_yaw_rate': 1, 'implement_yaw_rate': 2,
-             'hitch_angle': 3}[name]
+        j = {'tractor_v_y': 0, 'tractor_yaw_rate': 1, 'implement_yaw_rate': 2, 'hitch_angle': 3}[
+            name
+        ]
         h[:, j] = 1.0
         return s[:, j].copy(), h
 
@@ -321,18 +355,19 @@ class LateralObserver:
             # An outlier is rejected, but never for long: after OUTLIER_RUN rejections in a
             # row the channel is believed again (a real change, not a wild sample), so an
             # overconfident filter cannot lock its own sensor out.
-            wild = ratio2 > self.outlier_sigma ** 2
+            wild = ratio2 > self.outlier_sigma**2
             run = self._rejected_run[name]
             believe = run >= OUTLIER_RUN
             ok = use & np.isfinite(innov) & (~wild | believe)
             # Health: the channel's NIS, averaged over its samples (a rejected outlier counts
             # at the gate's value, so a channel that keeps throwing outliers is unhealthy).
             seen = use & np.isfinite(innov)
-            nis = np.minimum(ratio2, self.outlier_sigma ** 2)
+            nis = np.minimum(ratio2, self.outlier_sigma**2)
             avg = self.nis_channel[name]
             self.nis_channel[name] = np.where(seen, decay * avg + (1.0 - decay) * nis, avg)
-            self._rejected_run[name] = np.where(use & wild & ~believe, run + 1,
-                                                np.where(use, 0, run))
+            self._rejected_run[name] = np.where(
+                use & wild & ~believe, run + 1, np.where(use, 0, run)
+            )
             self.outliers[name] += int(np.count_nonzero(use & wild & ~believe))
             gain = np.where(ok[:, None], ph / s_var[:, None], 0.0)
             self.s = self.s + gain * np.where(ok, innov, 0.0)[:, None]
@@ -345,11 +380,21 @@ class LateralObserver:
         s, p = self.s, self.p
         finite = np.all(np.isfinite(s), axis=1) & np.all(np.isfinite(p), axis=(1, 2))
         sd = np.sqrt(np.maximum(np.diagonal(p, axis1=1, axis2=2), 0.0))
-        return ObserverEstimate(s[:, 0].copy(), s[:, 1].copy(), s[:, 2].copy(),
-                                s[:, 3].copy(), s[:, 4].copy(), s[:, 5].copy(),
-                                sd[:, 0], sd[:, 4], sd[:, 5], self.nis.copy(),
-                                finite & (self.nis <= self.health_limit), s[:, 6].copy(),
-                                sd[:, 6])
+        return ObserverEstimate(
+            s[:, 0].copy(),
+            s[:, 1].copy(),
+            s[:, 2].copy(),
+            s[:, 3].copy(),
+            s[:, 4].copy(),
+            s[:, 5].copy(),
+            sd[:, 0],
+            sd[:, 4],
+            sd[:, 5],
+            self.nis.copy(),
+            finite & (self.nis <= self.health_limit),
+            s[:, 6].copy(),
+            sd[:, 6],
+        )
 
     def retire(self, mask: Any) -> None:
         """Zero the samples in ``mask`` (batch: diverged, no longer run)."""

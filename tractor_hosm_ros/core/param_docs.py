@@ -113,19 +113,28 @@ def scenario_schema() -> dict[str, Any]:
 
     nested = _config_object()['properties']
     dotted = {name: _leaf_schema(default, meta) for name, default, meta in parameter_specs()}
-    props: dict[str, Any] = {'description': {'type': 'string',
-                                             'description': 'one line: what the scenario is'}}
+    props: dict[str, Any] = {
+        'description': {'type': 'string', 'description': 'one line: what the scenario is'}
+    }
     for kind, table in PRESETS.items():
-        props[kind] = {'type': 'string', 'enum': list(table),
-                       'description': f'{kind} preset (core/presets.py)'}
+        props[kind] = {
+            'type': 'string',
+            'enum': list(table),
+            'description': f'{kind} preset (core/presets.py)',
+        }
     props['parameters'] = {
-        'type': 'object', 'additionalProperties': False, 'properties': {**nested, **dotted},
-        'description': "parameters of the '/**' section by dotted name, applied last"}
+        'type': 'object',
+        'additionalProperties': False,
+        'properties': {**nested, **dotted},
+        'description': "parameters of the '/**' section by dotted name, applied last",
+    }
     return {
         'title': 'tractor_hosm_ros scenario file',
         'description': 'generated from tractor_hosm_ros.core.params and core.presets by '
-                       '"tractor-hosm config schema --scenario"; do not edit',
-        'type': 'object', 'additionalProperties': False, 'properties': props,
+        '"tractor-hosm config schema --scenario"; do not edit',
+        'type': 'object',
+        'additionalProperties': False,
+        'properties': props,
     }
 
 

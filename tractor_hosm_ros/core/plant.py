@@ -51,14 +51,21 @@ class Substeps(NamedTuple):
     the front angle (angle form)."""
 
 
-def mass_entries(m_t: Any, m_i: Any, j_t: Any, j_i: Any, l_p: float,
-                 l_f_i: float) -> tuple[Any, Any, Any, Any, Any, Any]:
+def mass_entries(
+    m_t: Any, m_i: Any, j_t: Any, j_i: Any, l_p: float, l_f_i: float
+) -> tuple[Any, Any, Any, Any, Any, Any]:
     """Upper triangle ``(M00, M01, M02, M11, M12, M22)`` of the symmetric mass matrix.
 
     Floats, or arrays of shape ``(N,)`` for a batch of plants (doc/model.md §4).
     """
-    return (m_t + m_i, -l_p * m_i, -l_f_i * m_i, j_t + l_p ** 2 * m_i, l_p * l_f_i * m_i,
-            j_i + l_f_i ** 2 * m_i)
+    return (
+        m_t + m_i,
+        -l_p * m_i,
+        -l_f_i * m_i,
+        j_t + l_p**2 * m_i,
+        l_p * l_f_i * m_i,
+        j_i + l_f_i**2 * m_i,
+    )
 
 
 def _symmetric(entries: tuple[Any, ...]) -> np.ndarray:
@@ -70,14 +77,14 @@ def _symmetric(entries: tuple[Any, ...]) -> np.ndarray:
 
 def mass_matrix(v: VehicleParams) -> np.ndarray:
     """The 3×3 generalised mass matrix ``M`` of doc/model.md §4 (symmetric positive definite)."""
-    return _symmetric(mass_entries(v.m_t_kg, v.m_i_kg, v.j_t_kgm2, v.j_i_kgm2, v.l_p_m,
-                                   v.l_f_i_m))
+    return _symmetric(mass_entries(v.m_t_kg, v.m_i_kg, v.j_t_kgm2, v.j_i_kgm2, v.l_p_m, v.l_f_i_m))
 
 
 def mass_determinant(v: VehicleParams) -> float:
     """The paper's closed form ``D = J_i m_t (J_t + l_p² m_i) + J_t m_i (J_i + l_f,i² m_t)``."""
-    return (v.j_i_kgm2 * v.m_t_kg * (v.j_t_kgm2 + v.l_p_m ** 2 * v.m_i_kg)
-            + v.j_t_kgm2 * v.m_i_kg * (v.j_i_kgm2 + v.l_f_i_m ** 2 * v.m_t_kg))
+    return v.j_i_kgm2 * v.m_t_kg * (v.j_t_kgm2 + v.l_p_m**2 * v.m_i_kg) + v.j_t_kgm2 * v.m_i_kg * (
+        v.j_i_kgm2 + v.l_f_i_m**2 * v.m_t_kg
+    )
 
 
 def check_factors(factors: Any) -> np.ndarray:
@@ -93,13 +100,17 @@ def check_factors(factors: Any) -> np.ndarray:
 
     arr = np.asarray(factors, dtype=float)
     if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] != len(FACTOR_NAMES):
-        raise ConfigError(f'factors must have shape (N >= 1, {len(FACTOR_NAMES)}) with columns '
-                          f'{", ".join(FACTOR_NAMES)}; got shape {arr.shape}')
+        raise ConfigError(
+            f'factors must have shape (N >= 1, {len(FACTOR_NAMES)}) with columns '
+            f'{", ".join(FACTOR_NAMES)}; got shape {arr.shape}'
+        )
     bad = ~(np.isfinite(arr) & (arr > 0.0) & (arr <= 10.0))
     if bad.any():
         j, c = (int(v) for v in np.argwhere(bad)[0])
-        raise ConfigError(f'factor {FACTOR_NAMES[c]} of sample {j} = {float(arr[j, c])!r} '
-                          'is outside the allowed range (0, 10]')
+        raise ConfigError(
+            f'factor {FACTOR_NAMES[c]} of sample {j} = {float(arr[j, c])!r} '
+            'is outside the allowed range (0, 10]'
+        )
     return arr
 
 
@@ -130,8 +141,13 @@ class PlantModel:
         ``G = N₁₂ B`` and its inverse, ``(2, 2)`` (or ``(N, 2, 2)``) numpy arrays.
     """
 
-    def __init__(self, vehicle: VehicleParams, v_x_mps: float, factors: Any = None,
-                 backend: Backend | None = None) -> None:
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        v_x_mps: float,
+        factors: Any = None,
+        backend: Backend | None = None,
+    ) -> None:
         if not v_x_mps > 0.0:
             raise ValueError(f'v_x_mps must be > 0, got {v_x_mps!r}')
         self.vehicle = vehicle
@@ -147,14 +163,23 @@ class PlantModel:
         else:  # the products of VehicleParams.scaled, sample by sample
             f = check_factors(factors).T
             self.size = f.shape[1]
-            m_t, m_i, j_t, j_i = v.m_t_kg * f[0], v.m_i_kg * f[1], v.j_t_kgm2 * f[2], \
-                v.j_i_kgm2 * f[3]
+            m_t, m_i, j_t, j_i = (
+                v.m_t_kg * f[0],
+                v.m_i_kg * f[1],
+                v.j_t_kgm2 * f[2],
+                v.j_i_kgm2 * f[3],
+            )
             d_f, d_r, d_i = ft.d_n * f[4], rt.d_n * f[5], it.d_n * f[6]
         n = np.linalg.inv(_symmetric(mass_entries(m_t, m_i, j_t, j_i, v.l_p_m, v.l_f_i_m)))
         lf = v.l_f_t_m
         # G = N_12 B: effect of (Δ_f, M_z) on (v̇_y, ω̇_t).
-        g = np.stack((np.stack((n[..., 0, 0] + lf * n[..., 0, 1], n[..., 0, 1]), -1),
-                      np.stack((n[..., 1, 0] + lf * n[..., 1, 1], n[..., 1, 1]), -1)), -2)
+        g = np.stack(
+            (
+                np.stack((n[..., 0, 0] + lf * n[..., 0, 1], n[..., 0, 1]), -1),
+                np.stack((n[..., 1, 0] + lf * n[..., 1, 1], n[..., 1, 1]), -1),
+            ),
+            -2,
+        )
         self.g = g
         self.g_inv = np.linalg.inv(g)
 
@@ -163,8 +188,7 @@ class PlantModel:
             rows, cols = a.shape[-2:]
             if scalars:
                 return tuple(float(a[k, c]) for k in range(rows) for c in range(cols))
-            return tuple(np.ascontiguousarray(a[:, k, c]) for k in range(rows)
-                         for c in range(cols))
+            return tuple(np.ascontiguousarray(a[:, k, c]) for k in range(rows) for c in range(cols))
 
         self._g = flat(g)
         self._g_inv = flat(self.g_inv)
@@ -180,8 +204,16 @@ class PlantModel:
     def constants(self) -> np.ndarray:
         """The model as the kernels take it (:mod:`.kernels`' plant layout): ``(34,)``, or
         ``(N, 34)`` for a batch of parameter sets."""
-        parts = (*self._n_flat, *self._geometry, *self._tires, self._neg_m, self._m_t,
-                 self._m_i, *self._g, *self._g_inv)
+        parts = (
+            *self._n_flat,
+            *self._geometry,
+            *self._tires,
+            self._neg_m,
+            self._m_t,
+            self._m_i,
+            *self._g,
+            *self._g_inv,
+        )
         cols = [np.broadcast_to(np.asarray(v, dtype=float), (self.size,)) for v in parts]
         out = np.ascontiguousarray(np.stack(cols, axis=-1))
         return out[0] if self.size == 1 and not self.xp.batched else out
@@ -191,10 +223,21 @@ class PlantModel:
         """Peak force ``D`` of the front tire (N): a float, or ``(N,)`` for a batch."""
         return self._tires[2]
 
-    def accelerations(self, v_y: Any, w_t: Any, w_i: Any, theta: Any, delta_f_rad: Any,
-                      afs_force_n: Any, yaw_moment_nm: Any, v_x_mps: Any = None,
-                      friction: float = 1.0, g_slope_mps2: float = 0.0, psi_rad: Any = 0.0,
-                      downhill_rad: float = 0.0) -> tuple[Any, Any, Any]:
+    def accelerations(
+        self,
+        v_y: Any,
+        w_t: Any,
+        w_i: Any,
+        theta: Any,
+        delta_f_rad: Any,
+        afs_force_n: Any,
+        yaw_moment_nm: Any,
+        v_x_mps: Any = None,
+        friction: float = 1.0,
+        g_slope_mps2: float = 0.0,
+        psi_rad: Any = 0.0,
+        downhill_rad: float = 0.0,
+    ) -> tuple[Any, Any, Any]:
         """``(v̇_y, ω̇_t, ω̇_i)`` for front angle ``δ_f``, AFS force ``Δ_f`` and moment ``M_z``.
 
         Angle form: pass ``δ_f = δ_d + δ_c`` and ``Δ_f = 0``. Force form: ``δ_f = δ_d``.
@@ -232,23 +275,35 @@ class PlantModel:
             r2 = r2 - lp * f_gi
             r3 = r3 - lfi * f_gi
         n00, n01, n02, n10, n11, n12, n20, n21, n22 = self._n_flat
-        return (n00 * r1 + n01 * r2 + n02 * r3,
-                n10 * r1 + n11 * r2 + n12 * r3,
-                n20 * r1 + n21 * r2 + n22 * r3)
+        return (
+            n00 * r1 + n01 * r2 + n02 * r3,
+            n10 * r1 + n11 * r2 + n12 * r3,
+            n20 * r1 + n21 * r2 + n22 * r3,
+        )
 
-    def derivative(self, x: tuple[Any, ...], delta_f_rad: Any, afs_force_n: Any,
-                   yaw_moment_nm: Any) -> tuple[Any, ...]:
+    def derivative(
+        self, x: tuple[Any, ...], delta_f_rad: Any, afs_force_n: Any, yaw_moment_nm: Any
+    ) -> tuple[Any, ...]:
         """Full state derivative including the planar pose."""
         v_y, w_t, w_i, theta, psi = x[0], x[1], x[2], x[3], x[4]
-        dv, dwt, dwi = self.accelerations(v_y, w_t, w_i, theta, delta_f_rad, afs_force_n,
-                                          yaw_moment_nm)
+        dv, dwt, dwi = self.accelerations(
+            v_y, w_t, w_i, theta, delta_f_rad, afs_force_n, yaw_moment_nm
+        )
         c, s = self._cos(psi), self._sin(psi)
         vx = self.v_x_mps
         return (dv, dwt, dwi, w_t - w_i, w_t, vx * c - v_y * s, vx * s + v_y * c)
 
-    def step(self, x: tuple[Any, ...], h_s: float, delta_f_rad: Any, afs_force_n: Any,
-             yaw_moment_nm: Any, max_step_s: float = 0.001, delta_f_end_rad: Any = None,
-             substeps: 'Substeps | None' = None) -> tuple[Any, ...]:
+    def step(
+        self,
+        x: tuple[Any, ...],
+        h_s: float,
+        delta_f_rad: Any,
+        afs_force_n: Any,
+        yaw_moment_nm: Any,
+        max_step_s: float = 0.001,
+        delta_f_end_rad: Any = None,
+        substeps: 'Substeps | None' = None,
+    ) -> tuple[Any, ...]:
         """Advance ``x`` by ``h_s`` with fixed RK4 substeps ``<= max_step_s``.
 
         ``afs_force_n`` and ``yaw_moment_nm`` are held (zero-order hold: actuator commands).
@@ -257,13 +312,29 @@ class PlantModel:
         ``substeps`` gives per-substep actuator outputs and conditions instead
         (:class:`Substeps`; each list must have one entry per substep).
         """
-        return self._rk4(x, h_s, delta_f_rad, afs_force_n, yaw_moment_nm, max_step_s,
-                         delta_f_end_rad, True, substeps)
+        return self._rk4(
+            x,
+            h_s,
+            delta_f_rad,
+            afs_force_n,
+            yaw_moment_nm,
+            max_step_s,
+            delta_f_end_rad,
+            True,
+            substeps,
+        )
 
-    def step_dynamics(self, x: tuple[Any, ...], h_s: float, delta_f_rad: Any,
-                      afs_force_n: Any, yaw_moment_nm: Any, max_step_s: float = 0.001,
-                      delta_f_end_rad: Any = None, v_x_mps: float | None = None
-                      ) -> tuple[Any, ...]:
+    def step_dynamics(
+        self,
+        x: tuple[Any, ...],
+        h_s: float,
+        delta_f_rad: Any,
+        afs_force_n: Any,
+        yaw_moment_nm: Any,
+        max_step_s: float = 0.001,
+        delta_f_end_rad: Any = None,
+        v_x_mps: float | None = None,
+    ) -> tuple[Any, ...]:
         """:meth:`step` without the pose: ``(v_y, ω_t, ω_i, θ)`` advanced, pose returned as is.
 
         The dynamic states do not depend on the pose (on flat ground), so they equal those of
@@ -271,17 +342,35 @@ class PlantModel:
         speed ``v_x_mps`` (default: the model's).
         """
         subs = None if v_x_mps is None else Substeps(v_x_mps=(v_x_mps,))
-        return self._rk4(x, h_s, delta_f_rad, afs_force_n, yaw_moment_nm, max_step_s,
-                         delta_f_end_rad, False, subs)
+        return self._rk4(
+            x,
+            h_s,
+            delta_f_rad,
+            afs_force_n,
+            yaw_moment_nm,
+            max_step_s,
+            delta_f_end_rad,
+            False,
+            subs,
+        )
 
     @staticmethod
     def substep_count(h_s: float, max_step_s: float) -> int:
         """Number of RK4 substeps of a step ``h_s``: the fewest with ``dt <= max_step_s``."""
         return max(1, math.ceil(h_s / max_step_s - 1e-9))
 
-    def _rk4(self, x: tuple[Any, ...], h_s: float, delta_f_rad: Any, afs_force_n: Any,
-             yaw_moment_nm: Any, max_step_s: float, delta_f_end_rad: Any,
-             pose: bool, subs: 'Substeps | None' = None) -> tuple[Any, ...]:
+    def _rk4(
+        self,
+        x: tuple[Any, ...],
+        h_s: float,
+        delta_f_rad: Any,
+        afs_force_n: Any,
+        yaw_moment_nm: Any,
+        max_step_s: float,
+        delta_f_end_rad: Any,
+        pose: bool,
+        subs: 'Substeps | None' = None,
+    ) -> tuple[Any, ...]:
         # RK4 written out per component: the stages are those of :meth:`derivative`. Each
         # component is a float or an (N,) array; the operations are the same (never in
         # place: ``a = a + b``, so the caller's arrays are not modified).
@@ -297,8 +386,12 @@ class PlantModel:
         dc: Any = 0.0
         mu, gs, down = 1.0, 0.0, 0.0
         if subs is not None:
-            per_vx, per_mu, per_gs, per_down = subs.v_x_mps, subs.friction, \
-                subs.g_slope_mps2, subs.downhill_rad
+            per_vx, per_mu, per_gs, per_down = (
+                subs.v_x_mps,
+                subs.friction,
+                subs.g_slope_mps2,
+                subs.downhill_rad,
+            )
             per_fz, per_mz, per_dc = subs.afs_force_n, subs.yaw_moment_nm, subs.afs_angle_rad
         v, wt, wi, th, psi, px, py = x
         for i in range(n_sub):
@@ -362,8 +455,9 @@ class PlantModel:
 
     # --- the controller's view (nominal model, doc/model.md §6) ----------------------------
 
-    def drift(self, v_y: Any, w_t: Any, w_i: Any, theta: Any, delta_d_rad: Any,
-              v_x_mps: Any = None) -> tuple[Any, Any]:
+    def drift(
+        self, v_y: Any, w_t: Any, w_i: Any, theta: Any, delta_d_rad: Any, v_x_mps: Any = None
+    ) -> tuple[Any, Any]:
         """``φ(x) = N₁₂ f̄(x, δ_d)``: ``(v̇_y, ω̇_t)`` with the driver's steer alone."""
         a = self.accelerations(v_y, w_t, w_i, theta, delta_d_rad, 0.0, 0.0, v_x_mps)
         return a[0], a[1]
@@ -371,8 +465,7 @@ class PlantModel:
     def input_effect(self, afs_force_n: Any, yaw_moment_nm: Any) -> tuple[Any, Any]:
         """``G u``: effect of ``(Δ_f, M_z)`` on ``(v̇_y, ω̇_t)``."""
         g00, g01, g10, g11 = self._g
-        return (g00 * afs_force_n + g01 * yaw_moment_nm,
-                g10 * afs_force_n + g11 * yaw_moment_nm)
+        return (g00 * afs_force_n + g01 * yaw_moment_nm, g10 * afs_force_n + g11 * yaw_moment_nm)
 
     def input_for(self, a_y: Any, a_z: Any) -> tuple[Any, Any]:
         """``G⁻¹ a``: the ``(Δ_f, M_z)`` producing the acceleration change ``a``."""
@@ -380,8 +473,7 @@ class PlantModel:
         return gi00 * a_y + gi01 * a_z, gi10 * a_y + gi11 * a_z
 
 
-def implement_lateral_velocity(x: tuple[Any, ...], vehicle: VehicleParams,
-                               v_x_mps: float) -> Any:
+def implement_lateral_velocity(x: tuple[Any, ...], vehicle: VehicleParams, v_x_mps: float) -> Any:
     """Lateral velocity of the implement CG in its own frame (m/s; small angles, §4).
 
     ``v_y,i = v_y − l_p ω_t − l_f,i ω_i + v_x θ``: the tractor CG velocity carried to the hitch,
@@ -390,7 +482,9 @@ def implement_lateral_velocity(x: tuple[Any, ...], vehicle: VehicleParams,
     return x[0] - vehicle.l_p_m * x[1] - vehicle.l_f_i_m * x[2] + v_x_mps * x[3]
 
 
-def hitch_and_implement(x: State, vehicle: VehicleParams) -> tuple[float, float, float, float, float]:
+def hitch_and_implement(
+    x: State, vehicle: VehicleParams
+) -> tuple[float, float, float, float, float]:
     """Planar positions ``(X_hitch, Y_hitch, X_impl, Y_impl, ψ_impl)`` from the state (m, rad)."""
     psi, px, py = x[4], x[5], x[6]
     hx = px - vehicle.l_p_m * math.cos(psi)

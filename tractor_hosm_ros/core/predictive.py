@@ -116,16 +116,31 @@ class ActuatorModel:
     def __init__(self, cfg: Config, n: int) -> None:
         a, lim, h = cfg.actuators, cfg.controller.limits, cfg.controller.period_s
         zero = np.zeros(n)
-        self.afs = Actuator(a.afs.lag_s, a.afs.dead_time_s, a.afs.dead_band_deg * DEG,
-                            lim.afs_angle_max_deg * DEG, h, BATCH, zero)
-        self.rtv = Actuator(a.rtv.lag_s, a.rtv.dead_time_s, a.rtv.dead_band_nm,
-                            lim.yaw_moment_max_nm, h, BATCH, zero)
+        self.afs = Actuator(
+            a.afs.lag_s,
+            a.afs.dead_time_s,
+            a.afs.dead_band_deg * DEG,
+            lim.afs_angle_max_deg * DEG,
+            h,
+            BATCH,
+            zero,
+        )
+        self.rtv = Actuator(
+            a.rtv.lag_s,
+            a.rtv.dead_time_s,
+            a.rtv.dead_band_nm,
+            lim.yaw_moment_max_nm,
+            h,
+            BATCH,
+            zero,
+        )
         self.applied = (zero.copy(), zero.copy())
         """``(δ_c, M_z)`` the actuators apply over the coming period."""
         self.command = (zero.copy(), zero.copy())
         """The last commands."""
-        self.horizon = max(self.afs.dead_time_substeps, self.rtv.dead_time_substeps) + \
-            int(round(max(a.afs.lag_s, a.rtv.lag_s) / h))
+        self.horizon = max(self.afs.dead_time_substeps, self.rtv.dead_time_substeps) + int(
+            round(max(a.afs.lag_s, a.rtv.lag_s) / h)
+        )
         """``n_p``: periods of dead time plus lag (the predictor's horizon)."""
 
     def push(self, delta_c_rad: Any, yaw_moment_nm: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -135,8 +150,10 @@ class ActuatorModel:
         dc = np.broadcast_to(np.asarray(delta_c_rad, float), (n,)).copy()
         mz = np.broadcast_to(np.asarray(yaw_moment_nm, float), (n,)).copy()
         self.command = (dc, mz)
-        self.applied = (np.asarray(self.afs.substeps(dc, 1)[0]),
-                        np.asarray(self.rtv.substeps(mz, 1)[0]))
+        self.applied = (
+            np.asarray(self.afs.substeps(dc, 1)[0]),
+            np.asarray(self.rtv.substeps(mz, 1)[0]),
+        )
         return self.applied
 
     def amend(self, delta_c_rad: Any, yaw_moment_nm: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -151,8 +168,10 @@ class ActuatorModel:
         """The applied values over the next ``periods`` periods if the last command is held
         (the commands in flight first); the model itself is left unchanged."""
         dc, mz = self.command
-        return [(np.asarray(a), np.asarray(b)) for a, b in
-                zip(self.afs.preview(dc, periods), self.rtv.preview(mz, periods))]
+        return [
+            (np.asarray(a), np.asarray(b))
+            for a, b in zip(self.afs.preview(dc, periods), self.rtv.preview(mz, periods))
+        ]
 
     def retire(self, mask: Any) -> None:
         self.afs.retire(mask)
@@ -217,18 +236,22 @@ class PredictiveLaw:
         p = cfg.predictive
         self.h_s = cfg.controller.period_s
         self.model = PlantModel(cfg.vehicle, cfg.scenario.v_x_mps, backend=BATCH)
-        self.reference = ReferenceModel(cfg.vehicle, cfg.reference, cfg.scenario.v_x_mps,
-                                        BATCH)
+        self.reference = ReferenceModel(cfg.vehicle, cfg.reference, cfg.scenario.v_x_mps, BATCH)
         self.floor = (p.engage_error_y_mps, p.engage_error_z_rps)
         self.release = float(np.exp(-self.h_s / p.release_s)) if p.release_s > 0 else 0.0
         self.significance = p.significance
-        self.d_filter = 1.0 - float(np.exp(-self.h_s / p.disturbance_filter_s)) \
-            if p.disturbance_filter_s > 0 else 1.0
+        self.d_filter = (
+            1.0 - float(np.exp(-self.h_s / p.disturbance_filter_s))
+            if p.disturbance_filter_s > 0
+            else 1.0
+        )
         self.k = (p.k_y, p.k_z)
         self.k_i = (p.k_i_y, p.k_i_z)
         lags = (cfg.actuators.afs.lag_s, cfg.actuators.rtv.lag_s)
-        shaping = [1.0 - math.exp(-self.h_s / (p.command_lag_s - lag))
-                   if p.command_lag_s > lag else 1.0 for lag in lags]
+        shaping = [
+            1.0 - math.exp(-self.h_s / (p.command_lag_s - lag)) if p.command_lag_s > lag else 1.0
+            for lag in lags
+        ]
         if p.relaxation_s > 0.0:
             relax = 1.0 - math.exp(-self.h_s / p.relaxation_s)
             shaping = [min(weight, relax) for weight in shaping]
@@ -257,8 +280,11 @@ class PredictiveLaw:
         """The front slip at which the tire gives ``1 − reserve`` of its peak force (rad):
         ``tan(asin(1 − reserve)/C)/B``, the tire's shape alone (``reserve`` 0: the peak)."""
         tire = self.cfg.vehicle.front_tire
-        return (math.tan(math.asin(1.0 - reserve) / tire.c) / tire.b if reserve > 0.0
-                else tire.alpha_max_rad)
+        return (
+            math.tan(math.asin(1.0 - reserve) / tire.c) / tire.b
+            if reserve > 0.0
+            else tire.alpha_max_rad
+        )
 
     def restart(self) -> None:
         """Start a new engagement: nothing engaged, no integral trim, the rate limiter's
@@ -307,29 +333,31 @@ class PredictiveLaw:
 
     # --- models -------------------------------------------------------------------------
 
-    def _rates(self, x: np.ndarray, delta_f: np.ndarray, mz: np.ndarray, v_x: np.ndarray,
-               d: np.ndarray) -> np.ndarray:
-        a = self.model.accelerations(x[:, 0], x[:, 1], x[:, 2], x[:, 3], delta_f, 0.0, mz,
-                                     v_x)
-        return np.stack((a[0] + d[:, 0], a[1] + d[:, 1], a[2] + d[:, 2], x[:, 1] - x[:, 2]),
-                        axis=-1)
+    def _rates(
+        self, x: np.ndarray, delta_f: np.ndarray, mz: np.ndarray, v_x: np.ndarray, d: np.ndarray
+    ) -> np.ndarray:
+        a = self.model.accelerations(x[:, 0], x[:, 1], x[:, 2], x[:, 3], delta_f, 0.0, mz, v_x)
+        return np.stack(
+            (a[0] + d[:, 0], a[1] + d[:, 1], a[2] + d[:, 2], x[:, 1] - x[:, 2]), axis=-1
+        )
 
-    def _jacobian(self, x: np.ndarray, delta_f: np.ndarray, mz: np.ndarray,
-                  v_x: np.ndarray) -> np.ndarray:
+    def _jacobian(
+        self, x: np.ndarray, delta_f: np.ndarray, mz: np.ndarray, v_x: np.ndarray
+    ) -> np.ndarray:
         """Jacobian ``A`` ``(N, 4, 4)`` of the nominal model's rates at ``x`` (central
         differences, all eight perturbed states in one evaluation)."""
         n = x.shape[0]
         steps = 1e-6 * np.maximum(1.0, np.abs(x))
-        shifts = np.concatenate([sign * np.eye(4)[j] * steps for j in range(4)
-                                 for sign in (1.0, -1.0)])  # (8N, 4)
+        shifts = np.concatenate(
+            [sign * np.eye(4)[j] * steps for j in range(4) for sign in (1.0, -1.0)]
+        )  # (8N, 4)
         stacked = np.tile(x, (8, 1)) + shifts
-        rates = self._rates(stacked, np.tile(delta_f, 8), np.tile(mz, 8), np.tile(v_x, 8),
-                            np.zeros((8 * n, 3))).reshape(4, 2, n, 4)
-        return np.transpose((rates[:, 0] - rates[:, 1]) / (2.0 * steps.T[:, :, None]),
-                            (1, 2, 0))
+        rates = self._rates(
+            stacked, np.tile(delta_f, 8), np.tile(mz, 8), np.tile(v_x, 8), np.zeros((8 * n, 3))
+        ).reshape(4, 2, n, 4)
+        return np.transpose((rates[:, 0] - rates[:, 1]) / (2.0 * steps.T[:, :, None]), (1, 2, 0))
 
-    def _reference_jacobian(self, r: np.ndarray, delta: np.ndarray,
-                            v_x: np.ndarray) -> np.ndarray:
+    def _reference_jacobian(self, r: np.ndarray, delta: np.ndarray, v_x: np.ndarray) -> np.ndarray:
         n = r.shape[0]
         steps = 1e-7 * np.maximum(1.0, np.abs(r))
         a = np.zeros((n, 2, 2))
@@ -339,16 +367,23 @@ class PredictiveLaw:
             down[:, j] -= steps[:, j]
             fu = np.stack(self.reference.derivative((up[:, 0], up[:, 1]), delta, v_x), -1)
             fd = np.stack(self.reference.derivative((down[:, 0], down[:, 1]), delta, v_x), -1)
-            a[:, :, j] = (fu - fd) / (2 * steps[:, j:j + 1])
+            a[:, :, j] = (fu - fd) / (2 * steps[:, j : j + 1])
         return a
 
     # --- the tick -----------------------------------------------------------------------
 
-    def request(self, delta_d_rad: Any, v_x_mps: Any, r: tuple[Any, Any],
-                d_hat: tuple[Any, Any], sigma_d: tuple[Any, Any], healthy: Any,
-                error: tuple[Any, Any] = (0.0, 0.0),
-                implement: tuple[Any, Any] = (0.0, 0.0),
-                tractor: tuple[Any, Any] | None = None) -> Request:
+    def request(
+        self,
+        delta_d_rad: Any,
+        v_x_mps: Any,
+        r: tuple[Any, Any],
+        d_hat: tuple[Any, Any],
+        sigma_d: tuple[Any, Any],
+        healthy: Any,
+        error: tuple[Any, Any] = (0.0, 0.0),
+        implement: tuple[Any, Any] = (0.0, 0.0),
+        tractor: tuple[Any, Any] | None = None,
+    ) -> Request:
         """The actuator commands wanted for this period (before the limiter).
 
         ``delta_d_rad``: the measured driver angle; ``v_x_mps``: the filtered measured
@@ -363,6 +398,7 @@ class PredictiveLaw:
 
         def col(v: Any) -> np.ndarray:
             return np.broadcast_to(np.asarray(v, float), (n,)).copy()
+
         dd, vx = col(delta_d_rad), col(v_x_mps)
         r_now = np.stack((col(r[0]), col(r[1])), axis=-1)
         # 1. The internal models over the last period (its driver angle, speed, outputs).
@@ -375,10 +411,12 @@ class PredictiveLaw:
             self._a = self._jacobian(self.x_m, dd_l + dc_a, mz_a, vx_l)
             phi = exponential_euler(self._a, self.h_s)[1]
             self.x_m = self.x_m + np.einsum(
-                'nij,nj->ni', phi, self._rates(self.x_m, dd_l + dc_a, mz_a, vx_l, self.d_used))
+                'nij,nj->ni', phi, self._rates(self.x_m, dd_l + dc_a, mz_a, vx_l, self.d_used)
+            )
             zero = np.zeros(n)
             self.x_0 = self.x_0 + np.einsum(
-                'nij,nj->ni', phi, self._rates(self.x_0, dd_l, zero, vx_l, np.zeros((n, 3))))
+                'nij,nj->ni', phi, self._rates(self.x_0, dd_l, zero, vx_l, np.zeros((n, 3)))
+            )
         self._last = (dd, vx)
         # 2. The disturbance estimate, where it is significant and the observer healthy.
         # Low-pass first (only what changes slower than the loop can act is cancelled), then
@@ -402,8 +440,9 @@ class PredictiveLaw:
         # Integral trim of the observer's tracking error while a disturbance is cancelled
         # (what the disturbance estimate's own bias leaves); it decays otherwise.
         active = np.any(self.d_used[:, :2] != 0.0, axis=1) & (w > 0.0)
-        self.integral = np.where(active[:, None], self.integral + self.h_s * e_obs,
-                                 self.integral * self.release)
+        self.integral = np.where(
+            active[:, None], self.integral + self.h_s * e_obs, self.integral * self.release
+        )
         # 4. Predict the model and the reference n_p periods ahead, the driver's angle held.
         n_p = self.actuators.horizon
         x, rr = self.x_m.copy(), r_now.copy()
@@ -414,8 +453,11 @@ class PredictiveLaw:
         half = 0.0 if self.first_order else HELD_MATCH_SHARE
         future = self.actuators.future(n_p + (half > 0.0))
         if n_p or half:
-            a = self._a if self._a is not None else self._jacobian(
-                x, dd + future[0][0], future[0][1], vx)
+            a = (
+                self._a
+                if self._a is not None
+                else self._jacobian(x, dd + future[0][0], future[0][1], vx)
+            )
             a_r = self._reference_jacobian(rr, dd, vx)
             phis: dict[float, tuple[np.ndarray, np.ndarray]] = {}
             start = 0
@@ -423,17 +465,23 @@ class PredictiveLaw:
             # the actuator outputs over its periods; then the half period.
             for size in (_blocks(n_p) if n_p else []) + ([half] if half else []):
                 if size not in phis:
-                    phis[size] = (exponential_euler(a, size * self.h_s)[1],
-                                  exponential_euler(a_r, size * self.h_s)[1])
+                    phis[size] = (
+                        exponential_euler(a, size * self.h_s)[1],
+                        exponential_euler(a_r, size * self.h_s)[1],
+                    )
                 phi, phi_r = phis[size]
-                block = future[start:start + max(1, int(size))]
+                block = future[start : start + max(1, int(size))]
                 dc_a = np.asarray(sum(f[0] for f in block)) / len(block)
                 mz_a = np.asarray(sum(f[1] for f in block)) / len(block)
                 start += int(size)
-                x = x + np.einsum('nij,nj->ni', phi,
-                                  self._rates(x, dd + dc_a, mz_a, vx, self.d_used))
-                rr = rr + np.einsum('nij,nj->ni', phi_r, np.stack(
-                    self.reference.derivative((rr[:, 0], rr[:, 1]), dd, vx), -1))
+                x = x + np.einsum(
+                    'nij,nj->ni', phi, self._rates(x, dd + dc_a, mz_a, vx, self.d_used)
+                )
+                rr = rr + np.einsum(
+                    'nij,nj->ni',
+                    phi_r,
+                    np.stack(self.reference.derivative((rr[:, 0], rr[:, 1]), dd, vx), -1),
+                )
         self.predicted = x
         """The internal model's state predicted ``n_p`` periods ahead, and half a period more
         where the driver's angle is held (diagnostics, tests)."""
@@ -441,10 +489,13 @@ class PredictiveLaw:
         r_dot = np.stack(self.reference.derivative((rr[:, 0], rr[:, 1]), dd, vx), -1)
         phi_y, phi_z = self.model.drift(rr[:, 0], rr[:, 1], x[:, 2], x[:, 3], dd, vx)
         e_p = x[:, :2] - rr
-        ff = self.model.input_for(r_dot[:, 0] - phi_y - self.k[0] * e_p[:, 0],
-                                  r_dot[:, 1] - phi_z - self.k[1] * e_p[:, 1])
-        fd = self.model.input_for(-self.d_used[:, 0] - self.k_i[0] * self.integral[:, 0],
-                                  -self.d_used[:, 1] - self.k_i[1] * self.integral[:, 1])
+        ff = self.model.input_for(
+            r_dot[:, 0] - phi_y - self.k[0] * e_p[:, 0], r_dot[:, 1] - phi_z - self.k[1] * e_p[:, 1]
+        )
+        fd = self.model.input_for(
+            -self.d_used[:, 0] - self.k_i[0] * self.integral[:, 0],
+            -self.d_used[:, 1] - self.k_i[1] * self.integral[:, 1],
+        )
         force = w * (ff[0] + fd[0])
         mz = w * (ff[1] + fd[1])
         # 6. Within the actuators' reach: the commands closest to the wanted accelerations
@@ -474,7 +525,8 @@ class PredictiveLaw:
             slip_d = dd - (col(tractor[0]) + self._lf * col(tractor[1])) / vx
             slip_m = dd - (self.x_m[:, 0] + self._lf * self.x_m[:, 1]) / vx
             self.slip_offset = self.slip_offset + self.offset_filter * (
-                slip_d - slip_m - self.slip_offset)
+                slip_d - slip_m - self.slip_offset
+            )
             if self.slip_backstop < alpha_max:
                 dc_lo, dc_hi = plan_lo, plan_hi = self._angle_range(self.slip_backstop, slip_d)
             if self.slip_limit < alpha_max:
@@ -483,13 +535,18 @@ class PredictiveLaw:
         lo_f = self._front_force(np.clip(alpha_d + plan_lo, -alpha_max, alpha_max)) - f_d
         hi_f = self._front_force(np.clip(alpha_d + plan_hi, -alpha_max, alpha_max)) - f_d
         want = np.stack(self.model.input_effect(force, mz), axis=-1)  # the accelerations
-        force, mz = self._allocate(want, (REACH * lo_f, REACH * hi_f),
-                                   (-REACH * self.mz_max, REACH * self.mz_max), (force, mz))
+        force, mz = self._allocate(
+            want,
+            (REACH * lo_f, REACH * hi_f),
+            (-REACH * self.mz_max, REACH * self.mz_max),
+            (force, mz),
+        )
         # 7. The corrective angle that gives Δ_f at the predicted state (nominal tire), in
         # the backstop's range.
         ratio = np.clip((f_d + force) / d, -1.0, 1.0)
-        alpha = np.where(np.abs(ratio) >= 1.0, np.copysign(alpha_max, ratio),
-                         np.tan(np.arcsin(ratio) / c) / b)
+        alpha = np.where(
+            np.abs(ratio) >= 1.0, np.copysign(alpha_max, ratio), np.tan(np.arcsin(ratio) / c) / b
+        )
         target = np.clip(alpha - alpha_d, dc_lo, dc_hi)
         # 8. Shaping and relaxation: toward the request from the last command on the bus.
         last = self.actuators.command
@@ -500,8 +557,10 @@ class PredictiveLaw:
     def _angle_range(self, limit: float, slip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The corrective angles within the AFS limit that keep ``slip + δ_c`` within
         ``±limit``, and never exclude ``δ_c = 0`` (rad)."""
-        return (np.clip(-limit - slip, -self.afs_max, 0.0),
-                np.clip(limit - slip, 0.0, self.afs_max))
+        return (
+            np.clip(-limit - slip, -self.afs_max, 0.0),
+            np.clip(limit - slip, 0.0, self.afs_max),
+        )
 
     def _front_force(self, alpha: np.ndarray) -> np.ndarray:
         """The nominal front tire's lateral force at slip ``alpha`` (N)."""
@@ -509,9 +568,13 @@ class PredictiveLaw:
         out: np.ndarray = pacejka(b, c, d, alpha, BATCH)
         return out
 
-    def _allocate(self, want: np.ndarray, force_box: tuple[np.ndarray, np.ndarray],
-                  mz_box: tuple[float, float], free: tuple[np.ndarray, np.ndarray]
-                  ) -> tuple[np.ndarray, np.ndarray]:
+    def _allocate(
+        self,
+        want: np.ndarray,
+        force_box: tuple[np.ndarray, np.ndarray],
+        mz_box: tuple[float, float],
+        free: tuple[np.ndarray, np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``(Δ_f, M_z)`` in the boxes minimising ``‖W (G u − want)‖²``, ``W`` the inverse of
         the engagement floors (errors of equal weight at equal multiples of the floors;
         accelerations ÷ 1 s). ``free`` is the unconstrained solution ``G⁻¹ want``."""
@@ -529,20 +592,24 @@ class PredictiveLaw:
             rz = g[1, 0] * f + g[1, 1] * m - want[:, 1]
             return np.asarray((wy * ry) ** 2 + (wz * rz) ** 2)
 
-        def best_other(col_fixed: int, value: np.ndarray, lo: np.ndarray,
-                       hi: np.ndarray) -> np.ndarray:
+        def best_other(
+            col_fixed: int, value: np.ndarray, lo: np.ndarray, hi: np.ndarray
+        ) -> np.ndarray:
             # 1-D weighted least squares for the other command, then clipped to its box.
             other = 1 - col_fixed
             ay = want[:, 0] - g[0, col_fixed] * value
             az = want[:, 1] - g[1, col_fixed] * value
-            num = wy ** 2 * g[0, other] * ay + wz ** 2 * g[1, other] * az
-            den = wy ** 2 * g[0, other] ** 2 + wz ** 2 * g[1, other] ** 2
+            num = wy**2 * g[0, other] * ay + wz**2 * g[1, other] * az
+            den = wy**2 * g[0, other] ** 2 + wz**2 * g[1, other] ** 2
             return np.asarray(np.clip(num / den, lo, hi))
+
         lo_m_a, hi_m_a = np.full_like(f0, lo_m), np.full_like(f0, hi_m)
         m_fix = np.clip(m0, lo_m, hi_m)
         f_fix = np.clip(f0, lo_f, hi_f)
-        cands = [(best_other(1, m_fix, lo_f, hi_f), m_fix),
-                 (f_fix, best_other(0, f_fix, lo_m_a, hi_m_a))]
+        cands = [
+            (best_other(1, m_fix, lo_f, hi_f), m_fix),
+            (f_fix, best_other(0, f_fix, lo_m_a, hi_m_a)),
+        ]
         costs = np.stack([cost(f, m) for f, m in cands])
         pick = np.argmin(costs, axis=0)
         f = np.where(pick == 0, cands[0][0], cands[1][0])

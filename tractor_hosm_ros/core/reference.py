@@ -34,8 +34,13 @@ class ReferenceModel:
         Floats (default) or ``(N,)`` arrays.
     """
 
-    def __init__(self, vehicle: VehicleParams, reference: ReferenceParams,
-                 v_x_mps: float, backend: Backend = SCALAR) -> None:
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        reference: ReferenceParams,
+        v_x_mps: float,
+        backend: Backend = SCALAR,
+    ) -> None:
         if not v_x_mps > 0.0:
             raise ValueError(f'v_x_mps must be > 0, got {v_x_mps!r}')
         self.vehicle = vehicle
@@ -45,8 +50,18 @@ class ReferenceModel:
         self._sin, self._atan = backend.sin, backend.atan
         ft, rt = reference.front_tire, reference.rear_tire
         # Flat constants of the right-hand side, read once per call (hot loop).
-        self._constants = (vehicle.l_f_t_m, vehicle.l_r_t_m, vehicle.m_t_kg, vehicle.j_t_kgm2,
-                           ft.b, ft.c, ft.d_n, rt.b, rt.c, rt.d_n)
+        self._constants = (
+            vehicle.l_f_t_m,
+            vehicle.l_r_t_m,
+            vehicle.m_t_kg,
+            vehicle.j_t_kgm2,
+            ft.b,
+            ft.c,
+            ft.d_n,
+            rt.b,
+            rt.c,
+            rt.d_n,
+        )
 
     def constants(self) -> Any:
         """The model as the kernels take it (:mod:`.kernels`' reference layout)."""
@@ -66,8 +81,15 @@ class ReferenceModel:
         f_r = pacejka(br, cr, dr, a_r, xp)
         return (-vx * w + (f_f + f_r) / m_t, (lf * f_f - lr * f_r) / j_t)
 
-    def step(self, r: RefState, h_s: float, delta_d_rad: Any, max_step_s: float = 0.001,
-             delta_d_end_rad: Any = None, v_x_mps: Any = None) -> RefState:
+    def step(
+        self,
+        r: RefState,
+        h_s: float,
+        delta_d_rad: Any,
+        max_step_s: float = 0.001,
+        delta_d_end_rad: Any = None,
+        v_x_mps: Any = None,
+    ) -> RefState:
         """Advance ``r`` by ``h_s`` with RK4 substeps ``<= max_step_s``.
 
         ``δ_d`` goes linearly from ``delta_d_rad`` to ``delta_d_end_rad`` (first-order hold;
@@ -114,17 +136,26 @@ class ReferenceModel:
         cr = ref.rear_tire.b * ref.rear_tire.c * ref.rear_tire.d_n
         lf, lr = v.l_f_t_m, v.l_r_t_m
         # Linear single-track equilibrium: A [v_y, ω] = b.
-        a = np.array([[-(cf + cr) / vx, -v.m_t_kg * vx - (cf * lf - cr * lr) / vx],
-                      [-(cf * lf - cr * lr) / vx, -(cf * lf * lf + cr * lr * lr) / vx]])
+        a = np.array(
+            [
+                [-(cf + cr) / vx, -v.m_t_kg * vx - (cf * lf - cr * lr) / vx],
+                [-(cf * lf - cr * lr) / vx, -(cf * lf * lf + cr * lr * lr) / vx],
+            ]
+        )
         b = np.array([-cf * delta_d_rad, -lf * cf * delta_d_rad])
         guess = np.linalg.solve(a, b)
         scale = np.array([v.m_t_kg, v.j_t_kgm2])
-        sol = root(lambda y: np.array(self.derivative((y[0], y[1]), delta_d_rad)) * scale,
-                   guess, method='hybr', options={'xtol': 1e-13})
+        sol = root(
+            lambda y: np.array(self.derivative((y[0], y[1]), delta_d_rad)) * scale,
+            guess,
+            method='hybr',
+            options={'xtol': 1e-13},
+        )
         residual = np.abs(self.derivative((sol.x[0], sol.x[1]), delta_d_rad))
         if not np.all(residual < 1e-9):  # judged by the residual, not the solver's flag
-            raise ArithmeticError(f'no reference equilibrium found for delta_d = '
-                                  f'{delta_d_rad:g} rad: {sol.message}')
+            raise ArithmeticError(
+                f'no reference equilibrium found for delta_d = {delta_d_rad:g} rad: {sol.message}'
+            )
         return float(sol.x[0]), float(sol.x[1])
 
 

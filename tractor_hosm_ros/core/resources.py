@@ -64,5 +64,6 @@ def scenario_path(name: str) -> pathlib.Path:
     known = scenario_names()
     match = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
     hint = f'; did you mean {match[0]}?' if match else ''
-    raise ConfigError(f'--scenario {name}: no such scenario or file{hint} (shipped: '
-                      f'{", ".join(known) or "none"})')
+    raise ConfigError(
+        f'--scenario {name}: no such scenario or file{hint} (shipped: {", ".join(known) or "none"})'
+    )

@@ -55,8 +55,13 @@ class TickInputs:
     tick, in tick order, over a reliable channel, so the n-th message belongs to tick n.
     """
 
-    def __init__(self, period_s: float, stamped: tuple[str, ...], ordered: tuple[str, ...],
-                 first_tick: dict[str, int] | None = None) -> None:
+    def __init__(
+        self,
+        period_s: float,
+        stamped: tuple[str, ...],
+        ordered: tuple[str, ...],
+        first_tick: dict[str, int] | None = None,
+    ) -> None:
         self.period_s = period_s
         self._data: dict[str, dict[int, Any]] = {n: {} for n in stamped + ordered}
         self._next: dict[str, int] = {n: (first_tick or {}).get(n, 0) for n in ordered}
@@ -90,11 +95,31 @@ class TickInputs:
 
 
 # Topics that make a row, by how they are keyed.
-ROW_STAMPED = (TRACTOR_TWIST, TRACTOR_ACCEL, IMPLEMENT_TWIST, REFERENCE_TWIST, DELTA_TRUE, ODOM,
-               ESTIMATE_CHI1, ESTIMATE_CHI2, TRUE_IMPLEMENT, TRUE_ACTUATORS, TRUE_CONDITIONS,
-               TRUE_REFERENCE, ESTIMATE_STATE)
-ROW_ORDERED = (STEER_WHEEL, ROAD_WHEEL, TRUE_ROAD_WHEEL, AFS_ANGLE_CMD, HITCH_ANGLE, TRUE_HITCH,
-               AFS_FORCE, RTV_MOMENT_CMD)
+ROW_STAMPED = (
+    TRACTOR_TWIST,
+    TRACTOR_ACCEL,
+    IMPLEMENT_TWIST,
+    REFERENCE_TWIST,
+    DELTA_TRUE,
+    ODOM,
+    ESTIMATE_CHI1,
+    ESTIMATE_CHI2,
+    TRUE_IMPLEMENT,
+    TRUE_ACTUATORS,
+    TRUE_CONDITIONS,
+    TRUE_REFERENCE,
+    ESTIMATE_STATE,
+)
+ROW_ORDERED = (
+    STEER_WHEEL,
+    ROAD_WHEEL,
+    TRUE_ROAD_WHEEL,
+    AFS_ANGLE_CMD,
+    HITCH_ANGLE,
+    TRUE_HITCH,
+    AFS_FORCE,
+    RTV_MOMENT_CMD,
+)
 # Without these there is no row at all; the others become NaN (χ: 0, as offline without an
 # estimator) when a run or bag does not carry them. A tractor's own recording has no ground
 # truth: its true columns are then its measurements.
@@ -164,11 +189,16 @@ class RowAssembler:
         dd_meas = get(ROAD_WHEEL)
         dd = get(TRUE_ROAD_WHEEL, dd_meas)
         truth = get(DELTA_TRUE)
-        d_y, d_z = (truth.accel.linear.y, truth.accel.angular.z) if truth is not None \
-            else (nan, nan)
+        d_y, d_z = (
+            (truth.accel.linear.y, truth.accel.angular.z) if truth is not None else (nan, nan)
+        )
         c1, c2 = get(ESTIMATE_CHI1), get(ESTIMATE_CHI2)
-        chi = (c1.twist.linear.y if c1 else 0.0, c2.accel.linear.y if c2 else 0.0,
-               c1.twist.angular.z if c1 else 0.0, c2.accel.angular.z if c2 else 0.0)
+        chi = (
+            c1.twist.linear.y if c1 else 0.0,
+            c2.accel.linear.y if c2 else 0.0,
+            c1.twist.angular.z if c1 else 0.0,
+            c2.accel.angular.z if c2 else 0.0,
+        )
         delta_c = get(AFS_ANGLE_CMD, 0.0)
         moment = get(RTV_MOMENT_CMD, 0.0)
         accel = get(TRACTOR_ACCEL)
@@ -176,19 +206,56 @@ class RowAssembler:
         act = get(TRUE_ACTUATORS)
         applied = (act.vector.x, act.vector.z) if act is not None else (delta_c, moment)
         cond = get(TRUE_CONDITIONS)
-        slope, mu, a_y = (cond.vector.x, cond.vector.y, cond.vector.z) if cond is not None \
+        slope, mu, a_y = (
+            (cond.vector.x, cond.vector.y, cond.vector.z)
+            if cond is not None
             else (0.0, 1.0, a_y_meas)
+        )
         r_true = get(TRUE_REFERENCE)
-        ref_true = (r_true.twist.linear.y, r_true.twist.angular.z) if r_true is not None \
+        ref_true = (
+            (r_true.twist.linear.y, r_true.twist.angular.z)
+            if r_true is not None
             else (ref.linear.y, ref.angular.z)
+        )
         est = get(ESTIMATE_STATE)
         v_y_est = est.twist.linear.y if est is not None else meas.linear.y
-        return (k * self.h, get(STEER_WHEEL, nan), dd, delta_c,
-                true_twist.linear.y, true_twist.angular.z, imp_z, hitch, ref.linear.y,
-                ref.angular.z, get(AFS_FORCE, 0.0), moment, *chi, d_y, d_z, px, py, heading,
-                true_twist.linear.x, meas.linear.x, meas.linear.y, meas.angular.z, imp_meas_z,
-                hitch_meas, dd_meas, a_y_meas, applied[0], applied[1], slope, mu, a_y,
-                ref_true[0], ref_true[1], v_y_est, v_y_est - true_twist.linear.y)
+        return (
+            k * self.h,
+            get(STEER_WHEEL, nan),
+            dd,
+            delta_c,
+            true_twist.linear.y,
+            true_twist.angular.z,
+            imp_z,
+            hitch,
+            ref.linear.y,
+            ref.angular.z,
+            get(AFS_FORCE, 0.0),
+            moment,
+            *chi,
+            d_y,
+            d_z,
+            px,
+            py,
+            heading,
+            true_twist.linear.x,
+            meas.linear.x,
+            meas.linear.y,
+            meas.angular.z,
+            imp_meas_z,
+            hitch_meas,
+            dd_meas,
+            a_y_meas,
+            applied[0],
+            applied[1],
+            slope,
+            mu,
+            a_y,
+            ref_true[0],
+            ref_true[1],
+            v_y_est,
+            v_y_est - true_twist.linear.y,
+        )
 
     def missing(self) -> list[str]:
         """Topics the next (incomplete) row is waiting for."""

@@ -107,9 +107,9 @@ target is zero. The output then moves from the previous output towards the targe
 ``rate · dt`` per component, ``dt`` being the time since the previous command with a finite
 time (0 for the first command, for a non-finite time and for a time earlier than the
 previous one: no motion; after a backward step, the next ``dt`` counts from the new time).
-The first output is zero. So the output is always finite, within the magnitude limits, never changes faster
-than the rate limits, and outside ``ENGAGED`` its magnitude never increases and it does not
-change sign. (Outside ``ENGAGED`` a remainder that the ramp would cover in 1 ns, the
+The first output is zero. So the output is always finite, within the magnitude limits, never
+changes faster than the rate limits, and outside ``ENGAGED`` its magnitude never increases
+and it does not change sign. (Outside ``ENGAGED`` a remainder that the ramp would cover in 1 ns, the
 resolution of ROS time, is set to zero: it is rounding of the elapsed times, and zeroing it
 makes the deadline below hold exactly at any clock value.)
 
@@ -164,8 +164,15 @@ TRACTOR_ACCEL = 'tractor_accel'
 """The predictive observer's lateral specific force: required (a law input that never arrives
 keeps the gate in ``FAULT`` naming it) only where the law needs it."""
 
-CHANNELS: tuple[str, ...] = (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL_ANGLE,
-                             REFERENCE, ESTIMATE, TRACTOR_ACCEL)
+CHANNELS: tuple[str, ...] = (
+    TRACTOR_TWIST,
+    IMPLEMENT_TWIST,
+    HITCH_ANGLE,
+    ROAD_WHEEL_ANGLE,
+    REFERENCE,
+    ESTIMATE,
+    TRACTOR_ACCEL,
+)
 """Every input channel, in the order of :meth:`GateStatus.as_key_values`."""
 
 CHANNEL_VALUES: dict[str, tuple[str, ...]] = {
@@ -201,8 +208,14 @@ class GateState(enum.StrEnum):
     ENGAGED = 'ENGAGED'
 
 
-CONDITIONS: tuple[str, ...] = ('fault', 'latched', 'not_requested', 'out_of_speed_range',
-                               'arming', 'held')
+CONDITIONS: tuple[str, ...] = (
+    'fault',
+    'latched',
+    'not_requested',
+    'out_of_speed_range',
+    'arming',
+    'held',
+)
 """The conditions a command is judged by, in order of precedence (module docstring)."""
 
 
@@ -227,13 +240,17 @@ def _transitions() -> tuple[Transition, ...]:
     for src in (f, d, a, e):
         run = src in (a, e)  # the law is about to act, or acts: its faults count
         rows += [
-            Transition(src, 'fault', f, 'an input is stale, implausible or inconsistent, or '
-                                        'the law or the clock failed', counts=run),
+            Transition(
+                src,
+                'fault',
+                f,
+                'an input is stale, implausible or inconsistent, or the law or the clock failed',
+                counts=run,
+            ),
             Transition(src, 'latched', d, 'repeated faults: off until re-engaged'),
             Transition(src, 'not_requested', d, 'engagement not requested'),
             Transition(src, 'out_of_speed_range', d, 'v_x outside the validated range'),
-            Transition(src, 'arming', a, 'inputs good, waiting for hold_s',
-                       reinitialise=not run),
+            Transition(src, 'arming', a, 'inputs good, waiting for hold_s', reinitialise=not run),
             Transition(src, 'held', e, 'inputs good for hold_s', reinitialise=not run),
         ]
     return tuple(rows)
@@ -260,12 +277,16 @@ def decide(state: GateState, condition: str) -> Transition:
 
 def transition_table_markdown() -> str:
     """:data:`TRANSITIONS` as a Markdown table (doc/by_wire.md carries it verbatim)."""
-    lines = ['| state | first true condition | next state | reinitialise | counts | meaning |',
-             '|---|---|---|---|---|---|']
+    lines = [
+        '| state | first true condition | next state | reinitialise | counts | meaning |',
+        '|---|---|---|---|---|---|',
+    ]
     for r in TRANSITIONS:
-        lines.append(f'| `{r.state.value}` | `{r.condition}` | `{r.next_state.value}` | '
-                     f'{"yes" if r.reinitialise else ""} | {"yes" if r.counts else ""} | '
-                     f'{r.reason} |')
+        lines.append(
+            f'| `{r.state.value}` | `{r.condition}` | `{r.next_state.value}` | '
+            f'{"yes" if r.reinitialise else ""} | {"yes" if r.counts else ""} | '
+            f'{r.reason} |'
+        )
     return '\n'.join(lines)
 
 
@@ -368,18 +389,23 @@ class GateStatus:
             channel ``<channel>.age_s`` (``never`` before the first sample),
             ``<channel>.accepted`` and ``<channel>.rejected.<reason>`` for every reason.
         """
-        kv = [('state', self.state.value), ('level', self.level.name),
-              ('message', self.message), ('t_s', f'{self.t_s:.6f}'),
-              ('fault_causes', ', '.join(self.fault_causes)),
-              ('stale_channels', ', '.join(self.stale_channels)),
-              ('requested', str(self.requested).lower()),
-              ('speed_ok', str(self.speed_ok).lower()),
-              ('ticks_engaged', str(self.ticks_engaged)),
-              ('law_faults', str(self.law_faults)), ('clock_faults', str(self.clock_faults)),
-              ('latched', str(self.latched).lower()),
-              ('counted_faults', str(self.counted_faults)),
-              ('last_counted', self.last_counted),
-              ('consistent', str(self.consistent).lower())]
+        kv = [
+            ('state', self.state.value),
+            ('level', self.level.name),
+            ('message', self.message),
+            ('t_s', f'{self.t_s:.6f}'),
+            ('fault_causes', ', '.join(self.fault_causes)),
+            ('stale_channels', ', '.join(self.stale_channels)),
+            ('requested', str(self.requested).lower()),
+            ('speed_ok', str(self.speed_ok).lower()),
+            ('ticks_engaged', str(self.ticks_engaged)),
+            ('law_faults', str(self.law_faults)),
+            ('clock_faults', str(self.clock_faults)),
+            ('latched', str(self.latched).lower()),
+            ('counted_faults', str(self.counted_faults)),
+            ('last_counted', self.last_counted),
+            ('consistent', str(self.consistent).lower()),
+        ]
         for ch in CHANNELS:
             age = self.ages_s.get(ch)
             kv.append((f'{ch}.age_s', 'never' if age is None else f'{age:.6f}'))
@@ -435,8 +461,10 @@ class InputCheck:
         wz = (-p.yaw_rate_max_rps, p.yaw_rate_max_rps)
         hitch = p.hitch_angle_max_deg * DEG
         wheel = p.road_wheel_angle_max_deg * DEG
-        est = ((-p.estimate_y_max_mps2, p.estimate_y_max_mps2),
-               (-p.estimate_z_max_rps2, p.estimate_z_max_rps2))
+        est = (
+            (-p.estimate_y_max_mps2, p.estimate_y_max_mps2),
+            (-p.estimate_z_max_rps2, p.estimate_z_max_rps2),
+        )
         est_i = (-p.estimate_z_max_rps2, p.estimate_z_max_rps2)  # the implement's yaw
         self._bounds: dict[str, tuple[tuple[float, float], ...]] = {
             TRACTOR_TWIST: (vx, vy, wz),
@@ -451,7 +479,8 @@ class InputCheck:
         # A tracking error e = x - r of a plausible motion x and a plausible reference r.
         self.error_bounds: tuple[tuple[float, float], tuple[float, float]] = (
             (-2.0 * p.v_y_max_mps, 2.0 * p.v_y_max_mps),
-            (-2.0 * p.yaw_rate_max_rps, 2.0 * p.yaw_rate_max_rps))
+            (-2.0 * p.yaw_rate_max_rps, 2.0 * p.yaw_rate_max_rps),
+        )
         """Plausible ``(e_y, e_z)`` (m/s, rad/s): the difference of two plausible motions."""
 
     def bounds(self, channel: str) -> tuple[tuple[float, float], ...]:
@@ -465,11 +494,13 @@ class InputCheck:
         try:
             return self._bounds[channel]
         except KeyError:
-            raise GateError(f'unknown safety-gate channel {channel!r}; known: '
-                            f'{", ".join(CHANNELS)}') from None
+            raise GateError(
+                f'unknown safety-gate channel {channel!r}; known: {", ".join(CHANNELS)}'
+            ) from None
 
-    def check(self, channel: str, values: Iterable[float] | float,
-              leading: int | None = None) -> tuple[tuple[float, ...], str | None]:
+    def check(
+        self, channel: str, values: Iterable[float] | float, leading: int | None = None
+    ) -> tuple[tuple[float, ...], str | None]:
         """Judge a sample of ``channel``: ``(parsed values, reason)``, reason None if plausible.
 
         Parameters
@@ -514,15 +545,17 @@ class InputCheck:
             return parsed, 'out_of_range'
         return parsed, None
 
-    def accepts(self, channel: str, values: Iterable[float] | float,
-                leading: int | None = None) -> bool:
+    def accepts(
+        self, channel: str, values: Iterable[float] | float, leading: int | None = None
+    ) -> bool:
         """Whether :meth:`check` finds the sample plausible."""
         return self.check(channel, values, leading)[1] is None
 
     def error_plausible(self, e_y: float, e_z: float) -> bool:
         """Whether a tracking error (or the estimator's χ₁ ≈ e) is finite and plausible."""
-        return all(math.isfinite(v) and lo <= v <= hi
-                   for v, (lo, hi) in zip((e_y, e_z), self.error_bounds))
+        return all(
+            math.isfinite(v) and lo <= v <= hi for v, (lo, hi) in zip((e_y, e_z), self.error_bounds)
+        )
 
 
 class SpeedRange:
@@ -543,8 +576,11 @@ class SpeedRange:
         p = self.p
         if v_x_mps < p.min_speed_mps or v_x_mps > p.max_speed_mps:
             self.ok = False
-        elif p.min_speed_mps + p.speed_hysteresis_mps <= v_x_mps \
-                <= p.max_speed_mps - p.speed_hysteresis_mps:
+        elif (
+            p.min_speed_mps + p.speed_hysteresis_mps
+            <= v_x_mps
+            <= p.max_speed_mps - p.speed_hysteresis_mps
+        ):
             self.ok = True
         return self.ok
 
@@ -555,9 +591,12 @@ def required_channels(mode: str) -> tuple[str, ...]:
     ``predictive``), the lateral specific force where it needs it (``predictive``)."""
     from .control import ESTIMATOR_MODES
 
-    return tuple(ch for ch in CHANNELS
-                 if (ch != ESTIMATE or mode in ESTIMATOR_MODES)
-                 and (ch != TRACTOR_ACCEL or mode == 'predictive'))
+    return tuple(
+        ch
+        for ch in CHANNELS
+        if (ch != ESTIMATE or mode in ESTIMATOR_MODES)
+        and (ch != TRACTOR_ACCEL or mode == 'predictive')
+    )
 
 
 class SafetyGate:
@@ -576,8 +615,9 @@ class SafetyGate:
         Whether the ``tractor_accel`` channel is required (``predictive``); likewise.
     """
 
-    def __init__(self, p: SafetyParams, require_estimate: bool = False,
-                 require_accel: bool = False) -> None:
+    def __init__(
+        self, p: SafetyParams, require_estimate: bool = False, require_accel: bool = False
+    ) -> None:
         self.p = p
         lim = p.limits
         self._afs = _Limiter(lim.afs_angle_max_deg * DEG, lim.afs_rate_max_deg_s * DEG)
@@ -595,8 +635,10 @@ class SafetyGate:
         }
         """Staleness timeout per channel (s)."""
         self.required: tuple[str, ...] = tuple(
-            ch for ch in CHANNELS if (ch != ESTIMATE or require_estimate)
-            and (ch != TRACTOR_ACCEL or require_accel))
+            ch
+            for ch in CHANNELS
+            if (ch != ESTIMATE or require_estimate) and (ch != TRACTOR_ACCEL or require_accel)
+        )
         """Channels whose staleness faults the gate."""
         self._requested = p.initial_request == 'engaged'
         self._last: dict[str, tuple[tuple[float, ...], float]] = {}
@@ -624,8 +666,11 @@ class SafetyGate:
         """Gate of ``cfg.safety`` with the channels the law of ``cfg.controller.mode`` needs
         (:func:`required_channels`)."""
         required = required_channels(cfg.controller.mode)
-        return cls(cfg.safety, require_estimate=ESTIMATE in required,
-                   require_accel=TRACTOR_ACCEL in required)
+        return cls(
+            cfg.safety,
+            require_estimate=ESTIMATE in required,
+            require_accel=TRACTOR_ACCEL in required,
+        )
 
     # --- bounds ---------------------------------------------------------------------------
 
@@ -647,8 +692,10 @@ class SafetyGate:
             If ``channel`` is unknown or not required.
         """
         if channel not in self.required:
-            raise GateError(f'{channel!r} is not a required channel of this gate; required: '
-                            f'{", ".join(self.required)}')
+            raise GateError(
+                f'{channel!r} is not a required channel of this gate; required: '
+                f'{", ".join(self.required)}'
+            )
         return self.timeouts_s[channel] + self.ramp_time_s
 
     @property
@@ -715,8 +762,9 @@ class SafetyGate:
         test never report (always consistent)."""
         self._consistent = bool(consistent)
 
-    def _check(self, channel: str, values: Iterable[float] | float,
-               t_s: float) -> tuple[tuple[float, ...], float | None, str | None]:
+    def _check(
+        self, channel: str, values: Iterable[float] | float, t_s: float
+    ) -> tuple[tuple[float, ...], float | None, str | None]:
         """Parsed values, finite time (None if not) and rejection reason (None: accepted)."""
         t = _finite_or_none(t_s)
         parsed, reason = self.check.check(channel, values)
@@ -754,14 +802,17 @@ class SafetyGate:
             was = ' (the latch is released)' if self._latched else ''
             self._latched = False
             self._counted.clear()
-            return (f'engagement requested{was}: engages after every condition holds for '
-                    f'{self.p.hold_s:g} s (state now {self._state.value})')
+            return (
+                f'engagement requested{was}: engages after every condition holds for '
+                f'{self.p.hold_s:g} s (state now {self._state.value})'
+            )
         return 'disengagement requested: corrections ramp to zero'
 
     # --- the command ----------------------------------------------------------------------
 
-    def command(self, t_s: float, afs_angle_request_rad: float,
-                yaw_moment_request_nm: float) -> GatedCommand:
+    def command(
+        self, t_s: float, afs_angle_request_rad: float, yaw_moment_request_nm: float
+    ) -> GatedCommand:
         """Decide the state at ``t_s`` and the command to publish for the law's request.
 
         Parameters
@@ -823,29 +874,46 @@ class SafetyGate:
         limited = False
         if state is GateState.ENGAGED and afs_req is not None and mz_req is not None:
             self._ticks_engaged += 1
-            out = (self._afs.step(self._out[0], self._afs.clip(afs_req), dt, False),
-                   self._mz.step(self._out[1], self._mz.clip(mz_req), dt, False))
+            out = (
+                self._afs.step(self._out[0], self._afs.clip(afs_req), dt, False),
+                self._mz.step(self._out[1], self._mz.clip(mz_req), dt, False),
+            )
             limited = out != (afs_req, mz_req)
         else:
-            out = (self._afs.step(self._out[0], 0.0, dt, True),
-                   self._mz.step(self._out[1], 0.0, dt, True))
+            out = (
+                self._afs.step(self._out[0], 0.0, dt, True),
+                self._mz.step(self._out[1], 0.0, dt, True),
+            )
         self._out = out
         self._state = state
         self._causes = tuple(causes)
         self._stale = stale
         engaged = state is GateState.ENGAGED
-        return GatedCommand(out[0], out[1], state, engaged, limited,
-                            state in (GateState.ARMING, GateState.ENGAGED), reinit)
+        return GatedCommand(
+            out[0],
+            out[1],
+            state,
+            engaged,
+            limited,
+            state in (GateState.ARMING, GateState.ENGAGED),
+            reinit,
+        )
 
     def _counted_cause(self, causes: list[str], stale: tuple[str, ...]) -> str | None:
         """Why an entry into ``FAULT`` counts towards the latch, or None if it does not."""
-        for cause, text in (('law_fault', 'control law request not finite'),
-                            ('clock_fault', 'command time not finite or going back'),
-                            ('inconsistent', 'sensors inconsistent with the model')):
+        for cause, text in (
+            ('law_fault', 'control law request not finite'),
+            ('clock_fault', 'command time not finite or going back'),
+            ('inconsistent', 'sensors inconsistent with the model'),
+        ):
             if cause in causes:
                 return text
-        implausible = [ch for ch in stale if ch in self._last_reject_s and (
-            ch not in self._last or self._last_reject_s[ch] >= self._last[ch][1])]
+        implausible = [
+            ch
+            for ch in stale
+            if ch in self._last_reject_s
+            and (ch not in self._last or self._last_reject_s[ch] >= self._last[ch][1])
+        ]
         if implausible:
             return 'implausible input: ' + ', '.join(implausible)
         if stale == (ESTIMATE,):
@@ -884,8 +952,11 @@ class SafetyGate:
         last = self._last.get(ESTIMATE)
         if last is None:
             return None
-        newer = [ch for ch in self.required
-                 if ch != ESTIMATE and self._back_s.get(ch, -math.inf) > last[1]]
+        newer = [
+            ch
+            for ch in self.required
+            if ch != ESTIMATE and self._back_s.get(ch, -math.inf) > last[1]
+        ]
         return newer[0] if newer else None
 
     # --- status ---------------------------------------------------------------------------
@@ -894,25 +965,38 @@ class SafetyGate:
         """Snapshot for diagnostics, as of the last command."""
         t = self._t_cmd_s
         ages: dict[str, float | None] = {
-            ch: (self._age_s(ch, t) if t is not None else None) for ch in CHANNELS}
+            ch: (self._age_s(ch, t) if t is not None else None) for ch in CHANNELS
+        }
         warn = t is not None and any(
-            0.0 <= t - when <= self.timeouts_s[ch] for ch, when in self._last_reject_s.items())
+            0.0 <= t - when <= self.timeouts_s[ch] for ch, when in self._last_reject_s.items()
+        )
         if self._state is GateState.FAULT:
             level = Level.ERROR
         else:
             level = Level.WARN if warn or self._latched else Level.OK
-        counted = sum(1 for when in self._counted
-                      if t is not None and t - when <= self.p.latch_window_s)
+        counted = sum(
+            1 for when in self._counted if t is not None and t - when <= self.p.latch_window_s
+        )
         return GateStatus(
-            t_s=math.nan if t is None else t, state=self._state, level=level,
-            message=self._message(ages, warn), fault_causes=self._causes,
-            stale_channels=self._stale, accepted=dict(self._accepted),
+            t_s=math.nan if t is None else t,
+            state=self._state,
+            level=level,
+            message=self._message(ages, warn),
+            fault_causes=self._causes,
+            stale_channels=self._stale,
+            accepted=dict(self._accepted),
             rejected={ch: dict(r) for ch, r in self._rejected.items()},
-            law_faults=self._law_faults, clock_faults=self._clock_faults,
-            ticks_engaged=self._ticks_engaged, requested=self._requested,
-            speed_ok=self._speed.ok, ages_s=ages, latched=self._latched,
-            counted_faults=counted, last_counted=self._last_counted,
-            consistent=self._consistent)
+            law_faults=self._law_faults,
+            clock_faults=self._clock_faults,
+            ticks_engaged=self._ticks_engaged,
+            requested=self._requested,
+            speed_ok=self._speed.ok,
+            ages_s=ages,
+            latched=self._latched,
+            counted_faults=counted,
+            last_counted=self._last_counted,
+            consistent=self._consistent,
+        )
 
     def _message(self, ages: Mapping[str, float | None], warn: bool) -> str:
         state = self._state
@@ -924,13 +1008,14 @@ class SafetyGate:
                     age = ages.get(ch)
                     back = self._older_than_its_inputs() if ch == ESTIMATE else None
                     if age is None:
-                        names.append(f'{ch} (no valid sample yet'
-                                     + (': the law needs it)' if ch == TRACTOR_ACCEL else ')'))
+                        names.append(
+                            f'{ch} (no valid sample yet'
+                            + (': the law needs it)' if ch == TRACTOR_ACCEL else ')')
+                        )
                     elif back is not None and 0.0 <= age <= self.timeouts_s[ch]:
                         names.append(f'{ch} (computed before {back} came back)')
                     else:
-                        names.append(f'{ch} ({age:.3f} s old, timeout '
-                                     f'{self.timeouts_s[ch]:g} s)')
+                        names.append(f'{ch} ({age:.3f} s old, timeout {self.timeouts_s[ch]:g} s)')
                 parts.append('stale input: ' + ', '.join(names))
             if 'law_fault' in self._causes:
                 parts.append('control law request not finite')
@@ -941,18 +1026,22 @@ class SafetyGate:
             text = 'fault, corrections ramping to zero: ' + '; '.join(parts)
         elif state is GateState.DISENGAGED:
             if self._latched:
-                text = (f'disengaged, latched: {self.p.latch_faults} faults within '
-                        f'{self.p.latch_window_s:g} s, the last: {self._last_counted}; '
-                        're-engage with the engage service')
+                text = (
+                    f'disengaged, latched: {self.p.latch_faults} faults within '
+                    f'{self.p.latch_window_s:g} s, the last: {self._last_counted}; '
+                    're-engage with the engage service'
+                )
             elif not self._requested:
                 text = 'disengaged: not requested'
             else:
                 last = self._last.get(TRACTOR_TWIST)
                 v_x = last[0][0] if last is not None else math.nan
                 p = self.p
-                text = (f'disengaged: v_x {v_x:.2f} m/s outside the validated range, engages '
-                        f'at {p.min_speed_mps + p.speed_hysteresis_mps:.2f} to '
-                        f'{p.max_speed_mps - p.speed_hysteresis_mps:.2f} m/s')
+                text = (
+                    f'disengaged: v_x {v_x:.2f} m/s outside the validated range, engages '
+                    f'at {p.min_speed_mps + p.speed_hysteresis_mps:.2f} to '
+                    f'{p.max_speed_mps - p.speed_hysteresis_mps:.2f} m/s'
+                )
         elif state is GateState.ARMING:
             since = self._ok_since_s if self._ok_since_s is not None else math.nan
             held = (self._t_cmd_s or 0.0) - since

@@ -85,27 +85,36 @@ def read_scenario(path: str | pathlib.Path) -> Scenario:
         raise ConfigError(f'{p}: a scenario file is a mapping with keys {", ".join(KEYS)}')
     for key in doc:
         if key not in KEYS:
-            raise ConfigError(f'{p}: unknown key {key!r}{closest(str(key), KEYS)} '
-                              f'(known: {", ".join(KEYS)})')
+            raise ConfigError(
+                f'{p}: unknown key {key!r}{closest(str(key), KEYS)} (known: {", ".join(KEYS)})'
+            )
     presets: dict[str, str] = {}
     for kind in ('sensors', 'actuators', 'implement'):
         if kind in doc:
             name = doc[kind]
             table = PRESETS[kind]
             if name not in table:
-                raise ConfigError(f'{p}: unknown {kind} preset {name!r}'
-                                  f'{closest(str(name), tuple(table))} (known: '
-                                  f'{", ".join(table)})')
+                raise ConfigError(
+                    f'{p}: unknown {kind} preset {name!r}'
+                    f'{closest(str(name), tuple(table))} (known: '
+                    f'{", ".join(table)})'
+                )
             presets[kind] = name
     params = doc.get('parameters') or {}
     if not isinstance(params, Mapping):
         raise ConfigError(f'{p}: parameters must be a mapping of dotted names to values')
-    return Scenario(name=p.stem, path=p, description=str(doc.get('description', '')),
-                    presets=presets, parameters=flatten(params))
+    return Scenario(
+        name=p.stem,
+        path=p,
+        description=str(doc.get('description', '')),
+        presets=presets,
+        parameters=flatten(params),
+    )
 
 
-def load_scenario_config(scenario: Scenario, base: str | pathlib.Path,
-                         overrides: Mapping[str, Any] | None = None) -> Config:
+def load_scenario_config(
+    scenario: Scenario, base: str | pathlib.Path, overrides: Mapping[str, Any] | None = None
+) -> Config:
     """The configuration of ``scenario`` on the parameter file ``base``, with ``overrides``
     (the command line's ``--set``) applied last.
 
@@ -131,8 +140,9 @@ class Resolved:
     scenario: Scenario | None
 
 
-def resolve(config: str, scenario: str | None = None,
-            overrides: Mapping[str, Any] | None = None) -> Resolved:
+def resolve(
+    config: str, scenario: str | None = None, overrides: Mapping[str, Any] | None = None
+) -> Resolved:
     """The configuration of a command: the parameter file ``config`` (a shipped name or a
     path), the ``scenario`` (a shipped name or a path) on top, then ``overrides``.
 

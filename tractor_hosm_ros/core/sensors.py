@@ -54,14 +54,26 @@ class SensorChannel:
         Floats or arrays.
     """
 
-    def __init__(self, p: SensorChannelParams, index: int, period_s: float, seeds: Any,
-                 backend: Backend = SCALAR) -> None:
+    def __init__(
+        self,
+        p: SensorChannelParams,
+        index: int,
+        period_s: float,
+        seeds: Any,
+        backend: Backend = SCALAR,
+    ) -> None:
         self.p = p
         self.xp = backend
         self.h = period_s
-        self.ideal = (p.rate_hz == 0.0 and p.latency_s == 0.0 and p.noise_std == 0.0
-                      and p.bias == 0.0 and p.bias_rw == 0.0 and p.quantum == 0.0
-                      and p.dropout == 0.0)
+        self.ideal = (
+            p.rate_hz == 0.0
+            and p.latency_s == 0.0
+            and p.noise_std == 0.0
+            and p.bias == 0.0
+            and p.bias_rw == 0.0
+            and p.quantum == 0.0
+            and p.dropout == 0.0
+        )
         self.random = p.noise_std > 0.0 or p.bias_rw > 0.0 or p.dropout > 0.0
         if backend.batched:
             self._rngs = [np.random.default_rng([int(s), index]) for s in np.atleast_1d(seeds)]
@@ -87,9 +99,12 @@ class SensorChannel:
         if self._j >= BLOCK_UPDATES:
             # Per update: a normal for the noise, a normal for the random walk, a uniform
             # for the dropout, drawn in this order from each stream.
-            blocks = [np.column_stack((rng.standard_normal((BLOCK_UPDATES, 2)),
-                                       rng.random(BLOCK_UPDATES)))
-                      for rng in self._rngs]
+            blocks = [
+                np.column_stack(
+                    (rng.standard_normal((BLOCK_UPDATES, 2)), rng.random(BLOCK_UPDATES))
+                )
+                for rng in self._rngs
+            ]
             self._block = np.stack(blocks, axis=-1)  # (updates, 3, samples)
             self._j = 0
         assert self._block is not None
@@ -135,8 +150,7 @@ class SensorChannel:
             noise = p.noise_std * n
             # Time since the previous update, not the nominal 1/f_s: updates land on control
             # ticks, and a channel faster than the ticks skips update instants.
-            elapsed = 0.0 if self._last_update_s is None else max(t_s - self._last_update_s,
-                                                                    0.0)
+            elapsed = 0.0 if self._last_update_s is None else max(t_s - self._last_update_s, 0.0)
             self._walk = self._walk + p.bias_rw * math.sqrt(elapsed) * w
             walk = self._walk
             keep = (u < p.dropout) if p.dropout > 0.0 else False
@@ -157,8 +171,9 @@ class SensorChannel:
         where = self.xp.where
         if self.value is not None:
             self.value = where(mask, 0.0, self.value)
-        self._history = deque((where(mask, 0.0, v) for v in self._history),
-                              maxlen=self._history.maxlen)
+        self._history = deque(
+            (where(mask, 0.0, v) for v in self._history), maxlen=self._history.maxlen
+        )
         self._walk = where(mask, 0.0, self._walk)
 
 
@@ -191,12 +206,20 @@ class Sensors:
     measures.
     """
 
-    def __init__(self, p: SensorParams, period_s: float, seeds: Any = None,
-                 backend: Backend = SCALAR, channels: tuple[str, ...] = CHANNEL_NAMES) -> None:
+    def __init__(
+        self,
+        p: SensorParams,
+        period_s: float,
+        seeds: Any = None,
+        backend: Backend = SCALAR,
+        channels: tuple[str, ...] = CHANNEL_NAMES,
+    ) -> None:
         seeds = p.seed if seeds is None else seeds
         self.channels: dict[str, SensorChannel] = {
             name: SensorChannel(getattr(p, name), j, period_s, seeds, backend)
-            for j, name in enumerate(CHANNEL_NAMES) if name in channels}
+            for j, name in enumerate(CHANNEL_NAMES)
+            if name in channels
+        }
         self.ideal = all(c.ideal for c in self.channels.values())
 
     def measure(self, t_s: float, truth: ChannelValues) -> ChannelValues:
@@ -204,8 +227,12 @@ class Sensors:
         if self.ideal:
             return truth
         chans = self.channels
-        return ChannelValues(*(chans[name].measure(t_s, y) if name in chans else y
-                       for name, y in zip(CHANNEL_NAMES, truth)))
+        return ChannelValues(
+            *(
+                chans[name].measure(t_s, y) if name in chans else y
+                for name, y in zip(CHANNEL_NAMES, truth)
+            )
+        )
 
     def measure_channel(self, name: str, t_s: float, value: Any) -> Any:
         """The measurement of one selected channel at tick ``t_s``."""

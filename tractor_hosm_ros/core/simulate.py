@@ -26,17 +26,47 @@ from .params import Config, to_mapping
 from .tick import ClosedLoop, TickRecord
 
 PAPER_COLUMNS: tuple[str, ...] = (
-    't_s', 'steer_wheel_rad', 'delta_d_rad', 'delta_c_rad', 'v_y_mps', 'yaw_rate_rps',
-    'implement_yaw_rate_rps', 'hitch_angle_rad', 'v_y_ref_mps', 'yaw_rate_ref_rps',
-    'afs_force_n', 'yaw_moment_nm', 'chi1_y', 'chi2_y', 'chi1_z', 'chi2_z', 'delta_y_true',
-    'delta_z_true', 'x_m', 'y_m', 'heading_rad')
+    't_s',
+    'steer_wheel_rad',
+    'delta_d_rad',
+    'delta_c_rad',
+    'v_y_mps',
+    'yaw_rate_rps',
+    'implement_yaw_rate_rps',
+    'hitch_angle_rad',
+    'v_y_ref_mps',
+    'yaw_rate_ref_rps',
+    'afs_force_n',
+    'yaw_moment_nm',
+    'chi1_y',
+    'chi2_y',
+    'chi1_z',
+    'chi2_z',
+    'delta_y_true',
+    'delta_z_true',
+    'x_m',
+    'y_m',
+    'heading_rad',
+)
 """The columns of the paper's world: true states, the controller's reference and commands."""
 
 CONDITION_COLUMNS: tuple[str, ...] = (
-    'v_x_mps', 'v_x_meas_mps', 'v_y_meas_mps', 'yaw_rate_meas_rps',
-    'implement_yaw_rate_meas_rps', 'hitch_angle_meas_rad', 'delta_d_meas_rad', 'a_y_meas_mps2',
-    'delta_c_applied_rad', 'yaw_moment_applied_nm', 'slope_rad', 'mu_factor', 'a_y_mps2',
-    'v_y_ref_true_mps', 'yaw_rate_ref_true_rps')
+    'v_x_mps',
+    'v_x_meas_mps',
+    'v_y_meas_mps',
+    'yaw_rate_meas_rps',
+    'implement_yaw_rate_meas_rps',
+    'hitch_angle_meas_rad',
+    'delta_d_meas_rad',
+    'a_y_meas_mps2',
+    'delta_c_applied_rad',
+    'yaw_moment_applied_nm',
+    'slope_rad',
+    'mu_factor',
+    'a_y_mps2',
+    'v_y_ref_true_mps',
+    'yaw_rate_ref_true_rps',
+)
 """What the tractor measured and its actuators applied, the ground, and the ideal tractor of
 the true inputs (doc/model.md §9). In the paper's world each measured or applied column
 equals its true one."""
@@ -48,8 +78,15 @@ the measurement otherwise — and its error against the truth (doc/model.md §11
 COLUMNS: tuple[str, ...] = PAPER_COLUMNS + CONDITION_COLUMNS + ESTIMATE_COLUMNS
 """One row per control tick (SI units)."""
 
-STATE_NAMES = ('v_y_mps', 'yaw_rate_rps', 'implement_yaw_rate_rps', 'hitch_angle_rad',
-               'heading_rad', 'x_m', 'y_m')
+STATE_NAMES = (
+    'v_y_mps',
+    'yaw_rate_rps',
+    'implement_yaw_rate_rps',
+    'hitch_angle_rad',
+    'heading_rad',
+    'x_m',
+    'y_m',
+)
 
 # Beyond these the single-track, small-angle model is meaningless: the run has diverged.
 MAX_ABS_V_Y_MPS = 50.0
@@ -61,21 +98,54 @@ def row_of(rec: TickRecord) -> tuple[Any, ...]:
     """The CSV row of one tick, in :data:`COLUMNS` order (floats, or ``(N,)`` arrays and
     shared floats for a batch)."""
     x, e, c, m, g = rec.x, rec.estimate, rec.command, rec.measured, rec.ground
-    return (rec.t_s, rec.steer.steer_wheel_rad, rec.steer.road_wheel_rad, c.delta_c_rad,
-            x[0], x[1], x[2], x[3], rec.r[0], rec.r[1], c.afs_force_n, c.yaw_moment_nm,
-            e.chi1_y, e.chi2_y, e.chi1_z, e.chi2_z, rec.truth.delta_y, rec.truth.delta_z,
-            x[5], x[6], x[4],
-            rec.true_channels.tractor_v_x, m.tractor_v_x, m.tractor_v_y, m.tractor_yaw_rate,
-            m.implement_yaw_rate, m.hitch_angle, m.road_wheel_angle, m.tractor_a_y,
-            rec.applied[0], rec.applied[1], g.slope_rad, g.friction_factor,
-            rec.true_channels.tractor_a_y, rec.r_true[0], rec.r_true[1],
-            rec.used.v_y_mps, rec.used.v_y_mps - x[0])
+    return (
+        rec.t_s,
+        rec.steer.steer_wheel_rad,
+        rec.steer.road_wheel_rad,
+        c.delta_c_rad,
+        x[0],
+        x[1],
+        x[2],
+        x[3],
+        rec.r[0],
+        rec.r[1],
+        c.afs_force_n,
+        c.yaw_moment_nm,
+        e.chi1_y,
+        e.chi2_y,
+        e.chi1_z,
+        e.chi2_z,
+        rec.truth.delta_y,
+        rec.truth.delta_z,
+        x[5],
+        x[6],
+        x[4],
+        rec.true_channels.tractor_v_x,
+        m.tractor_v_x,
+        m.tractor_v_y,
+        m.tractor_yaw_rate,
+        m.implement_yaw_rate,
+        m.hitch_angle,
+        m.road_wheel_angle,
+        m.tractor_a_y,
+        rec.applied[0],
+        rec.applied[1],
+        g.slope_rad,
+        g.friction_factor,
+        rec.true_channels.tractor_a_y,
+        rec.r_true[0],
+        rec.r_true[1],
+        rec.used.v_y_mps,
+        rec.used.v_y_mps - x[0],
+    )
 
 
-def complete_columns(cols: dict[str, np.ndarray], v_x_mps: float | None = None
-                     ) -> dict[str, np.ndarray]:
+def complete_columns(
+    cols: dict[str, np.ndarray], v_x_mps: float | None = None
+) -> dict[str, np.ndarray]:
     """``cols`` with every :data:`CONDITION_COLUMNS` and :data:`ESTIMATE_COLUMNS` entry it
-    lacks, as the paper's world has it (the estimate is the measurement): measured and applied values equal to the true ones, flat ground, friction factor 1,
+    lacks, as the paper's world has it (the estimate is the measurement): measured and
+    applied values equal to the true ones, flat ground, friction factor 1,
     the ideal tractor of the true inputs equal to the controller's reference, ``v_x`` the
     given constant speed (NaN if unknown) and the lateral acceleration ``v̇_y + v_x ω_t`` by
     finite differences. For runs written before these columns existed."""
@@ -85,14 +155,21 @@ def complete_columns(cols: dict[str, np.ndarray], v_x_mps: float | None = None
     vx = out.get('v_x_mps')
     if vx is None:
         vx = np.full(n, np.nan if v_x_mps is None else v_x_mps)
-    same = {'v_x_mps': vx, 'v_x_meas_mps': vx, 'v_y_meas_mps': cols['v_y_mps'],
-            'yaw_rate_meas_rps': cols['yaw_rate_rps'],
-            'implement_yaw_rate_meas_rps': cols['implement_yaw_rate_rps'],
-            'hitch_angle_meas_rad': cols['hitch_angle_rad'],
-            'delta_d_meas_rad': cols['delta_d_rad'], 'delta_c_applied_rad': cols['delta_c_rad'],
-            'yaw_moment_applied_nm': cols['yaw_moment_nm'], 'slope_rad': np.zeros(n),
-            'mu_factor': np.ones(n), 'v_y_ref_true_mps': cols['v_y_ref_mps'],
-            'yaw_rate_ref_true_rps': cols['yaw_rate_ref_rps']}
+    same = {
+        'v_x_mps': vx,
+        'v_x_meas_mps': vx,
+        'v_y_meas_mps': cols['v_y_mps'],
+        'yaw_rate_meas_rps': cols['yaw_rate_rps'],
+        'implement_yaw_rate_meas_rps': cols['implement_yaw_rate_rps'],
+        'hitch_angle_meas_rad': cols['hitch_angle_rad'],
+        'delta_d_meas_rad': cols['delta_d_rad'],
+        'delta_c_applied_rad': cols['delta_c_rad'],
+        'yaw_moment_applied_nm': cols['yaw_moment_nm'],
+        'slope_rad': np.zeros(n),
+        'mu_factor': np.ones(n),
+        'v_y_ref_true_mps': cols['v_y_ref_mps'],
+        'yaw_rate_ref_true_rps': cols['yaw_rate_ref_rps'],
+    }
     if n > 1:
         a_y = np.gradient(cols['v_y_mps'], t) + vx * cols['yaw_rate_rps']
     else:
@@ -123,8 +200,13 @@ def invalid(x: tuple[Any, ...], values: tuple[Any, ...], xp: Backend = SCALAR) -
         for v in values:
             bad = bad | xp.logical_not(xp.isfinite(v))
     fabs = xp.fabs
-    return (bad | (fabs(x[0]) > MAX_ABS_V_Y_MPS) | (fabs(x[1]) > MAX_ABS_YAW_RATE_RPS)
-            | (fabs(x[2]) > MAX_ABS_YAW_RATE_RPS) | (fabs(x[3]) > MAX_ABS_HITCH_RAD))
+    return (
+        bad
+        | (fabs(x[0]) > MAX_ABS_V_Y_MPS)
+        | (fabs(x[1]) > MAX_ABS_YAW_RATE_RPS)
+        | (fabs(x[2]) > MAX_ABS_YAW_RATE_RPS)
+        | (fabs(x[3]) > MAX_ABS_HITCH_RAD)
+    )
 
 
 def validity_bounds() -> tuple[float, float, float]:
@@ -147,8 +229,9 @@ def check_state(t_s: float, x: tuple[float, ...], row: tuple[float, ...] | None 
         raise DivergenceError(t_s, f'|v_y| = {abs(x[0]):.3g} m/s > {MAX_ABS_V_Y_MPS:g}')
     if abs(x[1]) > MAX_ABS_YAW_RATE_RPS or abs(x[2]) > MAX_ABS_YAW_RATE_RPS:
         raise DivergenceError(t_s, f'yaw rate beyond {MAX_ABS_YAW_RATE_RPS:g} rad/s')
-    raise DivergenceError(t_s, f'hitch angle {math.degrees(x[3]):.1f} deg '
-                               'beyond 90 deg (jackknife)')
+    raise DivergenceError(
+        t_s, f'hitch angle {math.degrees(x[3]):.1f} deg beyond 90 deg (jackknife)'
+    )
 
 
 @dataclass
@@ -172,9 +255,14 @@ def n_ticks(cfg: Config) -> int:
     return int(round(cfg.scenario.duration_s / cfg.controller.period_s))
 
 
-def simulate(cfg: Config, progress: Callable[[float], None] | None = None, *,
-             engine: str = 'auto', keep_columns: bool = True,
-             on_rows: Callable[[np.ndarray], None] | None = None) -> SimResult:
+def simulate(
+    cfg: Config,
+    progress: Callable[[float], None] | None = None,
+    *,
+    engine: str = 'auto',
+    keep_columns: bool = True,
+    on_rows: Callable[[np.ndarray], None] | None = None,
+) -> SimResult:
     """Run the closed loop of ``cfg`` over its scenario.
 
     Divergence does not raise: the run stops, ``success`` is ``False`` and ``message`` says
@@ -228,14 +316,20 @@ def simulate(cfg: Config, progress: Callable[[float], None] | None = None, *,
 _BLOCK_ROWS = 8192
 
 
-def _simulate_kernels(cfg: Config, engine: str, progress: Callable[[float], None] | None,
-                      keep: bool, on_rows: Callable[[np.ndarray], None] | None) -> SimResult:
+def _simulate_kernels(
+    cfg: Config,
+    engine: str,
+    progress: Callable[[float], None] | None,
+    keep: bool,
+    on_rows: Callable[[np.ndarray], None] | None,
+) -> SimResult:
     """:func:`simulate` on the kernels of ``engine`` (:func:`.engine.run`)."""
     from . import kernels as K
     from .engine import accumulator, run
 
-    kr = run(cfg, n_ticks(cfg), validity_bounds(), engine, keep=keep, on_rows=on_rows,
-             progress=progress)
+    kr = run(
+        cfg, n_ticks(cfg), validity_bounds(), engine, keep=keep, on_rows=on_rows, progress=progress
+    )
     success, message = True, 'completed'
     if kr.invalid_row is not None:
         row = tuple(float(v) for v in kr.invalid_row)
@@ -245,8 +339,7 @@ def _simulate_kernels(cfg: Config, engine: str, progress: Callable[[float], None
         except DivergenceError as err:
             success, message = False, str(err)
     columns = {name: kr.rows[:, j] for j, name in enumerate(COLUMNS)}
-    result = SimResult(columns, success, message, cfg, kr.wall_time_s,
-                       int(kr.acc[K.A_SAT]))
+    result = SimResult(columns, success, message, cfg, kr.wall_time_s, int(kr.acc[K.A_SAT]))
     acc = None if keep else accumulator(kr.acc)
     result.metrics = metrics(result, acc, kr.ticks)
     return result
@@ -268,18 +361,27 @@ def metrics(result: SimResult, sums: Any = None, ticks: int | None = None) -> di
             for k in ESTIMATOR_METRICS:
                 out[k] = None
     assert ticks is not None
-    out.update({
-        'controller': cfg.controller.mode, 'plant': cfg.plant.model,
-        'plant_form': cfg.plant.form, 'period_s': cfg.controller.period_s,
-        'scenario': cfg.scenario.name,
-        'duration_s': cfg.scenario.duration_s, 'ticks': ticks,
-        'success': result.success, 'message': result.message,
-        'any_limit_saturated': result.saturated_ticks > 0,
-        'saturated_ticks': result.saturated_ticks,
-        'wall_time_s': result.wall_time_s,
-        'real_time_factor': (float(ticks * cfg.controller.period_s / result.wall_time_s)
-                             if result.wall_time_s > 0 else None),
-    })
+    out.update(
+        {
+            'controller': cfg.controller.mode,
+            'plant': cfg.plant.model,
+            'plant_form': cfg.plant.form,
+            'period_s': cfg.controller.period_s,
+            'scenario': cfg.scenario.name,
+            'duration_s': cfg.scenario.duration_s,
+            'ticks': ticks,
+            'success': result.success,
+            'message': result.message,
+            'any_limit_saturated': result.saturated_ticks > 0,
+            'saturated_ticks': result.saturated_ticks,
+            'wall_time_s': result.wall_time_s,
+            'real_time_factor': (
+                float(ticks * cfg.controller.period_s / result.wall_time_s)
+                if result.wall_time_s > 0
+                else None
+            ),
+        }
+    )
     return out
 
 
@@ -291,8 +393,9 @@ class CsvWriter:
     :meth:`write` (default :data:`COLUMNS`, the rows of :func:`simulate`).
     """
 
-    def __init__(self, path: str | pathlib.Path, names: Iterable[str] = COLUMNS,
-                 of: Iterable[str] = COLUMNS) -> None:
+    def __init__(
+        self, path: str | pathlib.Path, names: Iterable[str] = COLUMNS, of: Iterable[str] = COLUMNS
+    ) -> None:
         self.path = pathlib.Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.names = list(names)
@@ -321,14 +424,15 @@ class CsvWriter:
         self.close()
 
 
-def write_csv(path: str | pathlib.Path, columns: dict[str, np.ndarray],
-              names: Iterable[str] = COLUMNS) -> pathlib.Path:
+def write_csv(
+    path: str | pathlib.Path, columns: dict[str, np.ndarray], names: Iterable[str] = COLUMNS
+) -> pathlib.Path:
     """Write ``columns`` as CSV with a header row; full float precision (``repr``)."""
     names = list(names)
     data = np.column_stack([columns[n] for n in names]) if names else np.empty((0, 0))
     with CsvWriter(path, names, names) as w:
         for k0 in range(0, data.shape[0], _BLOCK_ROWS):
-            w.write(data[k0:k0 + _BLOCK_ROWS])
+            w.write(data[k0 : k0 + _BLOCK_ROWS])
     return w.path
 
 
@@ -343,8 +447,9 @@ def read_csv(path: str | pathlib.Path) -> dict[str, np.ndarray]:
     return {n: data[:, j] for j, n in enumerate(header)}
 
 
-def write_json(path: str | pathlib.Path, summary: dict[str, Any],
-               cfg: Config | None = None) -> pathlib.Path:
+def write_json(
+    path: str | pathlib.Path, summary: dict[str, Any], cfg: Config | None = None
+) -> pathlib.Path:
     p = pathlib.Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     doc = dict(summary)

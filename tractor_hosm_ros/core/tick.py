@@ -63,8 +63,9 @@ class DriverStage:
 
     def __init__(self, cfg: Config, seeds: Any = None, backend: Backend = SCALAR) -> None:
         self.generator = SteerGenerator(cfg.maneuver)
-        self.sensors = Sensors(cfg.sensors, cfg.controller.period_s, seeds, backend,
-                               DRIVER_CHANNELS)
+        self.sensors = Sensors(
+            cfg.sensors, cfg.controller.period_s, seeds, backend, DRIVER_CHANNELS
+        )
 
     def sample(self, t_s: float) -> tuple[SteerSample, Any]:
         """The driver at ``t_s`` and the measured road-wheel angle; call once per tick, in
@@ -72,8 +73,7 @@ class DriverStage:
         steer = self.generator.sample(t_s)
         if self.sensors.ideal:
             return steer, steer.road_wheel_rad
-        return steer, self.sensors.measure_channel('road_wheel_angle', t_s,
-                                                   steer.road_wheel_rad)
+        return steer, self.sensors.measure_channel('road_wheel_angle', t_s, steer.road_wheel_rad)
 
 
 class ReferenceStage:
@@ -100,20 +100,23 @@ class ReferenceStage:
         ``ṙ_k``. The first call only outputs."""
         v_x_mps = self.speed(v_x_mps)
         if self._last_delta is not None:
-            self.advance(self.h_s, self._last_delta, delta_d_rad if self.first_order else None,
-                         v_x_mps)
+            self.advance(
+                self.h_s, self._last_delta, delta_d_rad if self.first_order else None, v_x_mps
+            )
         self._last_delta = delta_d_rad
         return self.output(delta_d_rad, v_x_mps)
 
     def output(self, delta_d_rad: Any, v_x_mps: Any = None) -> tuple[RefState, RefState]:
         return self.r, self.model.derivative(self.r, delta_d_rad, v_x_mps)
 
-    def advance(self, h_s: float, delta_d_rad: Any, delta_d_next_rad: Any,
-                v_x_mps: Any = None) -> None:
+    def advance(
+        self, h_s: float, delta_d_rad: Any, delta_d_next_rad: Any, v_x_mps: Any = None
+    ) -> None:
         """Advance to the next tick; ``δ_d`` ramps to ``delta_d_next_rad`` (held if None);
         ``v_x_mps``: a held speed, one per substep (a list), or the model's."""
-        self.r = self.model.step(self.r, h_s, delta_d_rad, self.max_step_s, delta_d_next_rad,
-                                 v_x_mps)
+        self.r = self.model.step(
+            self.r, h_s, delta_d_rad, self.max_step_s, delta_d_next_rad, v_x_mps
+        )
 
     def retire(self, mask: Any) -> None:
         """Zero the state of the samples in ``mask`` (batch)."""
@@ -165,16 +168,18 @@ class ObserverStage:
         self.actuators = ActuatorModel(cfg, self.n)
         self.speed = SpeedFilter(cfg.reference.speed_filter_s, cfg.controller.period_s)
         self.first_order = cfg.plant.steer_hold == 'first_order'
-        self.every_tick = {name: getattr(cfg.sensors, name).rate_hz == 0.0
-                           for name in OBSERVER_CHANNELS}
+        self.every_tick = {
+            name: getattr(cfg.sensors, name).rate_hz == 0.0 for name in OBSERVER_CHANNELS
+        }
         self.v_x_mps: Any = None
         self._started = False
         self._applied: tuple[Any, Any] = (0.0, 0.0)
         self._delta_d: Any = 0.0
         self._last: dict[str, np.ndarray] = {}
 
-    def update(self, measured: ChannelValues, arrived: Mapping[str, bool] | None = None
-               ) -> 'ObserverEstimate':
+    def update(
+        self, measured: ChannelValues, arrived: Mapping[str, bool] | None = None
+    ) -> 'ObserverEstimate':
         """The estimate at this tick: predicted over the last period with the applied input,
         then corrected with the channels that took a new sample. Sets :attr:`v_x_mps` (the
         filtered measured speed).
@@ -187,14 +192,18 @@ class ObserverStage:
             # The driver's angle over the period, as the plant's hold gives it (ramping from
             # the last sample to this one, or held).
             dc, mz = self._applied
-            delta = mean_driver_angle(np.asarray(self._delta_d, float),
-                                      np.asarray(measured.road_wheel_angle, float),
-                                      self.first_order)
+            delta = mean_driver_angle(
+                np.asarray(self._delta_d, float),
+                np.asarray(measured.road_wheel_angle, float),
+                self.first_order,
+            )
             obs.set_input(delta + dc, mz)
             obs.predict(self.v_x_mps)
         self._started = True
-        values = {name: np.broadcast_to(np.asarray(getattr(measured, name), float),
-                                        (self.n,)) for name in OBSERVER_CHANNELS}
+        values = {
+            name: np.broadcast_to(np.asarray(getattr(measured, name), float), (self.n,))
+            for name in OBSERVER_CHANNELS
+        }
         fresh = {}
         for name, v in values.items():
             last = self._last.get(name)
@@ -238,8 +247,14 @@ class ObserverStage:
         self.actuators.retire(mask)
 
 
-OBSERVER_CHANNELS = ('tractor_v_y', 'tractor_yaw_rate', 'implement_yaw_rate', 'hitch_angle',
-                     'tractor_a_y', 'implement_v_y')
+OBSERVER_CHANNELS = (
+    'tractor_v_y',
+    'tractor_yaw_rate',
+    'implement_yaw_rate',
+    'hitch_angle',
+    'tractor_a_y',
+    'implement_v_y',
+)
 """The channels the observer fuses (:data:`.observer.MEASURED`); the speed and the driver's
 angle are inputs of its model."""
 
@@ -297,13 +312,29 @@ class PlantStage:
         dt = self.h_s / self.n_sub
         self.conditions = Conditions(cfg)
         a, lim = cfg.actuators, cfg.controller.limits
-        self.afs = Actuator(a.afs.lag_s, a.afs.dead_time_s, a.afs.dead_band_deg * DEG,
-                            lim.afs_angle_max_deg * DEG, dt, self.xp, zero)
-        self.rtv = Actuator(a.rtv.lag_s, a.rtv.dead_time_s, a.rtv.dead_band_nm,
-                            lim.yaw_moment_max_nm, dt, self.xp, zero)
+        self.afs = Actuator(
+            a.afs.lag_s,
+            a.afs.dead_time_s,
+            a.afs.dead_band_deg * DEG,
+            lim.afs_angle_max_deg * DEG,
+            dt,
+            self.xp,
+            zero,
+        )
+        self.rtv = Actuator(
+            a.rtv.lag_s,
+            a.rtv.dead_time_s,
+            a.rtv.dead_band_nm,
+            lim.yaw_moment_max_nm,
+            dt,
+            self.xp,
+            zero,
+        )
         if self.form == 'force' and not self.afs.ideal:
-            raise ConfigError('actuators.afs: a steering actuator model needs plant.form: '
-                              'angle (the force form has no steer angle to delay)')
+            raise ConfigError(
+                'actuators.afs: a steering actuator model needs plant.form: '
+                'angle (the force form has no steer angle to delay)'
+            )
         self.ideal_actuators = self.afs.ideal and self.rtv.ideal
         self._t_s = 0.0
         self._ground = self.conditions.terrain.at(0.0)
@@ -339,17 +370,35 @@ class PlantStage:
         g = self._ground
         dc, force, mz = self._prev_applied
         delta_f, f_in = self._inputs(self._delta_d_end, dc, force)
-        acc = self.true.accelerations(x[0], x[1], x[2], x[3], delta_f, f_in, mz, vx,
-                                      g.friction_factor, g.g_slope_mps2, x[4],
-                                      g.downhill_heading_rad)
+        acc = self.true.accelerations(
+            x[0],
+            x[1],
+            x[2],
+            x[3],
+            delta_f,
+            f_in,
+            mz,
+            vx,
+            g.friction_factor,
+            g.g_slope_mps2,
+            x[4],
+            g.downhill_heading_rad,
+        )
         a_y = acc[0] + vx * x[1]
         if g.g_slope_mps2:
             a_y = a_y - g.g_slope_mps2 * self.xp.sin(g.downhill_heading_rad - x[4])
-        return ChannelValues(vx, x[0], x[1], a_y, implement_lateral_velocity(x, self.vehicle, vx),
-                     x[2], x[3], self._delta_d_end if delta_d_rad is None else delta_d_rad)
+        return ChannelValues(
+            vx,
+            x[0],
+            x[1],
+            a_y,
+            implement_lateral_velocity(x, self.vehicle, vx),
+            x[2],
+            x[3],
+            self._delta_d_end if delta_d_rad is None else delta_d_rad,
+        )
 
-    def _inputs(self, delta_d_rad: Any, delta_c_rad: Any,
-                afs_force_n: Any) -> tuple[Any, Any]:
+    def _inputs(self, delta_d_rad: Any, delta_c_rad: Any, afs_force_n: Any) -> tuple[Any, Any]:
         if self.form == 'angle':
             return delta_d_rad + delta_c_rad, 0.0
         return delta_d_rad, afs_force_n
@@ -366,14 +415,19 @@ class PlantStage:
             force = [0.0] * n
         else:
             dc = [0.0] * n
-            force = self.afs.substeps(afs_force_n, n) if not self.afs.ideal \
-                else [afs_force_n] * n
+            force = self.afs.substeps(afs_force_n, n) if not self.afs.ideal else [afs_force_n] * n
         mz = self.rtv.substeps(yaw_moment_nm, n)
         return Applied(dc, force, mz)
 
-    def ground_truth(self, delta_d_rad: float, delta_c_rad: Any, afs_force_n: Any,
-                     yaw_moment_nm: Any, phi: tuple[Any, Any] | None = None,
-                     applied: Applied | None = None) -> GroundTruth:
+    def ground_truth(
+        self,
+        delta_d_rad: float,
+        delta_c_rad: Any,
+        afs_force_n: Any,
+        yaw_moment_nm: Any,
+        phi: tuple[Any, Any] | None = None,
+        applied: Applied | None = None,
+    ) -> GroundTruth:
         """``δ`` at ``x_k``: true ``(v̇_y, ω̇_t)`` minus the nominal ``φ(x) + G u``.
 
         ``u`` is the law's command (``afs_force_n``: its ``Δ_f`` as the nominal tire sees it,
@@ -384,9 +438,11 @@ class PlantStage:
         """
         x = self.x
         if applied is not None:
-            delta_c_rad_true, force_true, mz_true = (applied.afs_angle_rad[0],
-                                                     applied.afs_force_n[0],
-                                                     applied.yaw_moment_nm[0])
+            delta_c_rad_true, force_true, mz_true = (
+                applied.afs_angle_rad[0],
+                applied.afs_force_n[0],
+                applied.yaw_moment_nm[0],
+            )
         else:
             delta_c_rad_true, force_true, mz_true = delta_c_rad, afs_force_n, yaw_moment_nm
         delta_f, force = self._inputs(delta_d_rad, delta_c_rad_true, force_true)
@@ -394,9 +450,20 @@ class PlantStage:
         if self.conditions.trivial:
             a = self.true.accelerations(x[0], x[1], x[2], x[3], delta_f, force, mz_true)
         else:
-            a = self.true.accelerations(x[0], x[1], x[2], x[3], delta_f, force, mz_true,
-                                        self.v_x_mps, g.friction_factor, g.g_slope_mps2,
-                                        x[4], g.downhill_heading_rad)
+            a = self.true.accelerations(
+                x[0],
+                x[1],
+                x[2],
+                x[3],
+                delta_f,
+                force,
+                mz_true,
+                self.v_x_mps,
+                g.friction_factor,
+                g.g_slope_mps2,
+                x[4],
+                g.downhill_heading_rad,
+            )
         if phi is None:
             phi = self.nominal.drift(x[0], x[1], x[2], x[3], delta_d_rad, self.v_x_mps)
         gu = self.nominal.input_effect(afs_force_n, yaw_moment_nm)
@@ -408,12 +475,21 @@ class PlantStage:
         self.x = tuple(where(mask, 0.0, c) for c in self.x)
         self.afs.retire(mask)
         self.rtv.retire(mask)
-        self._prev_applied = tuple(where(mask, 0.0, v)  # type: ignore[assignment]
-                                   for v in self._prev_applied)
+        self._prev_applied = tuple(
+            where(mask, 0.0, v)  # type: ignore[assignment]
+            for v in self._prev_applied
+        )
 
-    def advance(self, h_s: float, delta_d_rad: float, delta_d_next_rad: float,
-                delta_c_rad: Any, afs_force_n: Any, yaw_moment_nm: Any,
-                applied: Applied | None = None) -> None:
+    def advance(
+        self,
+        h_s: float,
+        delta_d_rad: float,
+        delta_d_next_rad: float,
+        delta_c_rad: Any,
+        afs_force_n: Any,
+        yaw_moment_nm: Any,
+        applied: Applied | None = None,
+    ) -> None:
         """Integrate over one tick: the actuators' outputs (``applied``, or the commands held
         when ``None``), the driver's angle ramping to the next sample (the steering wheel
         moves continuously; only the controller samples it), speed and ground per substep."""
@@ -422,29 +498,42 @@ class PlantStage:
         if ideal and cond.trivial:
             delta_f, force = self._inputs(delta_d_rad, delta_c_rad, afs_force_n)
             delta_f_end = delta_f + (delta_d_next_rad - delta_d_rad)
-            self.x = self.true.step(self.x, h_s, delta_f, force, yaw_moment_nm,
-                                    self.max_step_s, delta_f_end)
+            self.x = self.true.step(
+                self.x, h_s, delta_f, force, yaw_moment_nm, self.max_step_s, delta_f_end
+            )
             if applied is not None:
-                self._prev_applied = (applied.afs_angle_rad[-1], applied.afs_force_n[-1],
-                                      applied.yaw_moment_nm[-1])
+                self._prev_applied = (
+                    applied.afs_angle_rad[-1],
+                    applied.afs_force_n[-1],
+                    applied.yaw_moment_nm[-1],
+                )
         else:
             if applied is None:
-                applied = Applied([delta_c_rad] * self.n_sub, [afs_force_n] * self.n_sub,
-                                  [yaw_moment_nm] * self.n_sub)
+                applied = Applied(
+                    [delta_c_rad] * self.n_sub,
+                    [afs_force_n] * self.n_sub,
+                    [yaw_moment_nm] * self.n_sub,
+                )
             dt = h_s / self.n_sub
             vx, mu, gs, down = cond.substeps(self._t_s, dt, self.n_sub)
             ground = cond.terrain.trivial
-            subs = Substeps(v_x_mps=vx, friction=() if ground else mu,
-                            g_slope_mps2=() if ground else gs,
-                            downhill_rad=() if ground else down,
-                            afs_force_n=applied.afs_force_n,
-                            yaw_moment_nm=applied.yaw_moment_nm,
-                            afs_angle_rad=applied.afs_angle_rad if self.form == 'angle'
-                            else [0.0] * self.n_sub)
-            self.x = self.true.step(self.x, h_s, delta_d_rad, 0.0, 0.0, self.max_step_s,
-                                    delta_d_next_rad, subs)
-            self._prev_applied = (applied.afs_angle_rad[-1], applied.afs_force_n[-1],
-                                  applied.yaw_moment_nm[-1])
+            subs = Substeps(
+                v_x_mps=vx,
+                friction=() if ground else mu,
+                g_slope_mps2=() if ground else gs,
+                downhill_rad=() if ground else down,
+                afs_force_n=applied.afs_force_n,
+                yaw_moment_nm=applied.yaw_moment_nm,
+                afs_angle_rad=applied.afs_angle_rad if self.form == 'angle' else [0.0] * self.n_sub,
+            )
+            self.x = self.true.step(
+                self.x, h_s, delta_d_rad, 0.0, 0.0, self.max_step_s, delta_d_next_rad, subs
+            )
+            self._prev_applied = (
+                applied.afs_angle_rad[-1],
+                applied.afs_force_n[-1],
+                applied.yaw_moment_nm[-1],
+            )
         self._t_s += h_s
         self._delta_d_end = delta_d_next_rad
         self._ground = cond.terrain.at(self._t_s)
@@ -513,10 +602,16 @@ class ClosedLoop:
         self.observer = ObserverStage(cfg, xp, self.n) if self.predictive else None
         self.plant = PlantStage(cfg, factors)
         self.first_order_steer = cfg.plant.steer_hold == 'first_order'
-        self.controller = Controller(cfg.controller, self.plant.nominal,
-                                     self.reference.model, cfg.plant.form,
-                                     cfg.plant.max_step_s, self.first_order_steer, self.n,
-                                     predictive_law(cfg, self.n))
+        self.controller = Controller(
+            cfg.controller,
+            self.plant.nominal,
+            self.reference.model,
+            cfg.plant.form,
+            cfg.plant.max_step_s,
+            self.first_order_steer,
+            self.n,
+            predictive_law(cfg, self.n),
+        )
         self.k = 0
         self._driver_next = self.driver.sample(0.0)
         self._v_x_prev: Any = None
@@ -529,8 +624,7 @@ class ClosedLoop:
         steer, dd_meas = self._driver_next
         self._driver_next = self.driver.sample((self.k + 1) * h)
         delta_d = steer.road_wheel_rad
-        delta_d_next = self._driver_next[0].road_wheel_rad if self.first_order_steer \
-            else delta_d
+        delta_d_next = self._driver_next[0].road_wheel_rad if self.first_order_steer else delta_d
         plant = self.plant
         true_ch = plant.truth(delta_d)
         meas = self.sensors.measure(t, true_ch)._replace(road_wheel_angle=dd_meas)
@@ -538,8 +632,13 @@ class ClosedLoop:
         v_x_ref = meas.tractor_v_x if self._v_x_prev is None else self._v_x_prev
         self._v_x_prev = meas.tractor_v_x
         r, r_dot = self.reference.follow(dd_meas, v_x_ref)
-        m = Measurement(meas.tractor_v_y, meas.tractor_yaw_rate, meas.implement_yaw_rate,
-                        meas.hitch_angle, meas.tractor_v_x)
+        m = Measurement(
+            meas.tractor_v_y,
+            meas.tractor_yaw_rate,
+            meas.implement_yaw_rate,
+            meas.hitch_angle,
+            meas.tractor_v_x,
+        )
         obs = None
         if self.observer is not None:
             obs = self.observer.update(meas)
@@ -547,8 +646,13 @@ class ClosedLoop:
                 obs = scalar_estimate(obs)
             # The observer's tractor motion; the implement as measured (what controller_node
             # receives).
-            m = Measurement(obs.v_y, obs.yaw_rate, m.implement_yaw_rate_rps, m.hitch_angle_rad,
-                            self.observer.v_x_mps)
+            m = Measurement(
+                obs.v_y,
+                obs.yaw_rate,
+                m.implement_yaw_rate_rps,
+                m.hitch_angle_rad,
+                self.observer.v_x_mps,
+            )
             est = Estimate(obs.v_y - r[0], obs.d_y, obs.yaw_rate - r[1], obs.d_z)
         elif self.cfg.controller.mode == 'hosm':
             est = self.estimator.update(m.v_y_mps - r[0], m.yaw_rate_rps - r[1], h)
@@ -559,21 +663,42 @@ class ClosedLoop:
         if self.observer is not None:
             self.observer.set_commands(dd_meas, cmd.delta_c_rad, cmd.yaw_moment_nm)
         applied = plant.actuate(cmd.delta_c_rad, cmd.afs_force_n, cmd.yaw_moment_nm)
-        phi = (cmd.phi_y, cmd.phi_z) if self.sensors.ideal and self.driver.sensors.ideal \
-            and obs is None else None
-        truth = plant.ground_truth(delta_d, cmd.delta_c_rad, cmd.afs_force_n,
-                                   cmd.yaw_moment_nm, phi, applied)
+        phi = (
+            (cmd.phi_y, cmd.phi_z)
+            if self.sensors.ideal and self.driver.sensors.ideal and obs is None
+            else None
+        )
+        truth = plant.ground_truth(
+            delta_d, cmd.delta_c_rad, cmd.afs_force_n, cmd.yaw_moment_nm, phi, applied
+        )
         r_true = r if self.exact_reference_inputs else self.reference_true.r
-        record = TickRecord(t, steer, plant.x, r, r_dot, est, cmd, truth, meas, true_ch,
-                            (applied.afs_angle_rad[0], applied.yaw_moment_nm[0]),
-                            plant.ground, r_true, m)
+        record = TickRecord(
+            t,
+            steer,
+            plant.x,
+            r,
+            r_dot,
+            est,
+            cmd,
+            truth,
+            meas,
+            true_ch,
+            (applied.afs_angle_rad[0], applied.yaw_moment_nm[0]),
+            plant.ground,
+            r_true,
+            m,
+        )
         if not self.exact_reference_inputs:
             # The ideal tractor of the true inputs, at the true speed per substep.
-            vx_true = None if plant.conditions.speed.constant else \
-                plant.conditions.substeps(t, h / plant.n_sub, plant.n_sub)[0]
+            vx_true = (
+                None
+                if plant.conditions.speed.constant
+                else plant.conditions.substeps(t, h / plant.n_sub, plant.n_sub)[0]
+            )
             self.reference_true.advance(h, delta_d, delta_d_next, vx_true)
-        plant.advance(h, delta_d, delta_d_next, cmd.delta_c_rad, cmd.afs_force_n,
-                      cmd.yaw_moment_nm, applied)
+        plant.advance(
+            h, delta_d, delta_d_next, cmd.delta_c_rad, cmd.afs_force_n, cmd.yaw_moment_nm, applied
+        )
         self.k += 1
         return record
 

@@ -31,14 +31,20 @@ GATE_STATUS_NAME = 'controller_node: safety gate'
 
 # Reliable and volatile, every message kept: matches the controller's reliable volatile
 # publishers (a transient-local request would not match them).
-LIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+LIVE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_ALL,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 # The controller's by-wire evaluation outputs are best-effort (a reliable reader would not
 # match them).
-BEST_EFFORT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
-                             reliability=ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.VOLATILE)
+BEST_EFFORT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=200,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
 
 
 def _key(stamp: object) -> tuple[int, int]:
@@ -62,10 +68,10 @@ class GateMonitor(GraphNode):
         self.lock = threading.Lock()
         self.events: deque[str] = deque()
         self.t_first: float | None = None
-        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics,
-                                 LIVE_QOS)
-        self.commands_sub = self.create_subscription(Vector3Stamped, command_topic,
-                                                     self._on_command, LIVE_QOS)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, LIVE_QOS)
+        self.commands_sub = self.create_subscription(
+            Vector3Stamped, command_topic, self._on_command, LIVE_QOS
+        )
 
     def matched(self) -> bool:
         """Whether controller_node's status and commands reach this monitor already (its
@@ -133,13 +139,15 @@ class TruthMonitor(GraphNode):
             t0 = time.monotonic() - max(0.0, seconds_of(msg.header.stamp))
             if self.t_first is None or t0 < self.t_first:
                 self.t_first = t0
-            self.report.on_motion(_key(msg.header.stamp), seconds_of(msg.header.stamp),
-                                  t.linear.y, t.angular.z)
+            self.report.on_motion(
+                _key(msg.header.stamp), seconds_of(msg.header.stamp), t.linear.y, t.angular.z
+            )
 
     def _on_reference(self, msg: TwistStamped) -> None:
         with self.lock:
-            self.report.on_reference(_key(msg.header.stamp), msg.twist.linear.y,
-                                     msg.twist.angular.z)
+            self.report.on_reference(
+                _key(msg.header.stamp), msg.twist.linear.y, msg.twist.angular.z
+            )
 
     def _on_error(self, msg: TwistStamped) -> None:
         with self.lock:

@@ -24,8 +24,9 @@ class Console:
         Rewrite the status line in place; default: whether ``err`` is a terminal.
     """
 
-    def __init__(self, out: TextIO | None = None, err: TextIO | None = None,
-                 tty: bool | None = None) -> None:
+    def __init__(
+        self, out: TextIO | None = None, err: TextIO | None = None, tty: bool | None = None
+    ) -> None:
         self.out = out or sys.stdout
         self.err = err or sys.stderr
         if tty is None:
@@ -44,7 +45,7 @@ class Console:
         self._t_status = now
         if self.tty:
             # one physical line: a wrapped line cannot be rewritten with a carriage return
-            text = text[:max(20, shutil.get_terminal_size().columns - 1)]
+            text = text[: max(20, shutil.get_terminal_size().columns - 1)]
             self.err.write('\r' + text.ljust(self._width))
             self._width = len(text)
         else:

@@ -22,9 +22,15 @@ from ..core.safety import CHANNELS, REASONS, required_channels
 
 ENGAGED = 'ENGAGED'
 FAULT = 'FAULT'
-SHORT = {'tractor_twist': 'twist', 'implement_twist': 'impl', 'hitch_angle': 'hitch',
-         'road_wheel_angle': 'wheel', 'reference': 'ref', 'estimate': 'est',
-         'tractor_accel': 'accel'}
+SHORT = {
+    'tractor_twist': 'twist',
+    'implement_twist': 'impl',
+    'hitch_angle': 'hitch',
+    'road_wheel_angle': 'wheel',
+    'reference': 'ref',
+    'estimate': 'est',
+    'tractor_accel': 'accel',
+}
 """Short names of the gate's input channels for the status line."""
 TRACTOR_INPUTS = ('tractor_twist', 'implement_twist', 'hitch_angle', 'road_wheel_angle')
 """The channels a tractor's bus feeds (the reference and estimate come from our nodes)."""
@@ -71,14 +77,20 @@ class GateSnapshot:
         kv = dict(pairs)
         stale = tuple(s.strip() for s in kv.get('stale_channels', '').split(',') if s.strip())
         return cls(
-            t_s=_float(kv.get('t_s')), state=kv.get('state', ''), level=kv.get('level', ''),
-            message=kv.get('message', ''), stale_channels=stale,
-            ticks_engaged=_int(kv.get('ticks_engaged')), law_faults=_int(kv.get('law_faults')),
+            t_s=_float(kv.get('t_s')),
+            state=kv.get('state', ''),
+            level=kv.get('level', ''),
+            message=kv.get('message', ''),
+            stale_channels=stale,
+            ticks_engaged=_int(kv.get('ticks_engaged')),
+            law_faults=_int(kv.get('law_faults')),
             clock_faults=_int(kv.get('clock_faults')),
             ages_s={ch: _float(kv.get(f'{ch}.age_s')) for ch in CHANNELS},
             accepted={ch: _int(kv.get(f'{ch}.accepted')) for ch in CHANNELS},
-            rejected={ch: {r: _int(kv.get(f'{ch}.rejected.{r}')) for r in REASONS}
-                      for ch in CHANNELS})
+            rejected={
+                ch: {r: _int(kv.get(f'{ch}.rejected.{r}')) for r in REASONS} for ch in CHANNELS
+            },
+        )
 
 
 @dataclass
@@ -156,8 +168,11 @@ class GateReport:
     @property
     def t_last_s(self) -> float:
         """The gate's latest time seen: its last status or its last command."""
-        times = [t for t in (self.last.t_s if self.last else math.nan, self.t_command_s)
-                 if math.isfinite(t)]
+        times = [
+            t
+            for t in (self.last.t_s if self.last else math.nan, self.t_command_s)
+            if math.isfinite(t)
+        ]
         return max(times) if times else math.nan
 
     def time_engaged_s(self) -> float:
@@ -171,61 +186,75 @@ class GateReport:
         """A status arrived and none of the tractor's inputs was ever received."""
         snap = self.last
         return snap is not None and all(
-            not math.isfinite(snap.ages_s.get(ch, math.nan)) and
-            sum(snap.rejected.get(ch, {}).values()) == 0
-            for ch in self.channels if ch in TRACTOR_INPUTS)
+            not math.isfinite(snap.ages_s.get(ch, math.nan))
+            and sum(snap.rejected.get(ch, {}).values()) == 0
+            for ch in self.channels
+            if ch in TRACTOR_INPUTS
+        )
 
     def status_line(self) -> str:
         """``gate STATE | input ages (ms) ... | commands ...``: the latest of everything."""
         snap = self.last
         if snap is None:
             return 'gate: no status from controller_node yet'
-        ages = ', '.join(f'{SHORT.get(ch, ch)} {_age_ms(snap.ages_s.get(ch, math.nan))}'
-                         for ch in self.channels)
+        ages = ', '.join(
+            f'{SHORT.get(ch, ch)} {_age_ms(snap.ages_s.get(ch, math.nan))}' for ch in self.channels
+        )
         if self.commands:
-            cmd = (f'AFS {self.afs_rad * RAD_TO_DEG:+.3f} deg, RTV '
-                   f'{self.yaw_moment_nm:+.0f} N m')
+            cmd = f'AFS {self.afs_rad * RAD_TO_DEG:+.3f} deg, RTV {self.yaw_moment_nm:+.0f} N m'
         else:
             cmd = 'no command received yet'
-        return (f'gate {snap.state} {self.clock(self.t_last_s)} | input ages ms: {ages} | '
-                f'{cmd} | engaged {self.time_engaged_s():.1f} s')
+        return (
+            f'gate {snap.state} {self.clock(self.t_last_s)} | input ages ms: {ages} | '
+            f'{cmd} | engaged {self.time_engaged_s():.1f} s'
+        )
 
     def summary(self) -> list[str]:
         """The run's gate summary: time engaged, faults, rejected samples per input."""
         snap = self.last
         if snap is None:
-            return ['safety gate: no status received from controller_node '
-                    '(did it start? see its log)']
+            return [
+                'safety gate: no status received from controller_node (did it start? see its log)'
+            ]
         span = self.t_last_s - self.t_first_s
         share = f' ({100.0 * self.time_engaged_s() / span:.0f} %)' if span > 0 else ''
-        lines = [f'safety gate over {span:.2f} s of operation (from the first command): '
-                 f'engaged {self.time_engaged_s():.2f} s{share}, {snap.ticks_engaged} '
-                 f'commands engaged; last state {snap.state}']
+        lines = [
+            f'safety gate over {span:.2f} s of operation (from the first command): '
+            f'engaged {self.time_engaged_s():.2f} s{share}, {snap.ticks_engaged} '
+            f'commands engaged; last state {snap.state}'
+        ]
         startup = sum(f.startup for f in self.faults)
-        lines.append(f'  faults: {len(self.faults)}'
-                     + (f' ({startup} at start-up, before every input had arrived)'
-                        if startup else '')
-                     + (': each entry into FAULT with its reason' if self.faults else ''))
+        lines.append(
+            f'  faults: {len(self.faults)}'
+            + (f' ({startup} at start-up, before every input had arrived)' if startup else '')
+            + (': each entry into FAULT with its reason' if self.faults else '')
+        )
         for f in self.faults[:MAX_LISTED_FAULTS]:
-            lines.append(f'    {self.clock(f.t_s)}{" (start-up)" if f.startup else ""}: '
-                         f'{f.message}')
+            lines.append(
+                f'    {self.clock(f.t_s)}{" (start-up)" if f.startup else ""}: {f.message}'
+            )
         if len(self.faults) > MAX_LISTED_FAULTS:
             lines.append(f'    ... and {len(self.faults) - MAX_LISTED_FAULTS} more')
-        lines.append(f'  law faults (non-finite request) {snap.law_faults}, clock faults '
-                     f'{snap.clock_faults}')
+        lines.append(
+            f'  law faults (non-finite request) {snap.law_faults}, clock faults {snap.clock_faults}'
+        )
         lines.append('  input samples accepted / rejected:')
         for ch in self.channels:
             bad = snap.rejected.get(ch, {})
             n_bad = sum(bad.values())
             why = ', '.join(f'{r} {n}' for r, n in bad.items() if n)
-            lines.append(f'    {ch:<17} {snap.accepted.get(ch, 0):8d} / {n_bad:<6d}'
-                         + (f' ({why})' if why else ''))
+            lines.append(
+                f'    {ch:<17} {snap.accepted.get(ch, 0):8d} / {n_bad:<6d}'
+                + (f' ({why})' if why else '')
+            )
         if self.commands:
-            lines.append(f'  commands: {self.commands} received, peak |AFS| '
-                         f'{self.peak_afs_rad * RAD_TO_DEG:.3f} deg, peak |RTV| '
-                         f'{self.peak_yaw_moment_nm:.0f} N m; last AFS '
-                         f'{self.afs_rad * RAD_TO_DEG:+.3f} deg, RTV '
-                         f'{self.yaw_moment_nm:+.0f} N m')
+            lines.append(
+                f'  commands: {self.commands} received, peak |AFS| '
+                f'{self.peak_afs_rad * RAD_TO_DEG:.3f} deg, peak |RTV| '
+                f'{self.peak_yaw_moment_nm:.0f} N m; last AFS '
+                f'{self.afs_rad * RAD_TO_DEG:+.3f} deg, RTV '
+                f'{self.yaw_moment_nm:+.0f} N m'
+            )
         else:
             lines.append('  commands: none received on controller/command_stamped')
         return lines
@@ -280,8 +309,9 @@ class TrackingReport:
     def on_controller_error(self, e_y_mps: float, e_z_rps: float) -> None:
         self.measured.add(e_y_mps, e_z_rps)
 
-    def _pair(self, key: object, value: tuple[float, float], mine: dict, other: dict,
-              sign: float) -> None:
+    def _pair(
+        self, key: object, value: tuple[float, float], mine: dict, other: dict, sign: float
+    ) -> None:
         peer = other.pop(key, None)
         if peer is None:
             mine[key] = value
@@ -292,21 +322,30 @@ class TrackingReport:
         t = self.truth
         if t.n == 0:
             return ['stand-in tracking: no paired samples of odom and ground_truth/reference']
-        lines = [f'stand-in tracking over {self.t_sim_s:.2f} s simulated ({t.n} ticks; true '
-                 'motion against the ideal tractor of the true inputs):',
-                 f'  lateral velocity error  RMS {t.rms(0):.3e} m/s   max {t.max_abs[0]:.3e} m/s',
-                 f'  yaw rate error          RMS {t.rms(1):.3e} rad/s max {t.max_abs[1]:.3e} '
-                 'rad/s']
+        lines = [
+            f'stand-in tracking over {self.t_sim_s:.2f} s simulated ({t.n} ticks; true '
+            'motion against the ideal tractor of the true inputs):',
+            f'  lateral velocity error  RMS {t.rms(0):.3e} m/s   max {t.max_abs[0]:.3e} m/s',
+            f'  yaw rate error          RMS {t.rms(1):.3e} rad/s max {t.max_abs[1]:.3e} rad/s',
+        ]
         m = self.measured
         if m.n:
-            lines.append(f'  error the controller measured ({m.n} law evaluations): RMS e_y '
-                         f'{m.rms(0):.3e} m/s, RMS e_z {m.rms(1):.3e} rad/s')
+            lines.append(
+                f'  error the controller measured ({m.n} law evaluations): RMS e_y '
+                f'{m.rms(0):.3e} m/s, RMS e_z {m.rms(1):.3e} rad/s'
+            )
         return lines
 
     def metrics(self) -> dict[str, float]:
         """The figures of :meth:`summary` by name (SI units)."""
         t, m = self.truth, self.measured
-        return {'ticks': t.n, 'rms_e_y_mps': t.rms(0), 'max_abs_e_y_mps': t.max_abs[0],
-                'rms_e_z_rps': t.rms(1), 'max_abs_e_z_rps': t.max_abs[1],
-                'controller_rms_e_y_mps': m.rms(0), 'controller_rms_e_z_rps': m.rms(1),
-                'simulated_s': self.t_sim_s}
+        return {
+            'ticks': t.n,
+            'rms_e_y_mps': t.rms(0),
+            'max_abs_e_y_mps': t.max_abs[0],
+            'rms_e_z_rps': t.rms(1),
+            'max_abs_e_z_rps': t.max_abs[1],
+            'controller_rms_e_y_mps': m.rms(0),
+            'controller_rms_e_z_rps': m.rms(1),
+            'simulated_s': self.t_sim_s,
+        }

@@ -17,8 +17,8 @@ from ..ros.node import Finished, report_published
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv if argv is None else argv)
-    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
-    mine = argv[1:len(argv) - len(ros_args)]
+    ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
+    mine = argv[1 : len(argv) - len(ros_args)]
     parser = argparse.ArgumentParser(prog='graph_process', description=__doc__)
     parser.add_argument('nodes', nargs='+', choices=GRAPH_NODES)
     args = parser.parse_args(mine)

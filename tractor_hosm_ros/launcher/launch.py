@@ -66,12 +66,16 @@ predictive law's observer also reads TRACTOR_ACCEL."""
 def by_wire_inputs(cfg: Config) -> tuple[str, ...]:
     """The tractor topics the by-wire nodes of ``cfg``'s controller mode read."""
     return BY_WIRE_INPUTS + ((TRACTOR_ACCEL,) if cfg.controller.mode == 'predictive' else ())
+
+
 STARTUP_MEASURED_S = (8.0, 8.4)
 """The start-up, launch to first tick, median and maximum (s), recorded or not (the larger of
 each): doc/benchmarks.md, *Start-up* (``benchmarks/startup.py``); a test keeps them equal."""
-STARTUP_NOTE = (f'the start-up takes {STARTUP_MEASURED_S[0]:.1f} s (median), at most '
-                f'{STARTUP_MEASURED_S[1]:.1f} s measured on a 2-core machine, recorded or not: '
-                'Python and rclpy in every process, DDS discovery')
+STARTUP_NOTE = (
+    f'the start-up takes {STARTUP_MEASURED_S[0]:.1f} s (median), at most '
+    f'{STARTUP_MEASURED_S[1]:.1f} s measured on a 2-core machine, recorded or not: '
+    'Python and rclpy in every process, DDS discovery'
+)
 
 
 @dataclass
@@ -132,40 +136,53 @@ def check_options(opt: LaunchOptions) -> None:
     flag = '--stand-in' if opt.stand_in else '--by-wire'
     if by_wire:
         if opt.mode is not None:
-            problems.append(f'--mode: {flag} fixes the mode (the controller on the wall clock'
-                            + (', the stand-in tractor in realtime)' if opt.stand_in else ')'))
+            problems.append(
+                f'--mode: {flag} fixes the mode (the controller on the wall clock'
+                + (', the stand-in tractor in realtime)' if opt.stand_in else ')')
+            )
         if opt.rate_factor is not None:
             problems.append(f'--rate-factor: {flag} runs on the wall clock, at real time')
         if opt.csv or opt.json:
-            problems.append(f'--csv/--json: {flag} assembles no per-tick rows (the bus has no '
-                            'ticks); record the run with --record DIR')
+            problems.append(
+                f'--csv/--json: {flag} assembles no per-tick rows (the bus has no '
+                'ticks); record the run with --record DIR'
+            )
         if opt.single_process:
-            problems.append(f'--single-process: not with {flag} (each by-wire node runs in '
-                            'its own process with its own timing options)')
+            problems.append(
+                f'--single-process: not with {flag} (each by-wire node runs in '
+                'its own process with its own timing options)'
+            )
     if opt.by_wire and not opt.stand_in:
         if opt.duration is not None:
-            problems.append('--duration: simulated time, but --by-wire runs on the wall '
-                            'clock until Ctrl-C; use --duration-wall SECONDS')
+            problems.append(
+                '--duration: simulated time, but --by-wire runs on the wall '
+                'clock until Ctrl-C; use --duration-wall SECONDS'
+            )
         if opt.plant is not None:
-            problems.append('--plant: --by-wire runs no simulated plant (add --stand-in for '
-                            'one)')
+            problems.append('--plant: --by-wire runs no simulated plant (add --stand-in for one)')
         if opt.external_readers:
             problems.append('--external-readers: --by-wire runs no sim_node to wait for them')
     if not by_wire and opt.rate_factor is not None and (opt.mode or 'lockstep') != 'realtime':
-        problems.append('--rate-factor: applies to --mode realtime only (lockstep runs as '
-                        'fast as the graph can)')
+        problems.append(
+            '--rate-factor: applies to --mode realtime only (lockstep runs as '
+            'fast as the graph can)'
+        )
     if not opt.record_rows and not by_wire and (opt.csv or opt.json):
         problems.append('--csv/--json: --no-rows assembles no rows to write')
     if opt.record is None:
-        for name, value in (('--record-topics', opt.record_topics),
-                            ('--record-compression', opt.record_compression)):
+        for name, value in (
+            ('--record-topics', opt.record_topics),
+            ('--record-compression', opt.record_compression),
+        ):
             if value:
                 problems.append(f'{name}: needs --record DIR')
         if opt.record_flush != LaunchOptions.record_flush:
             problems.append('--record-flush: needs --record DIR')
     if not opt.foxglove:
-        for name, value in (('--foxglove-port', opt.foxglove_port),
-                            ('--foxglove-host', opt.foxglove_host)):
+        for name, value in (
+            ('--foxglove-port', opt.foxglove_port),
+            ('--foxglove-host', opt.foxglove_host),
+        ):
             if value is not None:
                 problems.append(f'{name}: needs --foxglove')
     if problems:
@@ -200,9 +217,12 @@ class Launch:
                 opt.config = BY_WIRE_CONFIG
             opt.record_rows = False  # no simulated ticks to assemble
         overrides: dict[str, Any] = dict(opt.set or [])
-        for key, value in (('controller.mode', opt.controller), ('plant.model', opt.plant),
-                           ('controller.period_s', opt.period),
-                           ('scenario.duration_s', opt.duration)):
+        for key, value in (
+            ('controller.mode', opt.controller),
+            ('plant.model', opt.plant),
+            ('controller.period_s', opt.period),
+            ('scenario.duration_s', opt.duration),
+        ):
             if value is not None:
                 overrides[key] = value
         # Refuse bad input before anything starts.
@@ -212,18 +232,21 @@ class Launch:
         if opt.nodes:
             self.nodes: tuple[str, ...] = tuple(opt.nodes)
         elif self.by_wire:
-            self.nodes = tuple(n for n in BY_WIRE_NODES
-                               if n != 'estimator_node'
-                               or self.cfg.controller.mode in ESTIMATOR_MODES)
+            self.nodes = tuple(
+                n
+                for n in BY_WIRE_NODES
+                if n != 'estimator_node' or self.cfg.controller.mode in ESTIMATOR_MODES
+            )
             if opt.stand_in:
                 self.nodes = ('steer_node', *self.nodes, 'sim_node')
         else:
-            self.nodes = tuple(n for n in GRAPH_NODES
-                               if n != 'estimator_node'
-                               or self.cfg.controller.mode in ESTIMATOR_MODES)
+            self.nodes = tuple(
+                n
+                for n in GRAPH_NODES
+                if n != 'estimator_node' or self.cfg.controller.mode in ESTIMATOR_MODES
+            )
         if opt.record is not None and opt.record.exists():
-            raise ConfigError(f'--record {opt.record}: exists already; refusing to overwrite '
-                              'a bag')
+            raise ConfigError(f'--record {opt.record}: exists already; refusing to overwrite a bag')
         if opt.foxglove:
             from ..bag.foxglove import check_view
 
@@ -235,9 +258,12 @@ class Launch:
         # it (scenario presets expanded, overrides applied), plus the base file's node
         # sections.
         self.parameters = write_parameter_file(
-            self.log_dir / 'parameters.yaml', self.cfg, node_sections(resolved.base),
+            self.log_dir / 'parameters.yaml',
+            self.cfg,
+            node_sections(resolved.base),
             header=f'Parameters of this run, resolved from {resolved.base}'
-                   + (f' and the scenario {self.scenario.path}' if self.scenario else ''))
+            + (f' and the scenario {self.scenario.path}' if self.scenario else ''),
+        )
         self._stop_signal: int | None = None
         self._t_starting = -1e9
         self.cut_by_wall = False
@@ -254,36 +280,54 @@ class Launch:
         first ticks. The reference follows the measured speed in a simulated run (not by
         wire); the graph test compares this count with the nodes' subscriptions.
         """
-        return (('controller_node' in self.nodes) + ('estimator_node' in self.nodes)
-                + ('reference_node' in self.nodes and not self.by_wire)
-                + bool(self.opt.record_rows) + bool(self.opt.record)
-                + self.opt.external_readers)
+        return (
+            ('controller_node' in self.nodes)
+            + ('estimator_node' in self.nodes)
+            + ('reference_node' in self.nodes and not self.by_wire)
+            + bool(self.opt.record_rows)
+            + bool(self.opt.record)
+            + self.opt.external_readers
+        )
 
     def commands(self) -> list[tuple[str, list[str]]]:
         """``(name, argv)`` of every process to start, the recorder first."""
         py = [sys.executable, '-m']
         opt = self.opt
-        sim_opts = {'mode': self.mode, 'rate_factor': self.rate_factor,
-                    'min_tractor_subscribers': self.tractor_readers(),
-                    'observed': bool(opt.record_rows
-                                     or (opt.record and not opt.record_topics))}
+        sim_opts = {
+            'mode': self.mode,
+            'rate_factor': self.rate_factor,
+            'min_tractor_subscribers': self.tractor_readers(),
+            'observed': bool(opt.record_rows or (opt.record and not opt.record_topics)),
+        }
         remaps = opt.remap or []
         out = []
         if opt.record:
             rec: dict[str, Any] = {
                 'use_sim_time': 'sim_node' in self.nodes and not self.by_wire,
-                'bag_path': str(opt.record), 'flush_period_s': float(opt.record_flush),
-                'status_period_s': 0.25}
+                'bag_path': str(opt.record),
+                'flush_period_s': float(opt.record_flush),
+                'status_period_s': 0.25,
+            }
             if opt.record_compression:
                 rec['compression'] = opt.record_compression
             if opt.record_topics:
                 rec['topics'] = ','.join(opt.record_topics)
-            out.append(('recorder_node', py + [NODES['recorder_node'].module]
-                        + ros_args(self.parameters, rec, remaps)))
+            out.append(
+                (
+                    'recorder_node',
+                    py + [NODES['recorder_node'].module] + ros_args(self.parameters, rec, remaps),
+                )
+            )
         if opt.single_process:
             extra = sim_opts if 'sim_node' in self.nodes else {}
-            return out + [('graph', py + ['tractor_hosm_ros.launcher.graph_process', *self.nodes]
-                           + ros_args(self.parameters, extra, remaps))]
+            return out + [
+                (
+                    'graph',
+                    py
+                    + ['tractor_hosm_ros.launcher.graph_process', *self.nodes]
+                    + ros_args(self.parameters, extra, remaps),
+                )
+            ]
         for name in self.nodes:
             params: dict[str, Any] = {}
             if name == 'sim_node':
@@ -294,8 +338,9 @@ class Launch:
                 params.update({'use_sim_time': True, 'lookahead_ticks': 0})
             else:
                 params['use_sim_time'] = 'sim_node' in self.nodes
-            out.append((name, py + [NODES[name].module]
-                        + ros_args(self.parameters, params, remaps)))
+            out.append(
+                (name, py + [NODES[name].module] + ros_args(self.parameters, params, remaps))
+            )
         return out
 
     def foxglove_parameters(self) -> dict[str, Any]:
@@ -303,8 +348,11 @@ class Launch:
         from ..bag.foxglove import foxglove_address
 
         host, port = foxglove_address(self.opt.foxglove_host, self.opt.foxglove_port)
-        return {'host': host, 'port': port,
-                'sim_time': 'sim_node' in self.nodes and not self.by_wire}
+        return {
+            'host': host,
+            'port': port,
+            'sim_time': 'sim_node' in self.nodes and not self.by_wire,
+        }
 
     def remapped(self, topic: str) -> str:
         """Absolute name of ``topic`` after the launcher's remappings."""
@@ -392,13 +440,18 @@ class Launch:
         self.console.event(
             f'starting {", ".join(names)} '
             f'({"one process" if self.opt.single_process else "one process each"}); logs in '
-            f'{self.log_dir}\n  ({STARTUP_NOTE})')
+            f'{self.log_dir}\n  ({STARTUP_NOTE})'
+        )
         if self.by_wire:
             self.console.event(
                 '  by-wire: every change of the safety gate is printed with its reason, a '
                 'status line every second; Ctrl-C stops (the commands ramp to zero)'
-                + (f'; stops after {self.opt.duration_wall:g} s of operation'
-                   if self.opt.duration_wall else ''))
+                + (
+                    f'; stops after {self.opt.duration_wall:g} s of operation'
+                    if self.opt.duration_wall
+                    else ''
+                )
+            )
         if self.opt.foxglove:
             from ..bag.foxglove import foxglove_view_note
 
@@ -416,13 +469,18 @@ class Launch:
                 if not ok:
                     self._starting(observers.waiting_for)
                 return ok
+
             return check
+
         startup = observers.startup
-        if startup is not None and not wait_until(shown(startup.ready), START_TIMEOUT_S,
-                                                  abort=died):
+        if startup is not None and not wait_until(
+            shown(startup.ready), START_TIMEOUT_S, abort=died
+        ):
             if not died():
-                return (f'error: start-up: after {START_TIMEOUT_S:g} s still '
-                        f'{startup.describe()}; logs in {self.log_dir}')
+                return (
+                    f'error: start-up: after {START_TIMEOUT_S:g} s still '
+                    f'{startup.describe()}; logs in {self.log_dir}'
+                )
         if observers.gate is not None and any(c[0] == 'sim_node' for c in cmds):
             # The stand-in: the gate's first changes come with the simulator's first ticks;
             # the monitor must hear them (the controller's status is not latched).
@@ -461,14 +519,17 @@ class Launch:
                 continue
             if not running:
                 running = True
-                self.console.event(f'running: {observers.first_what()} '
-                                   f'{t_op - self.t_launch:.1f} s after the launch')
+                self.console.event(
+                    f'running: {observers.first_what()} '
+                    f'{t_op - self.t_launch:.1f} s after the launch'
+                )
             for line in observers.take_events():
                 self.console.event(line)
             if self.opt.duration_wall and now - t_op >= self.opt.duration_wall:
                 self.cut_by_wall = True
-                self.console.event(f'stopping: --duration-wall {self.opt.duration_wall:g} s '
-                                   f'of operation reached')
+                self.console.event(
+                    f'stopping: --duration-wall {self.opt.duration_wall:g} s of operation reached'
+                )
                 return ExitCode.OK
             if now - last_status >= STATUS_PERIOD_S:
                 last_status = now
@@ -499,31 +560,42 @@ class Launch:
         if self.cut_by_wall:
             self.console.event(
                 f'stopped at the wall-time limit: {k} of {expected} ticks '
-                f'({k * cfg.controller.period_s:g} of {cfg.scenario.duration_s:g} s simulated)')
+                f'({k * cfg.controller.period_s:g} of {cfg.scenario.duration_s:g} s simulated)'
+            )
             if k == 0:
                 self.console.event('no complete tick was logged: no metrics')
                 return ExitCode.OK
             expected = k
         if k != expected:
-            self.console.error(f'error: recorded {k} of {expected} ticks; tick {k} lacks '
-                               f'{", ".join(logger.missing())}; first ticks seen: '
-                               f'{logger.assembler.inputs.first_seen}')
+            self.console.error(
+                f'error: recorded {k} of {expected} ticks; tick {k} lacks '
+                f'{", ".join(logger.missing())}; first ticks seen: '
+                f'{logger.assembler.inputs.first_seen}'
+            )
             return ExitCode.FAILED
         m = metrics_of_columns(cols, cfg.controller.mode in ESTIMATOR_MODES)
-        m.update({'controller': cfg.controller.mode, 'plant': cfg.plant.model,
-                  'plant_form': cfg.plant.form, 'period_s': cfg.controller.period_s,
-                  'scenario': cfg.scenario.name,
-                  'duration_s': expected * cfg.controller.period_s, 'ticks': expected,
-                  'success': True,
-                  'message': 'stopped at the wall-time limit' if self.cut_by_wall
-                  else 'completed',
-                  'any_limit_saturated': None, 'saturated_ticks': None,
-                  'wall_time_s': wall_s,
-                  'real_time_factor': expected * cfg.controller.period_s / wall_s,
-                  'processes': 'single' if self.opt.single_process else 'multi',
-                  'sim_mode': self.mode})
-        self.console.event(format_metrics(m, f'over the ROS graph ({m["processes"]}-process, '
-                                             f'{self.mode})'))
+        m.update(
+            {
+                'controller': cfg.controller.mode,
+                'plant': cfg.plant.model,
+                'plant_form': cfg.plant.form,
+                'period_s': cfg.controller.period_s,
+                'scenario': cfg.scenario.name,
+                'duration_s': expected * cfg.controller.period_s,
+                'ticks': expected,
+                'success': True,
+                'message': 'stopped at the wall-time limit' if self.cut_by_wall else 'completed',
+                'any_limit_saturated': None,
+                'saturated_ticks': None,
+                'wall_time_s': wall_s,
+                'real_time_factor': expected * cfg.controller.period_s / wall_s,
+                'processes': 'single' if self.opt.single_process else 'multi',
+                'sim_mode': self.mode,
+            }
+        )
+        self.console.event(
+            format_metrics(m, f'over the ROS graph ({m["processes"]}-process, {self.mode})')
+        )
         if self.opt.csv:
             write_csv(self.opt.csv, cols)
             self.console.event(f'CSV ({expected} rows): {self.opt.csv}')
@@ -538,12 +610,12 @@ def recorder_summary(log_tail: str, bag: pathlib.Path | None) -> list[str]:
     lines = log_tail.splitlines()
     first = next((i for i, line in enumerate(lines) if '[recorder_node] closed' in line), None)
     if first is None:
-        return [f'bag: {bag} (the recorder printed no closing report; its log is in the log '
-                'directory)']
-    head, rest = lines[first], lines[first + 1:]
+        return [
+            f'bag: {bag} (the recorder printed no closing report; its log is in the log directory)'
+        ]
+    head, rest = lines[first], lines[first + 1 :]
     out = [head.replace('[recorder_node] ', 'bag: ', 1)]
-    out += [line for line in rest if not re.match(r'\s+\d+\s+/', line)
-            and not line.startswith('[')]
+    out += [line for line in rest if not re.match(r'\s+\d+\s+/', line) and not line.startswith('[')]
     out.append(f'  per topic: tractor-hosm bag info {bag}')
     return out
 
@@ -554,8 +626,7 @@ def _foxglove_node(parameters: dict[str, Any]) -> Any:
 
     from ..nodes.foxglove_node import FoxgloveNode
 
-    node = FoxgloveNode(parameter_overrides=[Parameter(k, value=v)
-                                             for k, v in parameters.items()])
+    node = FoxgloveNode(parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
     node.report_on_close = False  # one line in the launcher's summary instead
     return node
 
@@ -576,44 +647,60 @@ class _Observers:
 
         self.launch = launch
         nodes = launch.nodes
-        self.logger = RunLogger(launch.cfg, 'estimator_node' in nodes) \
-            if launch.opt.record_rows else None
+        self.logger = (
+            RunLogger(launch.cfg, 'estimator_node' in nodes) if launch.opt.record_rows else None
+        )
         self.monitor = RecorderMonitor() if launch.opt.record else None
         self.all_started = False
         self.waiting_gate = False
         self.gate = self.truth = None
         if launch.by_wire and 'controller_node' in nodes:
             channels = required_channels(launch.cfg.controller.mode)
-            self.gate = GateMonitor(GateReport(channels=channels),
-                                    launch.remapped(COMMAND_STAMPED))
+            self.gate = GateMonitor(GateReport(channels=channels), launch.remapped(COMMAND_STAMPED))
         if launch.by_wire and 'sim_node' in nodes:
-            self.truth = TruthMonitor(TrackingReport(), launch.remapped(ODOM),
-                                      launch.remapped(TRUE_REFERENCE),
-                                      launch.remapped(TRACKING_ERROR))
+            self.truth = TruthMonitor(
+                TrackingReport(),
+                launch.remapped(ODOM),
+                launch.remapped(TRUE_REFERENCE),
+                launch.remapped(TRACKING_ERROR),
+            )
         # The live view runs here, not in a process of its own: its readers then share the
         # deliveries the row logger already receives (one per process and sample), so a
         # client costs the lockstep's publishers next to nothing (doc/foxglove.md).
-        self.foxglove = _foxglove_node(launch.foxglove_parameters()) \
-            if launch.opt.foxglove else None
-        self.nodes = [n for n in (self.logger, self.monitor, self.gate, self.truth,
-                                  self.foxglove) if n is not None]
+        self.foxglove = (
+            _foxglove_node(launch.foxglove_parameters()) if launch.opt.foxglove else None
+        )
+        self.nodes = [
+            n
+            for n in (self.logger, self.monitor, self.gate, self.truth, self.foxglove)
+            if n is not None
+        ]
         # sim_node starts last once the logger sees the others' writers (not in one process:
         # it starts with them); any start-up waits for the recorder to subscribe to them.
         separate = not launch.opt.single_process
         logger = self.logger if separate and 'sim_node' in nodes else None
         monitor = self.monitor if separate else None
-        self.startup = StartupWatch(launch.publishers(), launch.remapped, self.nodes[0],
-                                    logger, monitor, launch.opt.record_topics) \
-            if logger is not None or monitor is not None else None
+        self.startup = (
+            StartupWatch(
+                launch.publishers(),
+                launch.remapped,
+                self.nodes[0],
+                logger,
+                monitor,
+                launch.opt.record_topics,
+            )
+            if logger is not None or monitor is not None
+            else None
+        )
         self.executor = make_executor()
         for node in self.nodes:
             self.executor.add_node(node)
         self.done = threading.Event()
 
         def spin() -> None:
-            while rclpy.ok() and not self.done.is_set() and \
-                    not any(n.failure for n in self.nodes):
+            while rclpy.ok() and not self.done.is_set() and not any(n.failure for n in self.nodes):
                 self.executor.spin_once(timeout_sec=0.1)
+
         self.thread = threading.Thread(target=spin, daemon=True)
         self.thread.start()
 
@@ -651,11 +738,15 @@ class _Observers:
         if self.waiting_gate:
             return "waiting for controller_node's status to reach the launcher"
         if not self.all_started:
-            return self.startup.describe() if self.startup is not None else \
-                'waiting for the nodes to appear'
+            return (
+                self.startup.describe()
+                if self.startup is not None
+                else 'waiting for the nodes to appear'
+            )
         if 'sim_node' in launch.nodes and (self.logger or self.truth):
-            return first_tick_wait(self.nodes[0], launch.remapped(TRACTOR_TWIST),
-                                   launch.tractor_readers())
+            return first_tick_wait(
+                self.nodes[0], launch.remapped(TRACTOR_TWIST), launch.tractor_readers()
+            )
         return "waiting for controller_node's first status"
 
     def status_line(self, duration_s: float) -> str:
@@ -664,17 +755,20 @@ class _Observers:
         if self.logger is not None and self.logger.t_first:
             wall = time.monotonic() - self.logger.t_first
             rtf = self.logger.sim_time_s / wall if wall > 0 else 0.0
-            parts.append(f'  t = {self.logger.sim_time_s:7.2f} s of {duration_s:g} s   '
-                         f'real-time factor {rtf:5.2f}')
+            parts.append(
+                f'  t = {self.logger.sim_time_s:7.2f} s of {duration_s:g} s   '
+                f'real-time factor {rtf:5.2f}'
+            )
         if self.truth is not None:
             parts.append(f'tractor t = {self.truth.t_sim_s:6.2f} s of {duration_s:g} s')
         if self.gate is not None:
             parts.append(self.gate.status_line())
             if self.gate.no_input_yet():
-                topics = ', '.join(self.launch.remapped(t)
-                                   for t in by_wire_inputs(self.launch.cfg))
-                parts.append(f'no input received yet on {topics} (--remap maps them onto '
-                             "the tractor's topics)")
+                topics = ', '.join(self.launch.remapped(t) for t in by_wire_inputs(self.launch.cfg))
+                parts.append(
+                    f'no input received yet on {topics} (--remap maps them onto '
+                    "the tractor's topics)"
+                )
         return ' | '.join(parts) or f'  running ({", ".join(self.launch.nodes)})'
 
     def take_events(self) -> list[str]:
@@ -701,8 +795,8 @@ class _Observers:
             n = len(logger.rows)
             if n != state['n']:
                 state['n'], state['t'] = n, time.monotonic()
-            return n >= rows or bool(logger.failure) or \
-                time.monotonic() - state['t'] > quiet_s
+            return n >= rows or bool(logger.failure) or time.monotonic() - state['t'] > quiet_s
+
         wait_until(settled, timeout_s=3600.0)
 
     def failure(self) -> str | None:

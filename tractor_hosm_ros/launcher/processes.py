@@ -40,12 +40,13 @@ class Child:
 
     def failure(self, what: str) -> str:
         """An error message naming the process, its status and its last log lines."""
-        return (f'error: {self.name} {what} (exit status {self.proc.returncode}); '
-                f'its last log lines ({self.log_path}):\n{self.tail()}')
+        return (
+            f'error: {self.name} {what} (exit status {self.proc.returncode}); '
+            f'its last log lines ({self.log_path}):\n{self.tail()}'
+        )
 
 
-def ros_args(config: pathlib.Path, parameters: dict[str, Any], remaps: Sequence[str]
-             ) -> list[str]:
+def ros_args(config: pathlib.Path, parameters: dict[str, Any], remaps: Sequence[str]) -> list[str]:
     """``--ros-args`` for a node: the parameter file, node options and remappings."""
     args = ['--ros-args', '--params-file', str(config)]
     for name, value in parameters.items():
@@ -60,16 +61,26 @@ def start(name: str, cmd: list[str], log_dir: pathlib.Path) -> Child:
     """Start ``cmd`` in its own session (process group), output to ``log_dir/name.log``."""
     log_path = log_dir / f'{name}.log'
     log = log_path.open('w', encoding='utf-8')
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            start_new_session=True, env={**os.environ, 'PYTHONUNBUFFERED': '1'})
+    proc = subprocess.Popen(
+        cmd,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+        env={**os.environ, 'PYTHONUNBUFFERED': '1'},
+    )
     return Child(name, proc, log_path, log)
 
 
-def stop_all(children: list[Child], sigint_timeout_s: float = 5.0,
-             sigterm_timeout_s: float = 3.0) -> None:
+def stop_all(
+    children: list[Child], sigint_timeout_s: float = 5.0, sigterm_timeout_s: float = 3.0
+) -> None:
     """SIGINT every live child, escalate to SIGTERM then SIGKILL (whole process groups)."""
-    for sig, timeout in ((signal.SIGINT, sigint_timeout_s), (signal.SIGTERM, sigterm_timeout_s),
-                         (signal.SIGKILL, 5.0)):
+    for sig, timeout in (
+        (signal.SIGINT, sigint_timeout_s),
+        (signal.SIGTERM, sigterm_timeout_s),
+        (signal.SIGKILL, 5.0),
+    ):
         live = [c for c in children if c.running]
         if not live:
             break

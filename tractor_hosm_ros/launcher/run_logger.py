@@ -29,16 +29,19 @@ class RunLogger(GraphNode):
         super().__init__('run_logger')
         self.cfg = cfg
         observer = estimator and cfg.controller.mode == 'predictive'
-        topics = tuple(t for t in ROW_STAMPED + ROW_ORDERED
-                       if (estimator or not t.startswith('estimator/'))
-                       and (observer or t != ESTIMATE_STATE))
+        topics = tuple(
+            t
+            for t in ROW_STAMPED + ROW_ORDERED
+            if (estimator or not t.startswith('estimator/')) and (observer or t != ESTIMATE_STATE)
+        )
         self.assembler = RowAssembler(cfg.controller.period_s, topics)
         self.subscriptions_by_topic: dict[str, Subscription] = {}
         self.sim_time_s = 0.0
         self.t_first: float | None = None
         for topic in topics:
             self.subscriptions_by_topic[topic] = self.create_subscription(
-                message_class(TOPIC_TYPES[topic]), topic, self._on(topic), OBSERVER_QOS)
+                message_class(TOPIC_TYPES[topic]), topic, self._on(topic), OBSERVER_QOS
+            )
         self.create_subscription(Clock, CLOCK, self._on_clock, CLOCK_QOS)
 
     @property
@@ -47,8 +50,12 @@ class RunLogger(GraphNode):
 
     def unmatched(self, topics: tuple[str, ...]) -> list[str]:
         """Those of ``topics`` whose subscription has no matched publisher yet."""
-        return [t for t in topics if t in self.subscriptions_by_topic
-                and self.subscriptions_by_topic[t].get_publisher_count() == 0]
+        return [
+            t
+            for t in topics
+            if t in self.subscriptions_by_topic
+            and self.subscriptions_by_topic[t].get_publisher_count() == 0
+        ]
 
     def _on_clock(self, msg: Clock) -> None:
         self.sim_time_s = seconds_of(msg.clock)
@@ -60,6 +67,7 @@ class RunLogger(GraphNode):
 
         def callback(msg) -> None:
             put(topic, msg)
+
         return callback
 
     def missing(self) -> list[str]:
@@ -85,12 +93,16 @@ class RecorderMonitor(GraphNode):
             if not st.name.startswith('recorder_node'):
                 continue
             values = {kv.key: kv.value for kv in st.values}
-            self.counts = {k[len('count '):]: int(v) for k, v in values.items()
-                           if k.startswith('count ')}
+            self.counts = {
+                k[len('count ') :]: int(v) for k, v in values.items() if k.startswith('count ')
+            }
             self.topics = set(self.counts)
             # Its own status is recorded too; only the graph's topics tell it is still busy.
-            n = sum(int(v) for k, v in values.items()
-                    if k.startswith('count ') and k != f'count {DIAGNOSTICS}')
+            n = sum(
+                int(v)
+                for k, v in values.items()
+                if k.startswith('count ') and k != f'count {DIAGNOSTICS}'
+            )
             if n != self.messages:
                 self.messages, self.t_change = n, time.monotonic()
 

@@ -101,15 +101,19 @@ def read_lockstep_bag(path: str | pathlib.Path) -> RecordedRun:
     where = bag_dir(path)
     topics = meta['topics']
     if '/' + COMMAND_STAMPED in topics:
-        raise InputError(f'{where}: a by-wire run (it has /{COMMAND_STAMPED}): its inputs '
-                         'came on the wall clock, not one per tick, so it cannot be replayed '
-                         'in lockstep; shadow mode needs a lockstep run (tractor-hosm launch '
-                         '--record DIR)')
+        raise InputError(
+            f'{where}: a by-wire run (it has /{COMMAND_STAMPED}): its inputs '
+            'came on the wall clock, not one per tick, so it cannot be replayed '
+            'in lockstep; shadow mode needs a lockstep run (tractor-hosm launch '
+            '--record DIR)'
+        )
     missing = [t for t in (*SENSORS, *COMMANDS, '/' + RUN_CONFIG, CLOCK) if t not in topics]
     if missing:
-        raise InputError(f'{where}: shadow mode needs {", ".join(missing)} in the bag '
-                         '(a lockstep run recorded with every topic: tractor-hosm launch '
-                         '--record DIR)')
+        raise InputError(
+            f'{where}: shadow mode needs {", ".join(missing)} in the bag '
+            '(a lockstep run recorded with every topic: tractor-hosm launch '
+            '--record DIR)'
+        )
     store = typestore()
     config = None
     for m in iter_messages(path, {'/' + RUN_CONFIG}):
@@ -128,22 +132,26 @@ def read_lockstep_bag(path: str | pathlib.Path) -> RecordedRun:
             raise InputError(
                 f'{where}: not a lockstep run: message {ticks} of {SENSORS[0]} is stamped '
                 f'{t_s:.6f} s, not tick {ticks} (t = {ticks * period_s:.6f} s at '
-                f'{period_s:g} s per tick); shadow mode replays one message per tick')
+                f'{period_s:g} s per tick); shadow mode replays one message per tick'
+            )
         ticks += 1
-    commands = {t: [float(decode(m.msgtype, m.data, store).data)
-                    for m in iter_messages(path, {t})] for t in COMMANDS}
+    commands = {
+        t: [float(decode(m.msgtype, m.data, store).data) for m in iter_messages(path, {t})]
+        for t in COMMANDS
+    }
     for topic in (*SENSORS[1:], *COMMANDS):
         n = topics[topic]['count']
         if not ticks <= n <= ticks + 1:
-            raise InputError(f'{where}: not a lockstep run: {n} messages on {topic} for '
-                             f'{ticks} ticks (one per tick expected)')
+            raise InputError(
+                f'{where}: not a lockstep run: {n} messages on {topic} for '
+                f'{ticks} ticks (one per tick expected)'
+            )
     if ticks == 0:
         raise InputError(f'{where}: no tick on {SENSORS[0]}')
     return RecordedRun(where, config, period_s, ticks, commands)
 
 
-def compare(recorded: list[float], recomputed: list[float], period_s: float
-            ) -> dict[str, Any]:
+def compare(recorded: list[float], recomputed: list[float], period_s: float) -> dict[str, Any]:
     """Tick-by-tick comparison of two command sequences (index = tick).
 
     Returns counts, ``identical`` (every tick equal, bit for bit, and as many ticks), the
@@ -152,11 +160,18 @@ def compare(recorded: list[float], recomputed: list[float], period_s: float
     """
     n = min(len(recorded), len(recomputed))
     diffs = [recomputed[k] - recorded[k] for k in range(n)]
-    first = next((k for k, d in enumerate(diffs) if d != 0.0 or
-                  math.isnan(recorded[k]) != math.isnan(recomputed[k])), None)
+    first = next(
+        (
+            k
+            for k, d in enumerate(diffs)
+            if d != 0.0 or math.isnan(recorded[k]) != math.isnan(recomputed[k])
+        ),
+        None,
+    )
     k_max = max(range(n), key=lambda k: abs(diffs[k])) if n else None
     return {
-        'recorded': len(recorded), 'recomputed': len(recomputed),
+        'recorded': len(recorded),
+        'recomputed': len(recomputed),
         'identical': first is None and len(recorded) == len(recomputed),
         'max_abs_difference': abs(diffs[k_max]) if k_max is not None else math.nan,
         't_max_difference_s': k_max * period_s if k_max is not None else None,
@@ -203,49 +218,69 @@ class Shadow:
             except ConfigError as err:
                 raise ConfigError(f'{OVERRIDES_SOURCE}: {err}') from err
         if cfg.controller.period_s != self.recorded.period_s:
-            raise ConfigError(f'{OVERRIDES_SOURCE}: controller.period_s must stay '
-                              f'{self.recorded.period_s:g} s, the period of the recorded ticks')
+            raise ConfigError(
+                f'{OVERRIDES_SOURCE}: controller.period_s must stay '
+                f'{self.recorded.period_s:g} s, the period of the recorded ticks'
+            )
         self.cfg = cfg
         self.overrides = overrides
         folder = self.recorded.path
-        self.out = pathlib.Path(opt.out) if opt.out else \
-            folder.with_name(folder.name + '_shadow')
+        self.out = pathlib.Path(opt.out) if opt.out else folder.with_name(folder.name + '_shadow')
         self.bag_out = self.out / 'bag'
         if self.bag_out.exists():
-            raise ConfigError(f'{self.bag_out} exists already (a previous shadow run?); '
-                              'choose another --out')
+            raise ConfigError(
+                f'{self.bag_out} exists already (a previous shadow run?); choose another --out'
+            )
         self.out.mkdir(parents=True, exist_ok=True)
         self.log_dir = self.out / 'logs'
         self.log_dir.mkdir(exist_ok=True)
         self.parameters = write_parameter_file(
-            self.log_dir / 'parameters.yaml', cfg,
+            self.log_dir / 'parameters.yaml',
+            cfg,
             header=f'Shadow run of {self.recorded.path}: its recorded configuration'
-                   + (f', with {", ".join(f"{k}={v}" for k, v in overrides.items())}'
-                      if overrides else ''))
-        self.nodes = ('reference_node',) + (('estimator_node',) if cfg.controller.mode in
-                                             ESTIMATOR_MODES else ()) + ('controller_node',)
+            + (
+                f', with {", ".join(f"{k}={v}" for k, v in overrides.items())}' if overrides else ''
+            ),
+        )
+        self.nodes = (
+            ('reference_node',)
+            + (('estimator_node',) if cfg.controller.mode in ESTIMATOR_MODES else ())
+            + ('controller_node',)
+        )
         self._stop_signal: int | None = None
         self.t_start = time.monotonic()
 
     # --- processes -------------------------------------------------------------------------
 
     def _command(self, name: str, params: dict[str, Any]) -> list[str]:
-        return [sys.executable, '-m', NODES[name].module] + ros_args(self.parameters, params,
-                                                                     [])
+        return [sys.executable, '-m', NODES[name].module] + ros_args(self.parameters, params, [])
 
     def recorder_command(self) -> list[str]:
-        return self._command('recorder_node', {
-            'use_sim_time': True, 'bag_path': str(self.bag_out), 'status_period_s': 0.25,
-            'topics': ','.join((*COMMANDS, '/' + RUN_CONFIG))})
+        return self._command(
+            'recorder_node',
+            {
+                'use_sim_time': True,
+                'bag_path': str(self.bag_out),
+                'status_period_s': 0.25,
+                'topics': ','.join((*COMMANDS, '/' + RUN_CONFIG)),
+            },
+        )
 
     def node_command(self, name: str) -> list[str]:
         return self._command(name, {'use_sim_time': True, 'timing': 'tick'})
 
     def replay_command(self) -> list[str]:
-        return self._command('replay_node', {
-            'bag_path': str(self.recorded.path), 'topics': ','.join(SENSORS),
-            'pace_topic': PACE_TOPIC, 'pace_period_s': self.recorded.period_s,
-            'pace_window': self.opt.pace_window, 'wait_subscribers_s': START_TIMEOUT_S})
+        return self._command(
+            'replay_node',
+            {
+                'bag_path': str(self.recorded.path),
+                'topics': ','.join(SENSORS),
+                'pace_topic': PACE_TOPIC,
+                'pace_period_s': self.recorded.period_s,
+                'pace_window': self.opt.pace_window,
+                'wait_subscribers_s': START_TIMEOUT_S,
+            },
+        )
 
     # --- the run ---------------------------------------------------------------------------
 
@@ -263,7 +298,8 @@ class Shadow:
             f'{cfg.controller.mode} law, scenario {cfg.scenario.name or "(none)"}'
             + (f', overrides {self.overrides}' if self.overrides else '')
             + f'\n  {", ".join(self.nodes)} against the recorded sensor topics; output in '
-              f'{self.out}')
+            f'{self.out}'
+        )
         rclpy.init(args=['tractor-hosm-shadow'])
         monitor = RecorderMonitor()
         executor = make_executor()
@@ -273,6 +309,7 @@ class Shadow:
         def spin() -> None:
             while rclpy.ok() and not done.is_set():
                 executor.spin_once(timeout_sec=0.1)
+
         thread = threading.Thread(target=spin, daemon=True)
         thread.start()
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -306,8 +343,9 @@ class Shadow:
         self._stop_signal = signum
 
     def _status(self, text: str) -> None:
-        self.console.status(f'  {time.monotonic() - self.t_start:6.1f} s: {text}',
-                            min_interval_s=1.0)
+        self.console.status(
+            f'  {time.monotonic() - self.t_start:6.1f} s: {text}', min_interval_s=1.0
+        )
 
     def _run(self, children: list[Child], monitor: Any) -> int:
         n = self.recorded.ticks
@@ -334,17 +372,22 @@ class Shadow:
         def up() -> bool:
             self._status(f'starting {", ".join(c.name for c in children)} (about 9 s)')
             return wanted <= monitor.topics
+
         if not wait_until(up, START_TIMEOUT_S, abort=died):
             if died():
                 return failed()
-            self.console.error(f'error: the recorder found no publisher of '
-                               f'{", ".join(sorted(wanted - monitor.topics))} within '
-                               f'{START_TIMEOUT_S:g} s; logs in {self.log_dir}')
+            self.console.error(
+                f'error: the recorder found no publisher of '
+                f'{", ".join(sorted(wanted - monitor.topics))} within '
+                f'{START_TIMEOUT_S:g} s; logs in {self.log_dir}'
+            )
             return ExitCode.FAILED
         replay = start('replay_node', self.replay_command(), self.log_dir)
         children.append(replay)
-        self.console.event(f'nodes up {time.monotonic() - self.t_start:.1f} s after the start; '
-                           f'replaying {n} ticks in lockstep with controller_node')
+        self.console.event(
+            f'nodes up {time.monotonic() - self.t_start:.1f} s after the start; '
+            f'replaying {n} ticks in lockstep with controller_node'
+        )
         progress = {'n': -1, 't': time.monotonic()}
 
         def answered() -> int:
@@ -354,27 +397,39 @@ class Shadow:
             k = answered()
             if k != progress['n']:
                 progress['n'], progress['t'] = k, time.monotonic()
-            self._status(f'tick {k} of {n} answered' if k else
-                         'starting replay_node (it waits for every reader)')
+            self._status(
+                f'tick {k} of {n} answered'
+                if k
+                else 'starting replay_node (it waits for every reader)'
+            )
             return k >= n
 
         def stuck() -> bool:
             others = [c for c in children if c is not replay]
-            return self._stop_signal is not None or any(not c.running for c in others) or \
-                (replay.proc.poll() not in (None, 0)) or \
-                time.monotonic() - progress['t'] > QUIET_TIMEOUT_S
+            return (
+                self._stop_signal is not None
+                or any(not c.running for c in others)
+                or (replay.proc.poll() not in (None, 0))
+                or time.monotonic() - progress['t'] > QUIET_TIMEOUT_S
+            )
+
         if not wait_until(finished, timeout_s=24 * 3600.0, poll_s=0.1, abort=stuck):
-            if self._stop_signal is not None or any(not c.running for c in children
-                                                    if c is not replay):
+            if self._stop_signal is not None or any(
+                not c.running for c in children if c is not replay
+            ):
                 return failed()
             if replay.proc.poll() not in (None, 0):
                 self.console.error(replay.failure('failed'))
                 return ExitCode.FAILED
-            self.console.error(f'error: {answered()} of {n} ticks answered, none for '
-                               f'{QUIET_TIMEOUT_S:g} s; logs in {self.log_dir}')
+            self.console.error(
+                f'error: {answered()} of {n} ticks answered, none for '
+                f'{QUIET_TIMEOUT_S:g} s; logs in {self.log_dir}'
+            )
             return ExitCode.FAILED
-        self.console.event(f'all {n} ticks answered {time.monotonic() - self.t_start:.1f} s '
-                           'after the start; stopping every node')
+        self.console.event(
+            f'all {n} ticks answered {time.monotonic() - self.t_start:.1f} s '
+            'after the start; stopping every node'
+        )
         return ExitCode.OK
 
     # --- comparison ------------------------------------------------------------------------
@@ -385,28 +440,61 @@ class Shadow:
 
         store = typestore()
         h = self.recorded.period_s
-        recomputed = {t: [float(decode(m.msgtype, m.data, store).data)
-                          for m in iter_messages(self.bag_out, {t})] for t in COMMANDS}
+        recomputed = {
+            t: [
+                float(decode(m.msgtype, m.data, store).data)
+                for m in iter_messages(self.bag_out, {t})
+            ]
+            for t in COMMANDS
+        }
         results = {t: compare(self.recorded.commands[t], recomputed[t], h) for t in COMMANDS}
         csv_path = self.out / 'comparison.csv'
         with csv_path.open('w', newline='', encoding='utf-8') as fh:
             w = csv.writer(fh)
-            w.writerow(['t_s', 'afs_recorded_rad', 'afs_recomputed_rad', 'afs_difference_rad',
-                        'yaw_moment_recorded_nm', 'yaw_moment_recomputed_nm',
-                        'yaw_moment_difference_nm'])
+            w.writerow(
+                [
+                    't_s',
+                    'afs_recorded_rad',
+                    'afs_recomputed_rad',
+                    'afs_difference_rad',
+                    'yaw_moment_recorded_nm',
+                    'yaw_moment_recomputed_nm',
+                    'yaw_moment_difference_nm',
+                ]
+            )
             a_rec, a_new = self.recorded.commands[COMMANDS[0]], recomputed[COMMANDS[0]]
             m_rec, m_new = self.recorded.commands[COMMANDS[1]], recomputed[COMMANDS[1]]
             for k in range(min(len(a_rec), len(a_new), len(m_rec), len(m_new))):
-                w.writerow([repr(k * h), repr(a_rec[k]), repr(a_new[k]),
-                            repr(a_new[k] - a_rec[k]), repr(m_rec[k]), repr(m_new[k]),
-                            repr(m_new[k] - m_rec[k])])
+                w.writerow(
+                    [
+                        repr(k * h),
+                        repr(a_rec[k]),
+                        repr(a_new[k]),
+                        repr(a_new[k] - a_rec[k]),
+                        repr(m_rec[k]),
+                        repr(m_new[k]),
+                        repr(m_new[k] - m_rec[k]),
+                    ]
+                )
         json_path = self.out / 'comparison.json'
-        json_path.write_text(json.dumps({
-            'recorded_bag': str(self.recorded.path), 'shadow_bag': str(self.bag_out),
-            'ticks': self.recorded.ticks, 'period_s': h, 'nodes': list(self.nodes),
-            'overrides': self.overrides, 'config': to_mapping(self.cfg),
-            'commands': {t: {**r, 'unit': UNITS[t]} for t, r in results.items()}},
-            indent=1, default=str) + '\n', encoding='utf-8')
+        json_path.write_text(
+            json.dumps(
+                {
+                    'recorded_bag': str(self.recorded.path),
+                    'shadow_bag': str(self.bag_out),
+                    'ticks': self.recorded.ticks,
+                    'period_s': h,
+                    'nodes': list(self.nodes),
+                    'overrides': self.overrides,
+                    'config': to_mapping(self.cfg),
+                    'commands': {t: {**r, 'unit': UNITS[t]} for t, r in results.items()},
+                },
+                indent=1,
+                default=str,
+            )
+            + '\n',
+            encoding='utf-8',
+        )
         complete = True
         self.console.event('recomputed against recorded commands, tick by tick:')
         for t, r in results.items():
@@ -415,16 +503,26 @@ class Shadow:
             if r['identical']:
                 self.console.event(head + 'identical, bit for bit')
             else:
-                where = (f' at t = {r["t_max_difference_s"]:.3f} s'
-                         if r['t_max_difference_s'] is not None else '')
-                first = (f', first difference at t = {r["t_first_difference_s"]:.3f} s'
-                         if r['t_first_difference_s'] is not None else '')
-                self.console.event(head + f'max |difference| {r["max_abs_difference"]:.3e} '
-                                   f'{unit}{where}, RMS {r["rms_difference"]:.3e} {unit}{first}')
+                where = (
+                    f' at t = {r["t_max_difference_s"]:.3f} s'
+                    if r['t_max_difference_s'] is not None
+                    else ''
+                )
+                first = (
+                    f', first difference at t = {r["t_first_difference_s"]:.3f} s'
+                    if r['t_first_difference_s'] is not None
+                    else ''
+                )
+                self.console.event(
+                    head + f'max |difference| {r["max_abs_difference"]:.3e} '
+                    f'{unit}{where}, RMS {r["rms_difference"]:.3e} {unit}{first}'
+                )
             complete = complete and r['recomputed'] >= r['recorded']
-        self.console.event(f'comparison: {csv_path} (per tick), {json_path}\n'
-                           f'recomputed commands: {self.bag_out} (tractor-hosm bag info '
-                           f'{self.bag_out}); logs: {self.log_dir}')
+        self.console.event(
+            f'comparison: {csv_path} (per tick), {json_path}\n'
+            f'recomputed commands: {self.bag_out} (tractor-hosm bag info '
+            f'{self.bag_out}); logs: {self.log_dir}'
+        )
         if not complete:
             self.console.error('error: fewer commands recomputed than recorded')
             return ExitCode.FAILED

@@ -43,19 +43,29 @@ class StartupWatch:
         The topics the recorder records (None: every topic).
     """
 
-    def __init__(self, publishers: dict[str, tuple[str, ...]], remapped: Callable[[str], str],
-                 graph: Any, logger: Any = None, monitor: Any = None,
-                 record_topics: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        publishers: dict[str, tuple[str, ...]],
+        remapped: Callable[[str], str],
+        graph: Any,
+        logger: Any = None,
+        monitor: Any = None,
+        record_topics: list[str] | None = None,
+    ) -> None:
         self.publishers = publishers
         self.remapped = remapped
         self.graph = graph
         self.logger = logger
         self.monitor = monitor
         wanted = None if not record_topics else {remapped(t) for t in record_topics}
-        self.recorded = {node: tuple(t for t in topics
-                                     if wanted is None or remapped(t) in wanted)
-                         for node, topics in publishers.items()} if monitor is not None \
+        self.recorded = (
+            {
+                node: tuple(t for t in topics if wanted is None or remapped(t) in wanted)
+                for node, topics in publishers.items()
+            }
+            if monitor is not None
             else {}
+        )
 
     def _unmatched(self, node: str) -> list[str]:
         if self.logger is None:
@@ -91,12 +101,16 @@ class StartupWatch:
             reasons: dict[str, list[str]] = {}
             for topic, why in missing.items():
                 name = self.remapped(topic)
-                writers = [w for w in self.graph.get_publishers_info_by_topic(name)
-                           if w.node_name == node]
+                writers = [
+                    w for w in self.graph.get_publishers_info_by_topic(name) if w.node_name == node
+                ]
                 reasons.setdefault(why if writers else NO_WRITER, []).append(name)
             # along the way a message takes: the node's writer, then the observers' readers
-            out[node] = {why: reasons[why] for why in (NO_WRITER, NOT_MATCHED, NOT_SUBSCRIBED)
-                         if why in reasons}
+            out[node] = {
+                why: reasons[why]
+                for why in (NO_WRITER, NOT_MATCHED, NOT_SUBSCRIBED)
+                if why in reasons
+            }
         return out
 
     def describe(self) -> str:
@@ -107,8 +121,11 @@ class StartupWatch:
         parts = [f'{", ".join(absent)} ({ABSENT})'] if absent else []
         for node, reasons in sorted(pending.items()):
             if node not in absent:
-                parts.append(f'{node} (' + '; '.join(f'{why} {", ".join(topics)}'
-                                                     for why, topics in reasons.items()) + ')')
+                parts.append(
+                    f'{node} ('
+                    + '; '.join(f'{why} {", ".join(topics)}' for why, topics in reasons.items())
+                    + ')'
+                )
         return 'waiting for ' + (', '.join(parts) if parts else 'the nodes to appear')
 
 
@@ -121,7 +138,11 @@ def first_tick_wait(graph: Any, tractor_twist: str, readers: int) -> str:
         return "waiting for sim_node's first tick (sim_node not in the graph yet)"
     seen = graph.count_subscribers(tractor_twist)
     if seen < readers:
-        return (f"waiting for sim_node's first tick ({seen} of {readers} readers of "
-                f'{tractor_twist} in the graph)')
-    return (f"waiting for sim_node's first tick (its {readers} readers of {tractor_twist} "
-            'are in the graph; sim_node matches them, then waits settle_s)')
+        return (
+            f"waiting for sim_node's first tick ({seen} of {readers} readers of "
+            f'{tractor_twist} in the graph)'
+        )
+    return (
+        f"waiting for sim_node's first tick (its {readers} readers of {tractor_twist} "
+        'are in the graph; sim_node matches them, then waits settle_s)'
+    )

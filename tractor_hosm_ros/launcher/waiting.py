@@ -6,8 +6,12 @@ import time
 from typing import Callable
 
 
-def wait_until(condition: Callable[[], bool], timeout_s: float, poll_s: float = 0.05,
-               abort: Callable[[], bool] | None = None) -> bool:
+def wait_until(
+    condition: Callable[[], bool],
+    timeout_s: float,
+    poll_s: float = 0.05,
+    abort: Callable[[], bool] | None = None,
+) -> bool:
     """Poll ``condition`` until it holds (True), ``timeout_s`` passes or ``abort()`` holds
     (False). The condition is evaluated once more at the deadline."""
     deadline = time.monotonic() + timeout_s

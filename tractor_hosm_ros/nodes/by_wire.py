@@ -78,40 +78,55 @@ class ByWireTick:
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
         self.pub_afs = node.create_publisher(Float64, topics.AFS_ANGLE_CMD, COMMAND_QOS)
         self.pub_rtv = node.create_publisher(Float64, topics.RTV_MOMENT_CMD, COMMAND_QOS)
-        self.pub_stamped = node.create_publisher(Vector3Stamped, topics.COMMAND_STAMPED,
-                                                 COMMAND_QOS)
+        self.pub_stamped = node.create_publisher(
+            Vector3Stamped, topics.COMMAND_STAMPED, COMMAND_QOS
+        )
         self.pub_nu = node.create_publisher(AccelStamped, topics.NOMINAL_RATE, SENSOR_QOS)
-        self.pub_error = node.create_publisher(TwistStamped, topics.TRACKING_ERROR,
-                                               SENSOR_QOS)
+        self.pub_error = node.create_publisher(TwistStamped, topics.TRACKING_ERROR, SENSOR_QOS)
         self.pub_engaged = node.create_publisher(Bool, topics.ENGAGED, CONFIG_QOS)
         self.pub_diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self.msg_afs, self.msg_rtv, self.msg_stamped = Float64(), Float64(), Vector3Stamped()
         self.msg_stamped.header.frame_id = 'base_link'
         self._last_logged: tuple[object, ...] | None = None
         for topic, kind, channel, pick in (
-                (topics.TRACTOR_TWIST, TwistStamped, TRACTOR_TWIST, _twist),
-                (topics.IMPLEMENT_TWIST, TwistStamped, IMPLEMENT_TWIST, _twist),
-                (topics.HITCH_ANGLE, Float64, HITCH_ANGLE, lambda m: (m.data,)),
-                (topics.ROAD_WHEEL, Float64, ROAD_WHEEL_ANGLE, lambda m: (m.data,)),
-                (topics.ESTIMATE_CHI2, AccelStamped, ESTIMATE,
-                 lambda m: (m.accel.linear.y, m.accel.angular.z, m.accel.angular.y))):
+            (topics.TRACTOR_TWIST, TwistStamped, TRACTOR_TWIST, _twist),
+            (topics.IMPLEMENT_TWIST, TwistStamped, IMPLEMENT_TWIST, _twist),
+            (topics.HITCH_ANGLE, Float64, HITCH_ANGLE, lambda m: (m.data,)),
+            (topics.ROAD_WHEEL, Float64, ROAD_WHEEL_ANGLE, lambda m: (m.data,)),
+            (
+                topics.ESTIMATE_CHI2,
+                AccelStamped,
+                ESTIMATE,
+                lambda m: (m.accel.linear.y, m.accel.angular.z, m.accel.angular.y),
+            ),
+        ):
             node.create_subscription(kind, topic, self._observer(channel, pick), SENSOR_QOS)
         node.create_subscription(
-            AccelStamped, topics.REFERENCE_ACCEL,
+            AccelStamped,
+            topics.REFERENCE_ACCEL,
             self._reference('rate', lambda m: (m.accel.linear.y, m.accel.angular.z)),
-            SENSOR_QOS)
+            SENSOR_QOS,
+        )
         node.create_subscription(
-            TwistStamped, topics.REFERENCE_TWIST,
+            TwistStamped,
+            topics.REFERENCE_TWIST,
             self._reference('twist', lambda m: (m.twist.linear.y, m.twist.angular.z)),
-            SENSOR_QOS)
+            SENSOR_QOS,
+        )
         if self.stage.predictive:  # the observer's state and uncertainty precede its χ₂
-            node.create_subscription(AccelStamped, topics.TRACTOR_ACCEL, self._observer(
-                TRACTOR_ACCEL, lambda m: (m.accel.linear.y,)), SENSOR_QOS)
+            node.create_subscription(
+                AccelStamped,
+                topics.TRACTOR_ACCEL,
+                self._observer(TRACTOR_ACCEL, lambda m: (m.accel.linear.y,)),
+                SENSOR_QOS,
+            )
             self._state: Any = None
-            node.create_subscription(TwistStamped, topics.ESTIMATE_STATE, self._on_state,
-                                     SENSOR_QOS)
-            node.create_subscription(AccelStamped, topics.ESTIMATE_SIGMA, self._on_sigma,
-                                     SENSOR_QOS)
+            node.create_subscription(
+                TwistStamped, topics.ESTIMATE_STATE, self._on_state, SENSOR_QOS
+            )
+            node.create_subscription(
+                AccelStamped, topics.ESTIMATE_SIGMA, self._on_sigma, SENSOR_QOS
+            )
         node.create_service(SetBool, '~/engage', self._on_engage)
         node.create_timer(node.h, self._on_watchdog, clock=self.steady)
         node.publish_config(cfg)
@@ -120,7 +135,8 @@ class ByWireTick:
             f'by-wire: {cfg.controller.mode} law every {node.h * 1e3:g} ms behind the safety '
             f'gate (commands at zero within {gate.fault_to_zero_bound_s:.3f} s of a lost '
             f'input; {"engaged" if cfg.safety.initial_request == "engaged" else "disengaged"}'
-            ' on request via ~/engage)')
+            ' on request via ~/engage)'
+        )
 
     def now_s(self) -> float:
         """The gate's clock: this computer's steady clock (s)."""
@@ -132,12 +148,14 @@ class ByWireTick:
         def callback(msg: Any) -> None:
             if self.stage.on_sample(channel, pick(msg), self.now_s()):
                 self.issue(law=True)
+
         return callback
 
     def _reference(self, part: str, pick: Callable[[Any], tuple[float, ...]]):
         def callback(msg: Any) -> None:
             if self.stage.on_reference_part(part, pick(msg), _stamp_key(msg), self.now_s()):
                 self.issue(law=True)
+
         return callback
 
     def _on_state(self, msg: Any) -> None:
@@ -148,8 +166,11 @@ class ByWireTick:
         if state is None or _stamp_key(state) != _stamp_key(msg):
             return
         a = msg.accel
-        self.stage.on_observer(_twist(state), (a.linear.x, a.linear.y, a.angular.x,
-                                               a.angular.z, a.angular.y), self.now_s())
+        self.stage.on_observer(
+            _twist(state),
+            (a.linear.x, a.linear.y, a.angular.x, a.angular.z, a.angular.y),
+            self.now_s(),
+        )
 
     def _on_engage(self, request: Any, response: Any) -> Any:
         response.message = self.stage.request_engaged(request.data)
@@ -191,10 +212,15 @@ class ByWireTick:
             self.node.get_logger().info(f'safety gate: {st.state.value} ({st.message})')
         msg = DiagnosticArray()
         set_stamp(msg.header.stamp, issued.t_s)
-        msg.status = [DiagnosticStatus(
-            level=bytes([int(st.level)]), name='controller_node: safety gate',
-            hardware_id='afs_rtv', message=st.message,
-            values=[KeyValue(key=k, value=v) for k, v in st.as_key_values()])]
+        msg.status = [
+            DiagnosticStatus(
+                level=bytes([int(st.level)]),
+                name='controller_node: safety gate',
+                hardware_id='afs_rtv',
+                message=st.message,
+                values=[KeyValue(key=k, value=v) for k, v in st.as_key_values()],
+            )
+        ]
         self.pub_diag.publish(msg)
 
     # --- orderly stop ---------------------------------------------------------------------
@@ -229,11 +255,20 @@ class ByWireTick:
             self.pub_rtv.publish(float64(0.0))
         t_zero = time.monotonic() - t0
         deadline = time.monotonic() + ACK_TIMEOUT_S
-        late = [p.topic_name for p in (self.pub_afs, self.pub_rtv, self.pub_stamped)
-                if not p.wait_for_all_acked(Duration(nanoseconds=int(
-                    max(0.0, deadline - time.monotonic()) * 1e9)))]
+        late = [
+            p.topic_name
+            for p in (self.pub_afs, self.pub_rtv, self.pub_stamped)
+            if not p.wait_for_all_acked(
+                Duration(nanoseconds=int(max(0.0, deadline - time.monotonic()) * 1e9))
+            )
+        ]
         t_ack = time.monotonic() - t0 - t_zero
-        log.info(f'orderly stop: commands at zero {t_zero:.3f} s after the stop began (bound '
-                 f'{stage.stop_bound_s:.3f} s); '
-                 + (f'not acknowledged on {", ".join(late)} within {ACK_TIMEOUT_S:g} s' if late
-                    else f'acknowledged {t_ack:.3f} s later'))
+        log.info(
+            f'orderly stop: commands at zero {t_zero:.3f} s after the stop began (bound '
+            f'{stage.stop_bound_s:.3f} s); '
+            + (
+                f'not acknowledged on {", ".join(late)} within {ACK_TIMEOUT_S:g} s'
+                if late
+                else f'acknowledged {t_ack:.3f} s later'
+            )
+        )

@@ -74,26 +74,37 @@ class ControllerNode(GraphNode):
         self.h = cfg.controller.period_s
         v_x = cfg.scenario.v_x_mps
         self.controller = Controller(
-            cfg.controller, PlantModel(cfg.vehicle, v_x),
-            ReferenceModel(cfg.vehicle, cfg.reference, v_x), cfg.plant.form,
-            cfg.plant.max_step_s, cfg.plant.steer_hold == 'first_order',
-            predictive=predictive_law(cfg))
+            cfg.controller,
+            PlantModel(cfg.vehicle, v_x),
+            ReferenceModel(cfg.vehicle, cfg.reference, v_x),
+            cfg.plant.form,
+            cfg.plant.max_step_s,
+            cfg.plant.steer_hold == 'first_order',
+            predictive=predictive_law(cfg),
+        )
         self.hosm = cfg.controller.mode == 'hosm'
         self.predictive = cfg.controller.mode == 'predictive'
         opt = declare_options(self, TIMING_OPTIONS)
-        require(opt['timing'] in ('tick', 'by_wire'), 'timing',
-                   f"must be 'tick' or 'by_wire', got {opt['timing']!r}")
+        require(
+            opt['timing'] in ('tick', 'by_wire'),
+            'timing',
+            f"must be 'tick' or 'by_wire', got {opt['timing']!r}",
+        )
         if opt['timing'] == 'by_wire':
-            require(cfg.plant.form == 'angle', 'plant.form',
-                       "by-wire operation commands a steer angle: must be 'angle'")
+            require(
+                cfg.plant.form == 'angle',
+                'plant.form',
+                "by-wire operation commands a steer angle: must be 'angle'",
+            )
             from .by_wire import ByWireTick
 
             self.by_wire = ByWireTick(self)
             return
-        self.stamped = (TRACTOR_TWIST, IMPLEMENT_TWIST, REFERENCE_TWIST,
-                        REFERENCE_ACCEL) + ((ESTIMATE_CHI2,) if self.hosm else ()) + (
-                            (ESTIMATE_CHI2, ESTIMATE_SIGMA, ESTIMATE_STATE) if self.predictive
-                            else ())
+        self.stamped = (
+            (TRACTOR_TWIST, IMPLEMENT_TWIST, REFERENCE_TWIST, REFERENCE_ACCEL)
+            + ((ESTIMATE_CHI2,) if self.hosm else ())
+            + ((ESTIMATE_CHI2, ESTIMATE_SIGMA, ESTIMATE_STATE) if self.predictive else ())
+        )
         ordered = (HITCH_ANGLE, ROAD_WHEEL)
         self.inputs = TickInputs(self.h, self.stamped, ordered)
         self.k = 0
@@ -103,10 +114,15 @@ class ControllerNode(GraphNode):
         self.pub_error = self.create_publisher(TwistStamped, TRACKING_ERROR, TICK_QOS)
         self.pub_nu = self.create_publisher(AccelStamped, NOMINAL_RATE, TICK_QOS)
         self.msg_nu, self.msg_error = AccelStamped(), TwistStamped()
-        kinds = {TRACTOR_TWIST: TwistStamped, IMPLEMENT_TWIST: TwistStamped,
-                 REFERENCE_TWIST: TwistStamped, REFERENCE_ACCEL: AccelStamped,
-                 ESTIMATE_CHI2: AccelStamped, ESTIMATE_SIGMA: AccelStamped,
-                 ESTIMATE_STATE: TwistStamped}
+        kinds = {
+            TRACTOR_TWIST: TwistStamped,
+            IMPLEMENT_TWIST: TwistStamped,
+            REFERENCE_TWIST: TwistStamped,
+            REFERENCE_ACCEL: AccelStamped,
+            ESTIMATE_CHI2: AccelStamped,
+            ESTIMATE_SIGMA: AccelStamped,
+            ESTIMATE_STATE: TwistStamped,
+        }
         for topic in self.stamped:
             self.create_subscription(kinds[topic], topic, self._stamped(topic), TICK_QOS)
         for topic in ordered:
@@ -127,12 +143,14 @@ class ControllerNode(GraphNode):
         def callback(msg) -> None:
             self.inputs.put_stamped(topic, msg)
             self._process()
+
         return callback
 
     def _ordered(self, topic: str):
         def callback(msg: Float64) -> None:
             self.inputs.put_ordered(topic, msg.data)
             self._process()
+
         return callback
 
     def _process(self) -> None:
@@ -140,8 +158,13 @@ class ControllerNode(GraphNode):
             k = self.k
             get = self.inputs.get
             x = get(TRACTOR_TWIST, k).twist
-            m = Measurement(x.linear.y, x.angular.z, get(IMPLEMENT_TWIST, k).twist.angular.z,
-                            get(HITCH_ANGLE, k), x.linear.x)
+            m = Measurement(
+                x.linear.y,
+                x.angular.z,
+                get(IMPLEMENT_TWIST, k).twist.angular.z,
+                get(HITCH_ANGLE, k),
+                x.linear.x,
+            )
             r = get(REFERENCE_TWIST, k).twist
             r_dot = get(REFERENCE_ACCEL, k).accel
             observer = None
@@ -151,36 +174,53 @@ class ControllerNode(GraphNode):
             else:
                 chi = (ZERO_ESTIMATE.chi2_y, ZERO_ESTIMATE.chi2_z)
             if self.predictive:
-                observer, m = observer_estimate(get(ESTIMATE_STATE, k).twist,
-                                                get(ESTIMATE_CHI2, k).accel,
-                                                get(ESTIMATE_SIGMA, k).accel, m)
-            cmd = self.controller.compute(m, get(ROAD_WHEEL, k),
-                                          (r.linear.y, r.angular.z),
-                                          (r_dot.linear.y, r_dot.angular.z), chi, observer)
+                observer, m = observer_estimate(
+                    get(ESTIMATE_STATE, k).twist,
+                    get(ESTIMATE_CHI2, k).accel,
+                    get(ESTIMATE_SIGMA, k).accel,
+                    m,
+                )
+            cmd = self.controller.compute(
+                m,
+                get(ROAD_WHEEL, k),
+                (r.linear.y, r.angular.z),
+                (r_dot.linear.y, r_dot.angular.z),
+                chi,
+                observer,
+            )
             t = k * self.h
             # The plant's inputs first (it waits for them), then the estimator's ν.
             self.pub_force.publish(float64(cmd.afs_force_n))
             self.pub_afs.publish(float64(cmd.delta_c_rad))
             self.pub_rtv.publish(float64(cmd.yaw_moment_nm))
             self.pub_nu.publish(accel(t, cmd.nu_y, cmd.nu_z, self.msg_nu))
-            self.pub_error.publish(twist(t, 0.0, cmd.e_y_mps, cmd.e_z_rps,
-                                            msg=self.msg_error))
+            self.pub_error.publish(twist(t, 0.0, cmd.e_y_mps, cmd.e_z_rps, msg=self.msg_error))
             self.inputs.drop_before(k + 1)
             self.k += 1
 
 
-def observer_estimate(state, chi2, sigma, m: Measurement) -> tuple[ObserverEstimate,
-                                                                  Measurement]:
+def observer_estimate(state, chi2, sigma, m: Measurement) -> tuple[ObserverEstimate, Measurement]:
     """The observer's estimate as estimator_node published it (estimator/tractor_twist, chi2,
     chi2_std), and the measurement the law then uses: the observer's tractor motion at its
     filtered speed, the implement as measured."""
-    est = ObserverEstimate(state.linear.y, state.angular.z, m.implement_yaw_rate_rps,
-                           m.hitch_angle_rad, chi2.linear.y, chi2.angular.z,
-                           math.nan,  # type: ignore[arg-type]  # floats in a single run
-                           sigma.linear.y, sigma.angular.z, sigma.linear.x,
-                           sigma.angular.x > 0.5, chi2.angular.y, sigma.angular.y)
-    return est, Measurement(state.linear.y, state.angular.z, m.implement_yaw_rate_rps,
-                            m.hitch_angle_rad, state.linear.x)
+    est = ObserverEstimate(
+        state.linear.y,
+        state.angular.z,
+        m.implement_yaw_rate_rps,
+        m.hitch_angle_rad,
+        chi2.linear.y,
+        chi2.angular.z,
+        math.nan,  # type: ignore[arg-type]  # floats in a single run
+        sigma.linear.y,
+        sigma.angular.z,
+        sigma.linear.x,
+        sigma.angular.x > 0.5,
+        chi2.angular.y,
+        sigma.angular.y,
+    )
+    return est, Measurement(
+        state.linear.y, state.angular.z, m.implement_yaw_rate_rps, m.hitch_angle_rad, state.linear.x
+    )
 
 
 def main(args: list[str] | None = None) -> int:

@@ -77,11 +77,15 @@ class EstimatorNode(GraphNode):
         self.pub_chi2 = self.create_publisher(AccelStamped, topics.ESTIMATE_CHI2, TICK_QOS)
         self.msg_chi1, self.msg_chi2 = TwistStamped(), AccelStamped()
         opt = declare_options(self, TIMING_OPTIONS)
-        require(opt['timing'] in ('tick', 'by_wire'), 'timing',
-                   f"must be 'tick' or 'by_wire', got {opt['timing']!r}")
+        require(
+            opt['timing'] in ('tick', 'by_wire'),
+            'timing',
+            f"must be 'tick' or 'by_wire', got {opt['timing']!r}",
+        )
         if self.cfg.controller.mode == 'predictive':
-            self.observer = ObserverByWire(self) if opt['timing'] == 'by_wire' \
-                else ObserverTick(self)
+            self.observer = (
+                ObserverByWire(self) if opt['timing'] == 'by_wire' else ObserverTick(self)
+            )
             return
         if opt['timing'] == 'by_wire':
             from rclpy.clock import Clock as RclClock
@@ -92,17 +96,18 @@ class EstimatorNode(GraphNode):
             self.bw = ByWireEstimator(self.cfg)
             self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
             self.logged = (0, 0)
-            self.create_subscription(TwistStamped, topics.TRACTOR_TWIST, self._on_twist,
-                                     SENSOR_QOS)
-            self.create_subscription(AccelStamped, topics.NOMINAL_RATE, self._on_nu,
-                                     SENSOR_QOS)
+            self.create_subscription(TwistStamped, topics.TRACTOR_TWIST, self._on_twist, SENSOR_QOS)
+            self.create_subscription(AccelStamped, topics.NOMINAL_RATE, self._on_nu, SENSOR_QOS)
             self.create_subscription(Bool, topics.ENGAGED, self._on_engaged, CONFIG_QOS)
-            self.create_subscription(TwistStamped, topics.REFERENCE_TWIST, self._on_reference,
-                                     SENSOR_QOS)
+            self.create_subscription(
+                TwistStamped, topics.REFERENCE_TWIST, self._on_reference, SENSOR_QOS
+            )
             return
-        for topic, kind in ((topics.TRACTOR_TWIST, TwistStamped),
-                            (topics.REFERENCE_TWIST, TwistStamped),
-                            (topics.NOMINAL_RATE, AccelStamped)):
+        for topic, kind in (
+            (topics.TRACTOR_TWIST, TwistStamped),
+            (topics.REFERENCE_TWIST, TwistStamped),
+            (topics.NOMINAL_RATE, AccelStamped),
+        ):
             self.create_subscription(kind, topic, self._on(topic), TICK_QOS)
 
     # --- by-wire --------------------------------------------------------------------------
@@ -128,7 +133,8 @@ class EstimatorNode(GraphNode):
             self.logged = counts
             self.get_logger().warning(
                 f'estimator restarted on its own (no usable input: {counts[0]}, implausible '
-                f'state: {counts[1]} times); silent until the controller re-arms')
+                f'state: {counts[1]} times); silent until the controller re-arms'
+            )
         if est is None:
             return
         chi1 = twist(0.0, 0.0, est.chi1_y, est.chi1_z, msg=self.msg_chi1)
@@ -141,11 +147,13 @@ class EstimatorNode(GraphNode):
         def callback(msg) -> None:
             self.inputs.put_stamped(topic, msg)
             self._process()
+
         return callback
 
     def _process(self) -> None:
         while self.inputs.has(self.k, STAMPED[:2]) and (
-                self.k == 0 or self.inputs.has(self.k - 1, (topics.NOMINAL_RATE,))):
+            self.k == 0 or self.inputs.has(self.k - 1, (topics.NOMINAL_RATE,))
+        ):
             k = self.k
             if k > 0:
                 nu = self.inputs.get(topics.NOMINAL_RATE, k - 1).accel
@@ -183,8 +191,12 @@ def observer_sigma(t_s: float, est, msg: AccelStamped) -> AccelStamped:
 class ObserverTick:
     """The observer of the predictive law in lockstep (``timing: tick``)."""
 
-    STAMPED = (topics.TRACTOR_TWIST, topics.TRACTOR_ACCEL, topics.IMPLEMENT_TWIST,
-               topics.REFERENCE_TWIST)
+    STAMPED = (
+        topics.TRACTOR_TWIST,
+        topics.TRACTOR_ACCEL,
+        topics.IMPLEMENT_TWIST,
+        topics.REFERENCE_TWIST,
+    )
     ORDERED = (topics.HITCH_ANGLE, topics.ROAD_WHEEL)
     COMMANDS = (topics.AFS_ANGLE_CMD, topics.RTV_MOMENT_CMD)
 
@@ -202,8 +214,12 @@ class ObserverTick:
         self.pub_state = pub(TwistStamped, topics.ESTIMATE_STATE, TICK_QOS)
         self.pub_sigma = pub(AccelStamped, topics.ESTIMATE_SIGMA, TICK_QOS)
         self.msg_state, self.msg_sigma = TwistStamped(), AccelStamped()
-        kinds = {topics.TRACTOR_TWIST: TwistStamped, topics.TRACTOR_ACCEL: AccelStamped,
-                 topics.IMPLEMENT_TWIST: TwistStamped, topics.REFERENCE_TWIST: TwistStamped}
+        kinds = {
+            topics.TRACTOR_TWIST: TwistStamped,
+            topics.TRACTOR_ACCEL: AccelStamped,
+            topics.IMPLEMENT_TWIST: TwistStamped,
+            topics.REFERENCE_TWIST: TwistStamped,
+        }
         for topic in self.STAMPED:
             node.create_subscription(kinds[topic], topic, self._stamped(topic), TICK_QOS)
         for topic in self.ORDERED + self.COMMANDS:
@@ -213,12 +229,14 @@ class ObserverTick:
         def callback(msg) -> None:
             self.inputs.put_stamped(topic, msg)
             self._process()
+
         return callback
 
     def _ordered(self, topic: str):
         def callback(msg) -> None:
             self.inputs.put_ordered(topic, msg.data)
             self._process()
+
         return callback
 
     def _process(self) -> None:
@@ -226,18 +244,27 @@ class ObserverTick:
 
         get = self.inputs.get
         while self.inputs.has(self.k, self.STAMPED + self.ORDERED) and (
-                self.k == 0 or self.inputs.has(self.k - 1, self.COMMANDS)):
+            self.k == 0 or self.inputs.has(self.k - 1, self.COMMANDS)
+        ):
             k = self.k
             if k > 0:
-                self.stage.set_commands(get(topics.ROAD_WHEEL, k - 1),
-                                        get(topics.AFS_ANGLE_CMD, k - 1),
-                                        get(topics.RTV_MOMENT_CMD, k - 1))
+                self.stage.set_commands(
+                    get(topics.ROAD_WHEEL, k - 1),
+                    get(topics.AFS_ANGLE_CMD, k - 1),
+                    get(topics.RTV_MOMENT_CMD, k - 1),
+                )
             x = get(topics.TRACTOR_TWIST, k).twist
             imp = get(topics.IMPLEMENT_TWIST, k).twist
-            measured = ChannelValues(x.linear.x, x.linear.y, x.angular.z,
-                             get(topics.TRACTOR_ACCEL, k).accel.linear.y, imp.linear.y,
-                             imp.angular.z, get(topics.HITCH_ANGLE, k),
-                             get(topics.ROAD_WHEEL, k))
+            measured = ChannelValues(
+                x.linear.x,
+                x.linear.y,
+                x.angular.z,
+                get(topics.TRACTOR_ACCEL, k).accel.linear.y,
+                imp.linear.y,
+                imp.angular.z,
+                get(topics.HITCH_ANGLE, k),
+                get(topics.ROAD_WHEEL, k),
+            )
             est = self.stage.update(measured)
             r = get(topics.REFERENCE_TWIST, k).twist
             t = k * self.h
@@ -246,10 +273,10 @@ class ObserverTick:
             # What the controller waits for first.
             node.pub_chi2.publish(observer_chi2(t, est, node.msg_chi2))
             self.pub_sigma.publish(observer_sigma(t, est, self.msg_sigma))
-            self.pub_state.publish(twist(t, float(self.stage.v_x_mps), v_y, w,
-                                         msg=self.msg_state))
-            node.pub_chi1.publish(twist(t, 0.0, v_y - r.linear.y, w - r.angular.z,
-                                        msg=node.msg_chi1))
+            self.pub_state.publish(twist(t, float(self.stage.v_x_mps), v_y, w, msg=self.msg_state))
+            node.pub_chi1.publish(
+                twist(t, 0.0, v_y - r.linear.y, w - r.angular.z, msg=node.msg_chi1)
+            )
             self.inputs.drop_before(k)
             self.k += 1
 
@@ -278,19 +305,27 @@ class ObserverByWire:
 
         def twist_of(m):
             return (m.twist.linear.x, m.twist.linear.y, m.twist.angular.z)
+
         for topic, kind, channel, pick in (
-                (topics.TRACTOR_TWIST, TwistStamped, safety.TRACTOR_TWIST, twist_of),
-                (topics.IMPLEMENT_TWIST, TwistStamped, safety.IMPLEMENT_TWIST, twist_of),
-                (topics.TRACTOR_ACCEL, AccelStamped, safety.TRACTOR_ACCEL,
-                 lambda m: (m.accel.linear.y,)),
-                (topics.HITCH_ANGLE, Float64, safety.HITCH_ANGLE, lambda m: (m.data,)),
-                (topics.ROAD_WHEEL, Float64, safety.ROAD_WHEEL_ANGLE, lambda m: (m.data,))):
+            (topics.TRACTOR_TWIST, TwistStamped, safety.TRACTOR_TWIST, twist_of),
+            (topics.IMPLEMENT_TWIST, TwistStamped, safety.IMPLEMENT_TWIST, twist_of),
+            (
+                topics.TRACTOR_ACCEL,
+                AccelStamped,
+                safety.TRACTOR_ACCEL,
+                lambda m: (m.accel.linear.y,),
+            ),
+            (topics.HITCH_ANGLE, Float64, safety.HITCH_ANGLE, lambda m: (m.data,)),
+            (topics.ROAD_WHEEL, Float64, safety.ROAD_WHEEL_ANGLE, lambda m: (m.data,)),
+        ):
             node.create_subscription(kind, topic, self._sample(channel, pick), SENSOR_QOS)
-        node.create_subscription(Vector3Stamped, topics.COMMAND_STAMPED, self._on_command,
-                                 SENSOR_QOS)
+        node.create_subscription(
+            Vector3Stamped, topics.COMMAND_STAMPED, self._on_command, SENSOR_QOS
+        )
         node.create_subscription(Bool, topics.ENGAGED, self._on_engaged, CONFIG_QOS)
-        node.create_subscription(TwistStamped, topics.REFERENCE_TWIST, self._on_reference,
-                                 SENSOR_QOS)
+        node.create_subscription(
+            TwistStamped, topics.REFERENCE_TWIST, self._on_reference, SENSOR_QOS
+        )
 
     def _now_s(self) -> float:
         return self.steady.now().nanoseconds * 1e-9
@@ -298,6 +333,7 @@ class ObserverByWire:
     def _sample(self, channel: str, pick):
         def callback(msg) -> None:
             self.bw.on_sample(channel, pick(msg), self._now_s())
+
         return callback
 
     def _on_command(self, msg) -> None:
@@ -313,8 +349,7 @@ class ObserverByWire:
         if out is None:
             return
         e, stamp = out.estimate, msg.header.stamp
-        state = twist(0.0, out.v_x_mps, float(e.v_y[0]), float(e.yaw_rate[0]),
-                      msg=self.msg_state)
+        state = twist(0.0, out.v_x_mps, float(e.v_y[0]), float(e.yaw_rate[0]), msg=self.msg_state)
         sigma = observer_sigma(0.0, e, self.msg_sigma)
         sigma.accel.angular.x = 1.0 if out.consistent else 0.0  # the verdict, with hysteresis
         node = self.node
@@ -330,19 +365,27 @@ class ObserverByWire:
 
     def _log_changes(self) -> None:
         bw = self.bw
-        now = (bw.restarts['no_usable_input'], bw.restarts['implausible_state'], bw.degraded,
-               bw.quarantined)
+        now = (
+            bw.restarts['no_usable_input'],
+            bw.restarts['implausible_state'],
+            bw.degraded,
+            bw.quarantined,
+        )
         if now == self.logged:
             return
         log = self.node.get_logger()
         if now[:2] != self.logged[:2]:
-            log.warning(f'observer restarted on its own (no usable input: {now[0]}, '
-                        f'implausible state: {now[1]} times); silent until the controller '
-                        're-arms')
+            log.warning(
+                f'observer restarted on its own (no usable input: {now[0]}, '
+                f'implausible state: {now[1]} times); silent until the controller '
+                're-arms'
+            )
         if now[2] != self.logged[2]:
             if now[2]:
-                log.warning('observer: sensors worse than their noise model (degraded); '
-                            'the gate stays off until they are back within it')
+                log.warning(
+                    'observer: sensors worse than their noise model (degraded); '
+                    'the gate stays off until they are back within it'
+                )
             else:
                 log.info('observer: sensors within their noise model again')
         if not now[3] and self.logged[3]:

@@ -53,14 +53,19 @@ from ..ros.node import GraphNode
 from ..ros.parameters import declare_options, require, split_list
 
 OPTIONS = {
-    'host': (DEFAULT_HOST, 'address the WebSocket server listens on (127.0.0.1: this machine '
-                           'only)'),
+    'host': (
+        DEFAULT_HOST,
+        'address the WebSocket server listens on (127.0.0.1: this machine only)',
+    ),
     'port': (DEFAULT_PORT, 'TCP port of the WebSocket server'),
     'topics': ('', 'topics to serve, comma separated (empty: every topic discovered)'),
     'exclude': ('/rosout,/parameter_events', 'topics never served, comma separated'),
-    'sim_time': (True, 'messages and the playhead on the simulated clock (header stamps, '
-                       'else the latest /clock); false: every message at its arrival on the '
-                       'wall clock (by wire)'),
+    'sim_time': (
+        True,
+        'messages and the playhead on the simulated clock (header stamps, '
+        'else the latest /clock); false: every message at its arrival on the '
+        'wall clock (by wire)',
+    ),
     'view_rate_hz': (VIEW_RATE_HZ, 'most messages per topic and wall second sent to viewers'),
     'discovery_period_s': (0.5, 'wall time between looks for new topics'),
 }
@@ -69,7 +74,7 @@ EVENT_DEPTH = 100
 
 class FoxgloveNode(GraphNode):
     """Foxglove WebSocket bridge: every topic advertised; of each one a client watches, the
-    newest sample ``view_rate_hz`` times a second."""
+    newest sample view_rate_hz times a second."""
 
     OPTIONS = OPTIONS
     CORE_PARAMETERS = False  # its own options only
@@ -85,16 +90,22 @@ class FoxgloveNode(GraphNode):
         self.excluded = {self.resolve_topic_name(t) for t in split_list(opt['exclude'])}
         self.store = typestore()
         self.watch = SubscriptionWatch()
-        self.view = FoxgloveView(opt['host'], opt['port'], rate_hz=opt['view_rate_hz'],
-                                 listener=self.watch)
+        self.view = FoxgloveView(
+            opt['host'], opt['port'], rate_hz=opt['view_rate_hz'], listener=self.watch
+        )
         warning = exposure_warning(opt['host'])
         if warning:
             self.get_logger().warning(warning)
         # Subscriptions in a node no executor spins, taken by the wall timer (as the
         # recorder does): no Python callback per message.
-        self.reader = Node(f'{self.get_name()}_reader', namespace=self.get_namespace(),
-                           context=self.context, use_global_arguments=False,
-                           start_parameter_services=False, enable_rosout=False)
+        self.reader = Node(
+            f'{self.get_name()}_reader',
+            namespace=self.get_namespace(),
+            context=self.context,
+            use_global_arguments=False,
+            start_parameter_services=False,
+            enable_rosout=False,
+        )
         self.subs: dict[str, Any] = {}
         self.offers: dict[str, tuple[Any, QoSProfile]] = {}  # topic -> (class, QoS)
         self.skipped: dict[str, str] = {}
@@ -105,13 +116,15 @@ class FoxgloveNode(GraphNode):
         self.report_on_close = True  # the launcher prints its own summary
         self.cpu0, self.t0 = time.process_time(), time.monotonic()
         wall = RclClock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(opt['discovery_period_s'], lambda: self._safely(self._discover),
-                          clock=wall)
+        self.create_timer(
+            opt['discovery_period_s'], lambda: self._safely(self._discover), clock=wall
+        )
         self.create_timer(1.0 / opt['view_rate_hz'], self.poll, clock=wall)
         self._discover()
         self.get_logger().info(
             f'Foxglove: {self.view.url} ({", ".join(sorted(self.wanted)) or "every topic"}; '
-            f'at most {opt["view_rate_hz"]:g} messages per topic and second)')
+            f'at most {opt["view_rate_hz"]:g} messages per topic and second)'
+        )
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -136,14 +149,18 @@ class FoxgloveNode(GraphNode):
         # The per-tick topics are transient-local too (the lockstep's late joiners); a viewer
         # wants none of their history: volatile and best effort, the newest sample only.
         events = topic in EVENT_TOPICS
-        latched = events and all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                                 for p in pubs)
+        latched = events and all(
+            p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in pubs
+        )
         reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=EVENT_DEPTH if events else 1,
-                         reliability=ReliabilityPolicy.RELIABLE if events and reliable
-                         else ReliabilityPolicy.BEST_EFFORT,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
-                         else DurabilityPolicy.VOLATILE)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=EVENT_DEPTH if events else 1,
+            reliability=ReliabilityPolicy.RELIABLE
+            if events and reliable
+            else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        )
         self.offers[topic] = (cls, qos)
         if not self.wanted or topic in self.wanted:
             self.view.add_topic(topic, msgtype, self.definitions[msgtype], latched=latched)
@@ -152,8 +169,7 @@ class FoxgloveNode(GraphNode):
 
     def _subscribe(self, topic: str) -> None:
         cls, qos = self.offers[topic]
-        self.subs[topic] = self.reader.create_subscription(cls, topic, _never_called, qos,
-                                                           raw=True)
+        self.subs[topic] = self.reader.create_subscription(cls, topic, _never_called, qos, raw=True)
 
     def _follow_clients(self) -> None:
         """Subscribe to what the clients watch, unsubscribe from what they no longer do."""
@@ -199,8 +215,13 @@ class FoxgloveNode(GraphNode):
                 continue
             for data, info in _take_all(sub):
                 if sim_time:
-                    log_ns = view.log_time(topic, data, self.clock_ns if self.clock_ns
-                                           is not None else int(info['received_timestamp']))
+                    log_ns = view.log_time(
+                        topic,
+                        data,
+                        self.clock_ns
+                        if self.clock_ns is not None
+                        else int(info['received_timestamp']),
+                    )
                 else:  # the wall clock, as the recorder's log time by wire
                     log_ns = int(info['received_timestamp'])
                 # Thinned already: a per-tick topic holds its newest sample only.
@@ -213,17 +234,27 @@ class FoxgloveNode(GraphNode):
     def report(self) -> list[str]:
         """What was served: the node's CPU time, sent of taken samples per topic."""
         stats = self.view.stats()
-        return [f'foxglove_node: served {len(stats.sent)} topics on {self.view.url}: '
-                f'{sum(stats.sent.values())} messages sent in {self.polls} polls over '
-                f'{time.monotonic() - self.t0:.1f} s'] + summary_lines(stats)
+        return [
+            f'foxglove_node: served {len(stats.sent)} topics on {self.view.url}: '
+            f'{sum(stats.sent.values())} messages sent in {self.polls} polls over '
+            f'{time.monotonic() - self.t0:.1f} s'
+        ] + summary_lines(stats)
 
     def destroy_node(self) -> None:
         lines = self.report()
         self.view.close()
         if self.report_on_close:
             head = lines[0].replace(': ', '] ', 1)
-            print('\n'.join([f'[{head}, {time.process_time() - self.cpu0:.2f} s CPU (sent '
-                              'of taken per topic):'] + lines[1:]), flush=True)
+            print(
+                '\n'.join(
+                    [
+                        f'[{head}, {time.process_time() - self.cpu0:.2f} s CPU (sent '
+                        'of taken per topic):'
+                    ]
+                    + lines[1:]
+                ),
+                flush=True,
+            )
         self.reader.destroy_node()
         super().destroy_node()
 

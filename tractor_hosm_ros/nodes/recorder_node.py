@@ -65,8 +65,11 @@ OPTIONS = {
     'discovery_period_s': (0.1, 'wall time between looks for new topics'),
     'poll_period_s': (0.002, 'wall time between takes of the waiting messages'),
     'flush_period_s': (1.0, 'wall time between flushes to disk (bounds the loss on SIGKILL)'),
-    'clock_grace_s': (6.0, 'simulated time: wall time a message waits for a later /clock '
-                           'before the clock counts as stopped'),
+    'clock_grace_s': (
+        6.0,
+        'simulated time: wall time a message waits for a later /clock '
+        'before the clock counts as stopped',
+    ),
     'status_period_s': (1.0, 'wall time between status messages on /diagnostics'),
 }
 
@@ -82,12 +85,21 @@ class RecorderNode(GraphNode):
         opt = declare_options(self, OPTIONS)
         require(bool(opt['bag_path']), 'bag_path', 'is required')
         path = pathlib.Path(opt['bag_path'])
-        require(not path.exists(), 'bag_path',
-                   f'{path} exists already; refusing to overwrite a bag')
-        require(opt['compression'] in COMPRESSIONS, 'compression',
-                   f'must be one of {", ".join(COMPRESSIONS)}, got {opt["compression"]!r}')
-        for name in ('discovery_period_s', 'poll_period_s', 'flush_period_s',
-                     'clock_grace_s', 'status_period_s'):
+        require(
+            not path.exists(), 'bag_path', f'{path} exists already; refusing to overwrite a bag'
+        )
+        require(
+            opt['compression'] in COMPRESSIONS,
+            'compression',
+            f'must be one of {", ".join(COMPRESSIONS)}, got {opt["compression"]!r}',
+        )
+        for name in (
+            'discovery_period_s',
+            'poll_period_s',
+            'flush_period_s',
+            'clock_grace_s',
+            'status_period_s',
+        ):
             require(opt[name] > 0.0, name, 'must be > 0')
         self.path = path
         self.opt = opt
@@ -103,9 +115,14 @@ class RecorderNode(GraphNode):
         # Subscriptions in a node no executor spins: poll() takes their samples with the
         # message info (source and receive timestamps). Names are the discovered, absolute
         # ones, so no remapping applies to them.
-        self.reader = Node(f'{self.get_name()}_reader', namespace=self.get_namespace(),
-                           context=self.context, use_global_arguments=False,
-                           start_parameter_services=False, enable_rosout=False)
+        self.reader = Node(
+            f'{self.get_name()}_reader',
+            namespace=self.get_namespace(),
+            context=self.context,
+            use_global_arguments=False,
+            start_parameter_services=False,
+            enable_rosout=False,
+        )
         self.mapper = SimTimeMapper() if self.sim_time else None
         self.topics: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
@@ -127,7 +144,8 @@ class RecorderNode(GraphNode):
         self.get_logger().info(
             f'recording into {path} ({", ".join(sorted(self.wanted)) or "every topic"}; '
             f'{opt["compression"]} chunks; log time: '
-            f'{"simulated time of publication" if self.sim_time else "receive time"})')
+            f'{"simulated time of publication" if self.sim_time else "receive time"})'
+        )
 
     # --- subscriptions ----------------------------------------------------------------------
 
@@ -156,15 +174,21 @@ class RecorderNode(GraphNode):
         offered = [p.qos_profile for p in pubs]
         reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
         latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
-        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
-                         reliability=ReliabilityPolicy.RELIABLE if reliable
-                         else ReliabilityPolicy.BEST_EFFORT,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
-                         else DurabilityPolicy.VOLATILE)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_ALL,
+            depth=1000,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        )
         handle = None
         if record:
-            handle = self.writer.add_topic(topic, msgtype, self.definitions[msgtype], rihs01,
-                                           [qos_from_profile(q) for q in offered])
+            handle = self.writer.add_topic(
+                topic,
+                msgtype,
+                self.definitions[msgtype],
+                rihs01,
+                [qos_from_profile(q) for q in offered],
+            )
             self.topics[topic] = handle
             self.counts[topic] = 0
         sub = self.reader.create_subscription(cls, topic, _never_called, qos, raw=True)
@@ -229,8 +253,9 @@ class RecorderNode(GraphNode):
         # Messages still waiting for a later /clock after the grace: the clock has stopped
         # (paused or finished run), so the latest /clock is theirs (module docstring).
         if self.mapper is not None and self.mapper.pending:
-            self._write(self.mapper.resolve(
-                taken_before_s=time.monotonic() - self.opt['clock_grace_s']))
+            self._write(
+                self.mapper.resolve(taken_before_s=time.monotonic() - self.opt['clock_grace_s'])
+            )
         # Close the pending MCAP chunk (schemas, channels and messages so far) and push it
         # to the file, so a killed process leaves a readable, CRC-checked prefix behind.
         self.writer.flush()
@@ -241,19 +266,28 @@ class RecorderNode(GraphNode):
         msg.header.stamp = self.get_clock().now().to_msg()
         missing = sorted(self.wanted - set(self.subs) - set(self.skipped))
         status = DiagnosticStatus(
-            level=DiagnosticStatus.OK if not missing and not self.skipped
+            level=DiagnosticStatus.OK
+            if not missing and not self.skipped
             else DiagnosticStatus.WARN,
-            name='recorder_node: bag', hardware_id=str(self.path),
-            message=(f'recording {len(self.topics)} topics'
-                     + (f', waiting for {", ".join(missing)}' if missing else '')))
-        status.values = [KeyValue(key='bag_path', value=str(self.path)),
-                         KeyValue(key='subscribed', value=str(len(self.topics))),
-                         KeyValue(key='waiting_for', value=','.join(missing)),
-                         KeyValue(key='messages', value=str(sum(self.counts.values()))),
-                         KeyValue(key='pending', value=str(
-                             len(self.mapper.pending) if self.mapper is not None else 0))]
-        status.values += [KeyValue(key=f'count {t}', value=str(n))
-                          for t, n in sorted(self.counts.items())]
+            name='recorder_node: bag',
+            hardware_id=str(self.path),
+            message=(
+                f'recording {len(self.topics)} topics'
+                + (f', waiting for {", ".join(missing)}' if missing else '')
+            ),
+        )
+        status.values = [
+            KeyValue(key='bag_path', value=str(self.path)),
+            KeyValue(key='subscribed', value=str(len(self.topics))),
+            KeyValue(key='waiting_for', value=','.join(missing)),
+            KeyValue(key='messages', value=str(sum(self.counts.values()))),
+            KeyValue(
+                key='pending', value=str(len(self.mapper.pending) if self.mapper is not None else 0)
+            ),
+        ]
+        status.values += [
+            KeyValue(key=f'count {t}', value=str(n)) for t, n in sorted(self.counts.items())
+        ]
         msg.status = [status]
         self.pub_status.publish(msg)
 
@@ -275,14 +309,17 @@ class RecorderNode(GraphNode):
         total = sum(self.counts.values())
         size = (self.path / self.writer.file_name).stat().st_size
         data_mb = self.writer.stats.bytes_in / 1e6
-        lines = [f'[recorder_node] closed {self.path}: {total} messages on '
-                 f'{len(self.counts)} topics',
-                 f'  {self.opt["compression"]} chunks: {size / 1e6:.1f} MB file for '
-                 f'{data_mb:.1f} MB of messages; {wall_s:.1f} s wall, {cpu_s:.1f} s CPU '
-                 f'({total / cpu_s if cpu_s > 0 else 0.0:.0f} messages per CPU second)']
+        lines = [
+            f'[recorder_node] closed {self.path}: {total} messages on {len(self.counts)} topics',
+            f'  {self.opt["compression"]} chunks: {size / 1e6:.1f} MB file for '
+            f'{data_mb:.1f} MB of messages; {wall_s:.1f} s wall, {cpu_s:.1f} s CPU '
+            f'({total / cpu_s if cpu_s > 0 else 0.0:.0f} messages per CPU second)',
+        ]
         if self.mapper is not None and self.mapper.placed_without_later_clock:
-            lines.append(f'  {self.mapper.placed_without_later_clock} messages placed at the '
-                         'last /clock (published after it)')
+            lines.append(
+                f'  {self.mapper.placed_without_later_clock} messages placed at the '
+                'last /clock (published after it)'
+            )
         lines += [f'  {n:8d}  {t}' for t, n in sorted(self.counts.items())]
         lines += [f'  not recorded: {t} ({why})' for t, why in sorted(self.skipped.items())]
         print('\n'.join(lines), flush=True)

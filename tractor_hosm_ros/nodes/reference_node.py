@@ -49,8 +49,11 @@ class ReferenceNode(GraphNode):
         self.msg_r, self.msg_r_dot = TwistStamped(), AccelStamped()
         self.msg_r.header.frame_id = 'base_link'
         opt = declare_options(self, TIMING_OPTIONS)
-        require(opt['timing'] in ('tick', 'by_wire'), 'timing',
-                f"must be 'tick' or 'by_wire', got {opt['timing']!r}")
+        require(
+            opt['timing'] in ('tick', 'by_wire'),
+            'timing',
+            f"must be 'tick' or 'by_wire', got {opt['timing']!r}",
+        )
         if opt['timing'] == 'by_wire':
             from rclpy.clock import Clock as RclClock
             from rclpy.clock_type import ClockType
@@ -65,8 +68,7 @@ class ReferenceNode(GraphNode):
             # Sample n of the measured driver angle, at the speed measured at tick n - 1.
             self.inputs = TickInputs(self.h, (topics.TRACTOR_TWIST,), (topics.ROAD_WHEEL,))
             self.create_subscription(Float64, topics.ROAD_WHEEL, self._on_delta, TICK_QOS)
-            self.create_subscription(TwistStamped, topics.TRACTOR_TWIST, self._on_twist,
-                                     TICK_QOS)
+            self.create_subscription(TwistStamped, topics.TRACTOR_TWIST, self._on_twist, TICK_QOS)
 
     def _on_sample(self, msg: Float64) -> None:
         out = self.bw.on_road_wheel(msg.data, self.steady.now().nanoseconds * 1e-9)
@@ -76,7 +78,8 @@ class ReferenceNode(GraphNode):
                 self.get_logger().warning(
                     f'{self.dropped} driver samples without a reference (rejected: '
                     f'{self.bw.rejected}, implausible output: {self.bw.withheld}; last: '
-                    f'{msg.data!r} rad)')
+                    f'{msg.data!r} rad)'
+                )
             return
         stamp = self.get_clock().now().to_msg()
         msg_r = twist(0.0, self.cfg.scenario.v_x_mps, out.r[0], out.r[1], msg=self.msg_r)
@@ -95,8 +98,9 @@ class ReferenceNode(GraphNode):
 
     def _process(self) -> None:
         get = self.inputs.get
-        while self.inputs.has(self.k, (topics.ROAD_WHEEL,)) and \
-                self.inputs.has(max(self.k - 1, 0), (topics.TRACTOR_TWIST,)):
+        while self.inputs.has(self.k, (topics.ROAD_WHEEL,)) and self.inputs.has(
+            max(self.k - 1, 0), (topics.TRACTOR_TWIST,)
+        ):
             k = self.k
             v_x = get(topics.TRACTOR_TWIST, max(k - 1, 0)).twist.linear.x
             r, r_dot = self.stage.follow(get(topics.ROAD_WHEEL, k), v_x)

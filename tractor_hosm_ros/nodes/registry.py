@@ -68,46 +68,113 @@ class NodeInfo:
 
 _OBSERVER = ('estimator/tractor_twist', 'estimator/chi2_std')
 _ESTIMATOR = ('estimator/chi1', 'estimator/chi2') + _OBSERVER
-_CONTROLLER_COMMON = ('afs/steer_angle_cmd', 'rtv/yaw_moment_cmd', 'controller/tracking_error',
-                      'controller/nominal_error_rate', 'controller/config')
+_CONTROLLER_COMMON = (
+    'afs/steer_angle_cmd',
+    'rtv/yaw_moment_cmd',
+    'controller/tracking_error',
+    'controller/nominal_error_rate',
+    'controller/config',
+)
 
-NODES: dict[str, NodeInfo] = {n.name: n for n in (
-    NodeInfo('sim_node', 'SimNode', 'tractor-implement plant simulator, owner of simulated time',
-             ('/clock', 'tractor/twist', 'tractor/accel', 'implement/twist', 'hitch_angle',
-              'odom', 'ground_truth/delta', 'ground_truth/implement_twist',
-              'ground_truth/hitch_angle', 'ground_truth/actuators', 'ground_truth/conditions',
-              'ground_truth/reference', 'ground_truth/estimate_error'),
-             subscribes=('ground_truth/road_wheel_angle', 'afs/steer_angle_cmd',
-                         'afs/lateral_force', 'rtv/yaw_moment_cmd',
-                         'estimator/tractor_twist')),
-    NodeInfo('steer_node', 'SteerNode', "the driver's steering (double step, step, ramp, sine, "
-                                        'chirp, CSV profile) and its sensor',
-             ('ground_truth/road_wheel_angle', 'driver/road_wheel_angle',
-              'driver/steering_wheel_angle')),  # each tick on /clock
-    NodeInfo('reference_node', 'ReferenceNode', 'ideal-tractor reference model',
-             ('reference/twist', 'reference/accel'),
-             ('reference/twist', 'reference/accel'),
-             subscribes=('driver/road_wheel_angle', 'tractor/twist')),
-    NodeInfo('estimator_node', 'EstimatorNode', 'super-twisting (HOSM) estimator of the lumped '
-                                                "uncertainty, or the predictive law's observer",
-             _ESTIMATOR, _ESTIMATOR, predictive_only=_OBSERVER,
-             subscribes=('tractor/twist', 'reference/twist', 'controller/nominal_error_rate')),
-    NodeInfo('controller_node', 'ControllerNode', 'control law and actuator limits; by wire: '
-                                                  'behind the safety gate',
-             _CONTROLLER_COMMON + ('afs/lateral_force',),
-             _CONTROLLER_COMMON + ('controller/engaged', 'controller/command_stamped',
-                                   '/diagnostics'),
-             subscribes=('tractor/twist', 'implement/twist', 'hitch_angle',
-                         'driver/road_wheel_angle', 'reference/twist', 'reference/accel',
-                         'estimator/chi2')),
-    NodeInfo('recorder_node', 'RecorderNode', 'records topics into a rosbag2 bag (MCAP)', (),
-             in_graph=False),
-    NodeInfo('foxglove_node', 'FoxgloveNode', 'serves the topics live to Foxglove '
-                                              '(WebSocket, ROS 2 schemas, CDR)', (),
-             in_graph=False),
-    NodeInfo('replay_node', 'ReplayNode', 'plays a bag back (wall clock or lockstep)', (),
-             in_graph=False),
-)}
+NODES: dict[str, NodeInfo] = {
+    n.name: n
+    for n in (
+        NodeInfo(
+            'sim_node',
+            'SimNode',
+            'tractor-implement plant simulator, owner of simulated time',
+            (
+                '/clock',
+                'tractor/twist',
+                'tractor/accel',
+                'implement/twist',
+                'hitch_angle',
+                'odom',
+                'ground_truth/delta',
+                'ground_truth/implement_twist',
+                'ground_truth/hitch_angle',
+                'ground_truth/actuators',
+                'ground_truth/conditions',
+                'ground_truth/reference',
+                'ground_truth/estimate_error',
+            ),
+            subscribes=(
+                'ground_truth/road_wheel_angle',
+                'afs/steer_angle_cmd',
+                'afs/lateral_force',
+                'rtv/yaw_moment_cmd',
+                'estimator/tractor_twist',
+            ),
+        ),
+        NodeInfo(
+            'steer_node',
+            'SteerNode',
+            "the driver's steering (double step, step, ramp, sine, "
+            'chirp, CSV profile) and its sensor',
+            (
+                'ground_truth/road_wheel_angle',
+                'driver/road_wheel_angle',
+                'driver/steering_wheel_angle',
+            ),
+        ),  # each tick on /clock
+        NodeInfo(
+            'reference_node',
+            'ReferenceNode',
+            'ideal-tractor reference model',
+            ('reference/twist', 'reference/accel'),
+            ('reference/twist', 'reference/accel'),
+            subscribes=('driver/road_wheel_angle', 'tractor/twist'),
+        ),
+        NodeInfo(
+            'estimator_node',
+            'EstimatorNode',
+            'super-twisting (HOSM) estimator of the lumped '
+            "uncertainty, or the predictive law's observer",
+            _ESTIMATOR,
+            _ESTIMATOR,
+            predictive_only=_OBSERVER,
+            subscribes=('tractor/twist', 'reference/twist', 'controller/nominal_error_rate'),
+        ),
+        NodeInfo(
+            'controller_node',
+            'ControllerNode',
+            'control law and actuator limits; by wire: behind the safety gate',
+            _CONTROLLER_COMMON + ('afs/lateral_force',),
+            _CONTROLLER_COMMON
+            + ('controller/engaged', 'controller/command_stamped', '/diagnostics'),
+            subscribes=(
+                'tractor/twist',
+                'implement/twist',
+                'hitch_angle',
+                'driver/road_wheel_angle',
+                'reference/twist',
+                'reference/accel',
+                'estimator/chi2',
+            ),
+        ),
+        NodeInfo(
+            'recorder_node',
+            'RecorderNode',
+            'records topics into a rosbag2 bag (MCAP)',
+            (),
+            in_graph=False,
+        ),
+        NodeInfo(
+            'foxglove_node',
+            'FoxgloveNode',
+            'serves the topics live to Foxglove (WebSocket, ROS 2 schemas, CDR)',
+            (),
+            in_graph=False,
+        ),
+        NodeInfo(
+            'replay_node',
+            'ReplayNode',
+            'plays a bag back (wall clock or lockstep)',
+            (),
+            in_graph=False,
+        ),
+    )
+}
 """Every node, in the order the docs list them."""
 
 GRAPH_NODES: tuple[str, ...] = tuple(n for n, info in NODES.items() if info.in_graph)

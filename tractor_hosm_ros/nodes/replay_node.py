@@ -61,8 +61,11 @@ OPTIONS = {
     'pace_window': (20, 'lockstep: answers the player may run ahead'),
     'wait_subscribers_s': (10.0, 'wall time to wait for every topic to have a subscriber'),
     'exit_when_done': (True, 'exit when the bag has been played'),
-    'history_depth': (0, 'messages each publisher keeps for resends (0: one pass of its topic, '
-                         'at least 1000, at most 100 000)'),
+    'history_depth': (
+        0,
+        'messages each publisher keeps for resends (0: one pass of its topic, '
+        'at least 1000, at most 100 000)',
+    ),
 }
 
 MIN_DEPTH = 1000
@@ -80,11 +83,12 @@ def _qos(recorded: list[dict[str, Any]], depth: int) -> QoSProfile:
     """Publisher QoS from the recorded offered profiles (reliable/latched if any was)."""
     reliable = any(q.get('reliability') == 'reliable' for q in recorded) or not recorded
     latched = any(q.get('durability') == 'transient_local' for q in recorded)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable
-                      else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
-                      else DurabilityPolicy.VOLATILE)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
 
 
 class ReplayNode(GraphNode):
@@ -111,23 +115,27 @@ class ReplayNode(GraphNode):
             raise ConfigError(f'parameter bag_path: {self.info["path"]} holds no messages')
         include = set(split_list(opt['topics']))
         exclude = set(split_list(opt['exclude'])) | {CLOCK}
-        self.topics = {t for t in self.info['topics']
-                       if (not include or t in include) and t not in exclude}
+        self.topics = {
+            t for t in self.info['topics'] if (not include or t in include) and t not in exclude
+        }
         unknown = include - set(self.info['topics'])
         require(not unknown, 'topics', f'not in the bag: {", ".join(sorted(unknown))}')
         require(bool(self.topics), 'topics', 'nothing left to play')
         self.t0_ns = self.info['start_ns'] + int(opt['start_offset_s'] * 1e9)
-        self.t_end_ns = (self.info['start_ns'] + int(opt['stop_offset_s'] * 1e9)
-                         if opt['stop_offset_s'] > 0.0 else self.info['end_ns'])
+        self.t_end_ns = (
+            self.info['start_ns'] + int(opt['stop_offset_s'] * 1e9)
+            if opt['stop_offset_s'] > 0.0
+            else self.info['end_ns']
+        )
         require(self.t_end_ns >= self.t0_ns, 'stop_offset_s', 'must be after start_offset_s')
         self.pubs: dict[str, Any] = {}
-        self.pub_clock = self.create_publisher(Clock, CLOCK, CLOCK_QOS) \
-            if opt['publish_clock'] else None
+        self.pub_clock = (
+            self.create_publisher(Clock, CLOCK, CLOCK_QOS) if opt['publish_clock'] else None
+        )
         self.acks = 0
         if opt['pace_topic']:
             cls = message_class(self._pace_type(opt['pace_topic']))
-            self.create_subscription(cls, opt['pace_topic'], self._on_ack, TICK_QOS,
-                                     raw=True)
+            self.create_subscription(cls, opt['pace_topic'], self._on_ack, TICK_QOS, raw=True)
         self.loop_index = 0
         self.played = 0
         self.stream: Iterator[BagMessage] | None = None
@@ -142,7 +150,8 @@ class ReplayNode(GraphNode):
         self.timer = self.create_timer(0.001, self._on_timer, clock=self.wall)
         self.get_logger().info(
             f'playing {len(self.topics)} topics of {self.info["path"]} '
-            f'({self.info["duration_s"]:.3f} s, {self.info["message_count"]} messages)')
+            f'({self.info["duration_s"]:.3f} s, {self.info["message_count"]} messages)'
+        )
 
     def _pace_type(self, topic: str) -> str:
         name = '/' + topic.lstrip('/')
@@ -162,8 +171,10 @@ class ReplayNode(GraphNode):
                 self.by_topic[m.topic].append(m)
             self.n_rounds = max(len(v) for v in self.by_topic.values())
             self.round = 0
-        while self.round < self.n_rounds and \
-                self.rounds_before + self.round < self.acks + self.opt['pace_window']:
+        while (
+            self.round < self.n_rounds
+            and self.rounds_before + self.round < self.acks + self.opt['pace_window']
+        ):
             n = self.round
             if self.pub_clock is not None:  # a loop continues the clock
                 t_s = self.t0_ns * 1e-9 + (self.rounds_before + n) * self.opt['pace_period_s']
@@ -179,17 +190,20 @@ class ReplayNode(GraphNode):
             self._end()
 
     def _open(self) -> None:
-        self.stream = (m for m in iter_messages(self.opt['bag_path'], self.topics)
-                       if self.t0_ns <= m.log_time_ns <= self.t_end_ns)
+        self.stream = (
+            m
+            for m in iter_messages(self.opt['bag_path'], self.topics)
+            if self.t0_ns <= m.log_time_ns <= self.t_end_ns
+        )
         self.pending = None
         self.t_wall0 = time.monotonic()
 
     def _release_until_ns(self) -> int:
         if self.opt['pace_topic']:
-            return self.t0_ns + int(round((self.acks + self.opt['pace_window'])
-                                          * self.opt['pace_period_s'] * 1e9))
-        return self.t0_ns + int((time.monotonic() - self.t_wall0) * self.opt['rate_factor']
-                                * 1e9)
+            return self.t0_ns + int(
+                round((self.acks + self.opt['pace_window']) * self.opt['pace_period_s'] * 1e9)
+            )
+        return self.t0_ns + int((time.monotonic() - self.t_wall0) * self.opt['rate_factor'] * 1e9)
 
     def _on_timer(self) -> None:
         if not self.started:
@@ -228,8 +242,9 @@ class ReplayNode(GraphNode):
         if not self.pubs:
             for topic in sorted(self.topics):
                 kind = self.info['topics'][topic]['type']
-                self.pubs[topic] = self.create_publisher(message_class(kind), topic,
-                                                         self.publisher_qos(topic))
+                self.pubs[topic] = self.create_publisher(
+                    message_class(kind), topic, self.publisher_qos(topic)
+                )
         waiting = [t for t, p in self.pubs.items() if p.get_subscription_count() == 0]
         if waiting and time.monotonic() - self.t_wait < self.opt['wait_subscribers_s']:
             return

@@ -75,10 +75,15 @@ OPTIONS = {
     'command_timeout_s': (10.0, "lockstep: wall time to wait for a tick's commands"),
     'start_timeout_s': (60.0, 'wall time to wait for the other nodes to appear'),
     'settle_s': (0.5, 'wall time between discovery and the first tick'),
-    'min_tractor_subscribers': (1, 'matched subscriptions on tractor/twist before the first '
-                                   'tick (a count)'),
-    'observed': (False, 'lockstep: an observer (run logger, recorder) reads every topic: wait '
-                        'until each has a matched reader before the first tick'),
+    'min_tractor_subscribers': (
+        1,
+        'matched subscriptions on tractor/twist before the first tick (a count)',
+    ),
+    'observed': (
+        False,
+        'lockstep: an observer (run logger, recorder) reads every topic: wait '
+        'until each has a matched reader before the first tick',
+    ),
 }
 """Node options ``{name: (default, description)}`` (besides the shared configuration)."""
 
@@ -93,8 +98,11 @@ class SimNode(GraphNode):
         super().__init__('sim_node', **kwargs)
         self.cfg = declare_config(self)
         opt = declare_options(self, OPTIONS)
-        require(opt['mode'] in ('lockstep', 'realtime'), 'mode',
-                   f"must be 'lockstep' or 'realtime', got {opt['mode']!r}")
+        require(
+            opt['mode'] in ('lockstep', 'realtime'),
+            'mode',
+            f"must be 'lockstep' or 'realtime', got {opt['mode']!r}",
+        )
         require(opt['rate_factor'] > 0.0, 'rate_factor', 'must be > 0')
         require(opt['command_timeout_s'] > 0.0, 'command_timeout_s', 'must be > 0')
         self.opt = opt
@@ -120,20 +128,34 @@ class SimNode(GraphNode):
         self.pub_reference = pub(TwistStamped, TRUE_REFERENCE, TICK_QOS)
         self.pub_estimate_error = pub(Vector3Stamped, TRUE_ESTIMATE_ERROR, TICK_QOS)
         self.true_motion: dict[int, tuple[float, float]] = {}  # tick -> (v_y, yaw rate)
-        self.tick_publishers = (self.pub_tractor, self.pub_accel, self.pub_implement,
-                                self.pub_hitch, self.pub_odom, self.pub_truth,
-                                self.pub_true_implement, self.pub_true_hitch,
-                                self.pub_actuators, self.pub_conditions, self.pub_reference)
+        self.tick_publishers = (
+            self.pub_tractor,
+            self.pub_accel,
+            self.pub_implement,
+            self.pub_hitch,
+            self.pub_odom,
+            self.pub_truth,
+            self.pub_true_implement,
+            self.pub_true_hitch,
+            self.pub_actuators,
+            self.pub_conditions,
+            self.pub_reference,
+        )
         odom = Odometry()
         odom.header.frame_id = 'field'
         odom.child_frame_id = 'base_link'
-        self.msgs = {'tractor': twist(0.0, 0.0, 0.0, 0.0, 'base_link'),
-                     'accel': AccelStamped(),
-                     'implement': twist(0.0, 0.0, 0.0, 0.0, 'implement'),
-                     'true_implement': twist(0.0, 0.0, 0.0, 0.0, 'implement'),
-                     'clock': Clock(), 'odom': odom, 'truth': AccelStamped(),
-                     'actuators': Vector3Stamped(), 'conditions': Vector3Stamped(),
-                     'reference': twist(0.0, 0.0, 0.0, 0.0, 'base_link')}
+        self.msgs = {
+            'tractor': twist(0.0, 0.0, 0.0, 0.0, 'base_link'),
+            'accel': AccelStamped(),
+            'implement': twist(0.0, 0.0, 0.0, 0.0, 'implement'),
+            'true_implement': twist(0.0, 0.0, 0.0, 0.0, 'implement'),
+            'clock': Clock(),
+            'odom': odom,
+            'truth': AccelStamped(),
+            'actuators': Vector3Stamped(),
+            'conditions': Vector3Stamped(),
+            'reference': twist(0.0, 0.0, 0.0, 0.0, 'base_link'),
+        }
         self.msgs['accel'].header.frame_id = 'base_link'
         self.realtime = opt['mode'] == 'realtime'
         # Driver angle: the sample of tick k+1 arrives during tick k (first-order hold).
@@ -162,6 +184,7 @@ class SimNode(GraphNode):
             self.latest[name] = msg.data
             if self.started and self.opt['mode'] == 'lockstep':
                 self._advance_ready()
+
         return callback
 
     def _on_estimate(self, msg: TwistStamped) -> None:
@@ -180,15 +203,20 @@ class SimNode(GraphNode):
         # Publish tick 0 only once every reader has matched: a reliable writer delivers to
         # matched readers only, and lockstep must not lose the first tick.
         if self.opt['mode'] == 'realtime':  # a driver, and whoever must see the first tick
-            return self.count_publishers(self.resolve_topic_name(TRUE_ROAD_WHEEL)) > 0 and \
-                self.pub_tractor.get_subscription_count() >= self.opt['min_tractor_subscribers']
+            return (
+                self.count_publishers(self.resolve_topic_name(TRUE_ROAD_WHEEL)) > 0
+                and self.pub_tractor.get_subscription_count() >= self.opt['min_tractor_subscribers']
+            )
         # The controller reads these too; odom and ground truth may have no reader at all,
         # unless an observer reads everything.
-        pubs = self.tick_publishers if self.opt['observed'] else (self.pub_implement,
-                                                                  self.pub_hitch)
-        return all(self.count_publishers(self.resolve_topic_name(t)) > 0 for t in INPUTS) and \
-            all(p.get_subscription_count() > 0 for p in pubs) and \
-            self.pub_tractor.get_subscription_count() >= self.opt['min_tractor_subscribers']
+        pubs = (
+            self.tick_publishers if self.opt['observed'] else (self.pub_implement, self.pub_hitch)
+        )
+        return (
+            all(self.count_publishers(self.resolve_topic_name(t)) > 0 for t in INPUTS)
+            and all(p.get_subscription_count() > 0 for p in pubs)
+            and self.pub_tractor.get_subscription_count() >= self.opt['min_tractor_subscribers']
+        )
 
     # --- time -----------------------------------------------------------------------------
 
@@ -197,14 +225,19 @@ class SimNode(GraphNode):
         if not self.started:
             if not self._graph_ready():
                 if now - self.t_wait > self.opt['start_timeout_s']:
-                    missing = [t for t in INPUTS
-                               if self.count_publishers(self.resolve_topic_name(t)) == 0]
+                    missing = [
+                        t for t in INPUTS if self.count_publishers(self.resolve_topic_name(t)) == 0
+                    ]
                     readers = self.pub_tractor.get_subscription_count()
                     raise TractorHosmError(
-                        f'after {self.opt["start_timeout_s"]:g} s: ' + (
-                            f'no publisher on {", ".join(missing)}' if missing else
-                            f'{readers} of {self.opt["min_tractor_subscribers"]} readers of '
-                            f'{TRACTOR_TWIST}, or none of implement/twist, hitch_angle'))
+                        f'after {self.opt["start_timeout_s"]:g} s: '
+                        + (
+                            f'no publisher on {", ".join(missing)}'
+                            if missing
+                            else f'{readers} of {self.opt["min_tractor_subscribers"]} readers of '
+                            f'{TRACTOR_TWIST}, or none of implement/twist, hitch_angle'
+                        )
+                    )
                 self.t_wait_ready = now
                 return
             if now - self.t_wait_ready < self.opt['settle_s']:
@@ -217,8 +250,9 @@ class SimNode(GraphNode):
             self._publish_state()
             if self.opt['mode'] == 'realtime':
                 self.timer.cancel()
-                self.timer = self.create_timer(self.h / self.opt['rate_factor'],
-                                               self._realtime_tick, clock=self.wall)
+                self.timer = self.create_timer(
+                    self.h / self.opt['rate_factor'], self._realtime_tick, clock=self.wall
+                )
             return
         if self.opt['mode'] == 'lockstep':
             self._advance_ready()
@@ -230,30 +264,44 @@ class SimNode(GraphNode):
         need = [n for n in INPUTS if not self.inputs.has(k + (n == TRUE_ROAD_WHEEL), (n,))]
         who = []
         for topic in need:
-            nodes = {i.node_name for i in self.get_publishers_info_by_topic(
-                self.resolve_topic_name(topic))}
+            nodes = {
+                i.node_name
+                for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))
+            }
             who.append(f'{topic} (from {", ".join(sorted(nodes)) or "no publisher"})')
-        raise TractorHosmError(f'lockstep: tick {k} (t = {k * self.h:.3f} s) got no '
-                               f'command within {self.opt["command_timeout_s"]:g} s on '
-                               f'{"; ".join(who)}')
+        raise TractorHosmError(
+            f'lockstep: tick {k} (t = {k * self.h:.3f} s) got no '
+            f'command within {self.opt["command_timeout_s"]:g} s on '
+            f'{"; ".join(who)}'
+        )
 
     def _advance_ready(self) -> None:
-        while self.k < self.n and self.inputs.has(self.k, INPUTS) and \
-                self.inputs.has(self.k + 1, (TRUE_ROAD_WHEEL,)):
+        while (
+            self.k < self.n
+            and self.inputs.has(self.k, INPUTS)
+            and self.inputs.has(self.k + 1, (TRUE_ROAD_WHEEL,))
+        ):
             k = self.k
             get = self.inputs.get
-            self._step(get(TRUE_ROAD_WHEEL, k), get(TRUE_ROAD_WHEEL, k + 1),
-                       get(AFS_ANGLE_CMD, k), get(AFS_FORCE, k), get(RTV_MOMENT_CMD, k))
+            self._step(
+                get(TRUE_ROAD_WHEEL, k),
+                get(TRUE_ROAD_WHEEL, k + 1),
+                get(AFS_ANGLE_CMD, k),
+                get(AFS_FORCE, k),
+                get(RTV_MOMENT_CMD, k),
+            )
             self.inputs.drop_before(self.k)
             self.t_last_tick = time.monotonic()
 
     def _realtime_tick(self) -> None:
         d = self.latest[TRUE_ROAD_WHEEL]
-        self._step(d, d, self.latest[AFS_ANGLE_CMD], self.latest[AFS_FORCE],
-                   self.latest[RTV_MOMENT_CMD])
+        self._step(
+            d, d, self.latest[AFS_ANGLE_CMD], self.latest[AFS_FORCE], self.latest[RTV_MOMENT_CMD]
+        )
 
-    def _step(self, delta_d: float, delta_d_next: float, delta_c: float, force: float,
-              moment: float) -> None:
+    def _step(
+        self, delta_d: float, delta_d_next: float, delta_c: float, force: float, moment: float
+    ) -> None:
         now = time.perf_counter()
         self.tick_wall_s.append(now - self.t_prev_step)  # tick k-1 published -> tick k in
         self.t_prev_step = now
@@ -269,15 +317,20 @@ class SimNode(GraphNode):
         if self.cfg.plant.steer_hold == 'zero_order':
             delta_d_next = delta_d
         speed = stage.conditions.speed
-        vx_true = None if speed.constant else \
-            stage.conditions.substeps(t, self.h / stage.n_sub, stage.n_sub)[0]
+        vx_true = (
+            None
+            if speed.constant
+            else stage.conditions.substeps(t, self.h / stage.n_sub, stage.n_sub)[0]
+        )
         self.reference_true.advance(self.h, delta_d, delta_d_next, vx_true)
         stage.advance(self.h, delta_d, delta_d_next, delta_c, force, moment, applied)
         self.k += 1
         if self.k >= self.n:
             wall = time.monotonic() - self.t_start
-            self.get_logger().info(f'scenario done: {self.n} ticks, {self.n * self.h:g} s '
-                                   f'simulated in {wall:.2f} s wall')
+            self.get_logger().info(
+                f'scenario done: {self.n} ticks, {self.n * self.h:g} s '
+                f'simulated in {wall:.2f} s wall'
+            )
             self._report_tick_times()
             self._finish()
             return
@@ -292,9 +345,13 @@ class SimNode(GraphNode):
         d = np.array(self.tick_wall_s[1:]) * 1e3
         if d.size:
             q = {f'p{p}': float(np.percentile(d, p)) for p in (50, 90, 99)}
-            print('[sim_node] tick wall time ms ' + json.dumps(
-                {**q, 'max': float(d.max()), 'mean': float(d.mean()), 'ticks': int(d.size)}),
-                flush=True)
+            print(
+                '[sim_node] tick wall time ms '
+                + json.dumps(
+                    {**q, 'max': float(d.max()), 'mean': float(d.mean()), 'ticks': int(d.size)}
+                ),
+                flush=True,
+            )
 
     def _publish_state(self) -> None:
         # /clock first: every message of tick k is then published after the /clock of tick
@@ -314,11 +371,21 @@ class SimNode(GraphNode):
         self.true_motion.pop(self.k - 100, None)
         updated = self.sensors.updated if self.realtime else (lambda _name: True)
         if updated('tractor_v_x') or updated('tractor_v_y') or updated('tractor_yaw_rate'):
-            self.pub_tractor.publish(twist(t, meas.tractor_v_x, meas.tractor_v_y,
-                                           meas.tractor_yaw_rate, msg=m['tractor']))
+            self.pub_tractor.publish(
+                twist(
+                    t, meas.tractor_v_x, meas.tractor_v_y, meas.tractor_yaw_rate, msg=m['tractor']
+                )
+            )
         if updated('implement_v_y') or updated('implement_yaw_rate'):
-            self.pub_implement.publish(twist(t, meas.tractor_v_x, meas.implement_v_y,
-                                             meas.implement_yaw_rate, msg=m['implement']))
+            self.pub_implement.publish(
+                twist(
+                    t,
+                    meas.tractor_v_x,
+                    meas.implement_v_y,
+                    meas.implement_yaw_rate,
+                    msg=m['implement'],
+                )
+            )
         if updated('hitch_angle'):
             self.pub_hitch.publish(float64(meas.hitch_angle))
         if updated('tractor_a_y'):
@@ -333,18 +400,21 @@ class SimNode(GraphNode):
         odom.twist.twist.linear.y = x[0]
         odom.twist.twist.angular.z = x[1]
         self.pub_odom.publish(odom)
-        self.pub_true_implement.publish(twist(t, true_ch.tractor_v_x, true_ch.implement_v_y,
-                                              x[2], msg=m['true_implement']))
+        self.pub_true_implement.publish(
+            twist(t, true_ch.tractor_v_x, true_ch.implement_v_y, x[2], msg=m['true_implement'])
+        )
         self.pub_true_hitch.publish(float64(x[3]))
         g = stage.ground
         cond = m['conditions']
         set_stamp(cond.header.stamp, t)
-        cond.vector.x, cond.vector.y, cond.vector.z = g.slope_rad, g.friction_factor, \
-            true_ch.tractor_a_y
+        cond.vector.x, cond.vector.y, cond.vector.z = (
+            g.slope_rad,
+            g.friction_factor,
+            true_ch.tractor_a_y,
+        )
         self.pub_conditions.publish(cond)
         r = self.reference_true.r
-        self.pub_reference.publish(twist(t, true_ch.tractor_v_x, r[0], r[1],
-                                         msg=m['reference']))
+        self.pub_reference.publish(twist(t, true_ch.tractor_v_x, r[0], r[1], msg=m['reference']))
         check_state(t, x)
 
     def _finish(self) -> None:

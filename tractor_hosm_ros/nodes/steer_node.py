@@ -24,9 +24,13 @@ from ..ros.node import GraphNode
 from ..ros.parameters import declare_config, declare_options, require
 from ..ros.qos import CLOCK_QOS, TICK_QOS
 
-OPTIONS = {'lookahead_ticks': (
-    1, 'publish the sample of tick k + this at tick k (in ticks): 1 for lockstep (the plant '
-       'interpolates to the next sample), 0 for a stand-in tractor (a sensor)')}
+OPTIONS = {
+    'lookahead_ticks': (
+        1,
+        'publish the sample of tick k + this at tick k (in ticks): 1 for lockstep (the plant '
+        'interpolates to the next sample), 0 for a stand-in tractor (a sensor)',
+    )
+}
 """Node options ``{name: (default, description)}`` (besides the shared configuration)."""
 
 

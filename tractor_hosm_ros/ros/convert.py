@@ -28,8 +28,14 @@ def set_stamp(stamp: TimeMsg, t_s: float) -> TimeMsg:
     return stamp
 
 
-def twist(t_s: float, v_x: float, v_y: float, yaw_rate: float,
-          frame_id: str = '', msg: TwistStamped | None = None) -> TwistStamped:
+def twist(
+    t_s: float,
+    v_x: float,
+    v_y: float,
+    yaw_rate: float,
+    frame_id: str = '',
+    msg: TwistStamped | None = None,
+) -> TwistStamped:
     if msg is None:
         msg = TwistStamped()
         msg.header.frame_id = frame_id

@@ -38,8 +38,12 @@ def make_executor(context: Any = None, kind: str | None = None) -> Any:
     return EventsExecutor(context=context)
 
 
-def spin(executor: Any, nodes: list[Node], context: Any = None,
-         stop_requested: Callable[[], bool] | None = None) -> None:
+def spin(
+    executor: Any,
+    nodes: list[Node],
+    context: Any = None,
+    stop_requested: Callable[[], bool] | None = None,
+) -> None:
     """Spin ``nodes`` until the context shuts down (a signal), ``stop_requested()`` is true
     (a signal handled by the node itself) or a callback failed.
 
@@ -83,8 +87,14 @@ def _install_stop_handlers(node_of: Callable[[], Any]) -> Callable[[], bool]:
     return lambda: bool(received)
 
 
-UNIT_SUFFIXES = (('_s', 's'), ('_hz', 'Hz'), ('_rad', 'rad'), ('_mps', 'm/s'), ('_m', 'm'),
-                 ('_nm', 'N m'))
+UNIT_SUFFIXES = (
+    ('_s', 's'),
+    ('_hz', 'Hz'),
+    ('_rad', 'rad'),
+    ('_mps', 'm/s'),
+    ('_m', 'm'),
+    ('_nm', 'N m'),
+)
 """Units read from an option's name (its suffix), as the package names its quantities."""
 
 
@@ -109,34 +119,47 @@ def node_help(name: str, node_class: Any) -> str:
 
     doc = ' '.join((node_class.__doc__ or '').split())
     options: dict[str, tuple[Any, str]] = getattr(node_class, 'OPTIONS', {})
-    lines = [f'usage: {name} [--ros-args [--params-file FILE] [-p NAME:=VALUE ...] '
-             '[-r FROM:=TO ...]]',
-             f'       {name} --help | --help-parameters', '',
-             *textwrap.wrap(doc, 96), '',
-             *textwrap.wrap(f'Parameters of {name}, shown with their defaults (set one with '
-                            f'-p NAME:=VALUE, or in a section "{name}:" of a parameter '
-                            'file):', 96)]
+    lines = [
+        f'usage: {name} [--ros-args [--params-file FILE] [-p NAME:=VALUE ...] [-r FROM:=TO ...]]',
+        f'       {name} --help | --help-parameters',
+        '',
+        *textwrap.wrap(doc, 96),
+        '',
+        *textwrap.wrap(
+            f'Parameters of {name}, shown with their defaults (set one with '
+            f'-p NAME:=VALUE, or in a section "{name}:" of a parameter '
+            'file):',
+            96,
+        ),
+    ]
     width = max([len(f'{k}:={_value_text(v[0])}') for k, v in options.items()] + [24])
     for key, (default, text) in options.items():
         unit = _option_unit(key)
         head = f'  {key}:={_value_text(default)}'.ljust(width + 4)
-        body = textwrap.wrap(f'{text}' + (f' [{unit}]' if unit else ''),
-                             max(40, 100 - len(head)))
+        body = textwrap.wrap(f'{text}' + (f' [{unit}]' if unit else ''), max(40, 100 - len(head)))
         lines.append(head + body[0])
         lines += [' ' * len(head) + more for more in body[1:]]
-    lines.append(f'  {"use_sim_time:=false".ljust(width + 2)}the ROS clock: true follows /clock '
-                 '(a simulated run or a replay)')
+    lines.append(
+        f'  {"use_sim_time:=false".ljust(width + 2)}the ROS clock: true follows /clock '
+        '(a simulated run or a replay)'
+    )
     if getattr(node_class, 'CORE_PARAMETERS', False):
         from ..core.params import parameter_specs
 
         n = len(parameter_specs())
-        lines += ['', *textwrap.wrap(
-            f'It also takes every parameter of the shared configuration ({n} of them, '
-            'read-only, range-checked at start-up; the /** section of config/double_step.yaml),'
-            ' e.g. controller.mode:=hosm, controller.period_s:=0.001 [s], vehicle.m_t_kg:=8639.7'
-            f' [kg]. "{name} --help-parameters" lists each with its unit, default, range and '
-            'source (paper or assumption); doc/model.md explains them, doc/graph.md the node '
-            'options and topics.', 96)]
+        lines += [
+            '',
+            *textwrap.wrap(
+                f'It also takes every parameter of the shared configuration ({n} of them, '
+                'read-only, range-checked at start-up; the /** section of '
+                'config/double_step.yaml), e.g. controller.mode:=hosm, '
+                'controller.period_s:=0.001 [s], vehicle.m_t_kg:=8639.7'
+                f' [kg]. "{name} --help-parameters" lists each with its unit, default, range and '
+                'source (paper or assumption); doc/model.md explains them, doc/graph.md the node '
+                'options and topics.',
+                96,
+            ),
+        ]
     lines += ['', 'Exit status: 0 done, 1 failed, 2 a bad parameter (refused at start-up).']
     return '\n'.join(lines)
 
@@ -145,19 +168,27 @@ def parameters_help(name: str) -> str:
     """``NODE --help-parameters``: every parameter of the shared configuration."""
     from ..core.params import parameter_specs
 
-    lines = [f'Parameters of the shared configuration ({name} declares each, read-only):',
-             f'  {"name:=default":<44} {"unit":<10} {"range / choices":<22} source: meaning']
+    lines = [
+        f'Parameters of the shared configuration ({name} declares each, read-only):',
+        f'  {"name:=default":<44} {"unit":<10} {"range / choices":<22} source: meaning',
+    ]
     for key, default, meta in parameter_specs():
         if 'choices' in meta:
             rng = '|'.join(meta['choices'])
         elif 'lo' in meta:
             lo, hi = meta['lo'], meta['hi']
-            rng = (('(' if meta.get('lo_open') else '[') + ('-inf' if lo is None else f'{lo:g}')
-                   + ', ' + ('inf)' if hi is None else f'{hi:g}]'))
+            rng = (
+                ('(' if meta.get('lo_open') else '[')
+                + ('-inf' if lo is None else f'{lo:g}')
+                + ', '
+                + ('inf)' if hi is None else f'{hi:g}]')
+            )
         else:
             rng = 'text'
-        lines.append(f'  {key + ":=" + _value_text(default):<44} {meta.get("unit") or "-":<10} '
-                     f'{rng:<22} {meta.get("source", "")}: {meta.get("doc", "")}')
+        lines.append(
+            f'  {key + ":=" + _value_text(default):<44} {meta.get("unit") or "-":<10} '
+            f'{rng:<22} {meta.get("source", "")}: {meta.get("doc", "")}'
+        )
     return '\n'.join(lines)
 
 
@@ -170,11 +201,14 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
     """
     if args is None:
         args = sys.argv
-    mine = args[1:args.index('--ros-args')] if '--ros-args' in args else args[1:]
+    mine = args[1 : args.index('--ros-args')] if '--ros-args' in args else args[1:]
     if '--help-parameters' in mine:
-        print(parameters_help(name) if getattr(node_factory, 'CORE_PARAMETERS', False) else
-              f'{name} takes no parameter of the shared configuration; its own parameters: '
-              f'{name} --help')
+        print(
+            parameters_help(name)
+            if getattr(node_factory, 'CORE_PARAMETERS', False)
+            else f'{name} takes no parameter of the shared configuration; its own parameters: '
+            f'{name} --help'
+        )
         return ExitCode.OK
     if any(a in ('-h', '--help') for a in mine):
         print(node_help(name, node_factory))
@@ -216,8 +250,9 @@ def run(node_factory: Callable[[], Node], name: str, args: list[str] | None = No
                 try:
                     node.orderly_stop()  # type: ignore[attr-defined]
                 except Exception as err:  # never mask the reason the node is ending
-                    print(f'[{name}] error: orderly stop failed: {err!r}', file=sys.stderr,
-                          flush=True)
+                    print(
+                        f'[{name}] error: orderly stop failed: {err!r}', file=sys.stderr, flush=True
+                    )
                     code = code or ExitCode.FAILED
             report_published(node, name)
             node.destroy_node()

@@ -46,19 +46,28 @@ class GraphNode(Node):
 
     # Explicit arities: rclpy inspects a callback's signature (a subscription callback that
     # takes two arguments also gets the message info).
-    def create_subscription(self, msg_type, topic, callback, qos_profile,  # type: ignore[override]
-                            **kwargs):
+    def create_subscription(
+        self,
+        msg_type,
+        topic,
+        callback,
+        qos_profile,  # type: ignore[override]
+        **kwargs,
+    ):
         return super().create_subscription(
-            msg_type, topic, lambda msg: self._guarded(callback, msg), qos_profile, **kwargs)
+            msg_type, topic, lambda msg: self._guarded(callback, msg), qos_profile, **kwargs
+        )
 
     def create_timer(self, timer_period_sec, callback, *args, **kwargs):  # type: ignore[override]
-        return super().create_timer(timer_period_sec, lambda: self._guarded(callback),
-                                    *args, **kwargs)
+        return super().create_timer(
+            timer_period_sec, lambda: self._guarded(callback), *args, **kwargs
+        )
 
     def create_service(self, srv_type, srv_name, callback, **kwargs):  # type: ignore[override]
         def guarded(request: Any, response: Any) -> Any:
             result = self._guarded(callback, request, response)
             return response if result is None else result  # a failed call still answers
+
         return super().create_service(srv_type, srv_name, guarded, **kwargs)
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):  # type: ignore[override]
@@ -71,6 +80,7 @@ class GraphNode(Node):
         def publish(msg: Any) -> None:
             send(msg)
             counts[name] += 1
+
         pub.publish = publish  # type: ignore[method-assign]
         return pub
 
@@ -86,11 +96,17 @@ class GraphNode(Node):
         from rclpy.duration import Duration
 
         deadline = time.monotonic() + timeout_s
-        late = [pub.topic_name for pub in self.publishers if not pub.wait_for_all_acked(
-            Duration(nanoseconds=int(max(0.0, deadline - time.monotonic()) * 1e9)))]
+        late = [
+            pub.topic_name
+            for pub in self.publishers
+            if not pub.wait_for_all_acked(
+                Duration(nanoseconds=int(max(0.0, deadline - time.monotonic()) * 1e9))
+            )
+        ]
         if late:
-            self.get_logger().warning(f'exiting with unacknowledged messages on '
-                                      f'{", ".join(late)} after {timeout_s:g} s')
+            self.get_logger().warning(
+                f'exiting with unacknowledged messages on {", ".join(late)} after {timeout_s:g} s'
+            )
         raise Finished(getattr(self, 'exit_code', ExitCode.OK))
 
     def publish_config(self, cfg: Config) -> None:

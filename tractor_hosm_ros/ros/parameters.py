@@ -18,10 +18,15 @@ from ..core.errors import ConfigError
 from ..core.params import Config, FieldMeta, from_mapping, parameter_specs, unflatten
 
 # Node option shared by reference, estimator and controller.
-TIMING_OPTIONS = {'timing': ('tick', "tick: one output per tick of the simulated clock, "
-                             "inputs matched by tick (lockstep, replay); by_wire: one output "
-                             "per bus sample with the latest inputs, checked, on the node's "
-                             "clock (a tractor)")}
+TIMING_OPTIONS = {
+    'timing': (
+        'tick',
+        'tick: one output per tick of the simulated clock, '
+        'inputs matched by tick (lockstep, replay); by_wire: one output '
+        "per bus sample with the latest inputs, checked, on the node's "
+        'clock (a tractor)',
+    )
+}
 
 
 def descriptor(name: str, meta: FieldMeta) -> ParameterDescriptor:
@@ -32,19 +37,20 @@ def descriptor(name: str, meta: FieldMeta) -> ParameterDescriptor:
     if meta.get('source'):
         text += f' ({meta["source"]})'
     numeric = 'lo' in meta
-    desc = ParameterDescriptor(name=name, description=text, read_only=True,
-                               dynamic_typing=numeric)
+    desc = ParameterDescriptor(name=name, description=text, read_only=True, dynamic_typing=numeric)
     if 'choices' in meta:
         desc.additional_constraints = 'one of: ' + ', '.join(meta['choices'])
     elif meta.get('integer'):
         lo_i, hi_i = meta.get('lo'), meta.get('hi')  # an integer field declares both (_int)
-        desc.integer_range = [IntegerRange(from_value=int(lo_i or 0), to_value=int(hi_i or 0),
-                                           step=1)]
+        desc.integer_range = [
+            IntegerRange(from_value=int(lo_i or 0), to_value=int(hi_i or 0), step=1)
+        ]
     elif 'lo' in meta:
         lo = meta['lo'] if meta['lo'] is not None else -sys.float_info.max
         hi = meta['hi'] if meta['hi'] is not None else sys.float_info.max
-        desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
-                                                        to_value=float(hi), step=0.0)]
+        desc.floating_point_range = [
+            FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+        ]
         if meta.get('lo_open'):
             desc.additional_constraints = f'> {lo:g}'
     return desc
@@ -74,8 +80,8 @@ def declare_options(node: Node, options: dict[str, tuple[Any, str]]) -> dict[str
     for name, (default, text) in options.items():
         try:
             out[name] = node.declare_parameter(
-                name, default, ParameterDescriptor(name=name, description=text,
-                                                   read_only=True)).value
+                name, default, ParameterDescriptor(name=name, description=text, read_only=True)
+            ).value
         except Exception as err:
             raise ConfigError(f'parameter {name}: {err}') from err
     return out

@@ -67,8 +67,9 @@ def cache_present() -> bool:
     """Whether compiled code of the closed loop is cached on disk."""
     cache = os.path.join(_HERE, '__pycache__')
     try:
-        return any(n.startswith('loop.advance_batch') and n.endswith('.nbc')
-                   for n in os.listdir(cache))
+        return any(
+            n.startswith('loop.advance_batch') and n.endswith('.nbc') for n in os.listdir(cache)
+        )
     except OSError:
         return False
 
@@ -79,8 +80,9 @@ def python_twin() -> ModuleType:
     name = __name__ + '_python'
     if name in sys.modules:
         return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, os.path.join(_HERE, '__init__.py'),
-                                                  submodule_search_locations=[_HERE])
+    spec = importlib.util.spec_from_file_location(
+        name, os.path.join(_HERE, '__init__.py'), submodule_search_locations=[_HERE]
+    )
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod

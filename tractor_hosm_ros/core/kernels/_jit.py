@@ -13,8 +13,10 @@ from typing import Any, Callable
 def decorators(module: str) -> tuple[Callable[[Any], Any], Callable[[Any], Any], Any]:
     """``(kernel, parallel_kernel, prange)`` for the module named ``module``."""
     if '.kernels_python' in module:
+
         def plain(fn: Any) -> Any:
             return fn
+
         return plain, plain, range
     from numba import njit, prange
 
@@ -24,4 +26,5 @@ def decorators(module: str) -> tuple[Callable[[Any], Any], Callable[[Any], Any],
 
     def parallel_kernel(fn: Any) -> Any:
         return njit(cache=True, nogil=True, parallel=True)(fn)
+
     return kernel, parallel_kernel, prange

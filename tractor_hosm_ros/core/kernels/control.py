@@ -56,8 +56,7 @@ def super_twisting(chi1, chi2, y, nu, h, l1, l2, implicit):
         return y - math.copysign(q * q, b), chi2
     s = chi1 - y
     sign = float((s > 0.0) - (s < 0.0))
-    return (chi1 + h * (-l1 * math.sqrt(abs(s)) * sign + chi2 + nu),
-            chi2 - h * l2 * sign)
+    return (chi1 + h * (-l1 * math.sqrt(abs(s)) * sign + chi2 + nu), chi2 - h * l2 * sign)
 
 
 @kernel
@@ -93,8 +92,7 @@ def limit(law, alpha_d, afs_request, mz_request, dc_prev, mz_prev, angle_request
 
 
 @kernel
-def cancelling_request(law, nom, e_y, e_z, i_y, i_z, rdot_y, rdot_z, chi2_y, chi2_z,
-                       phi_y, phi_z):
+def cancelling_request(law, nom, e_y, e_z, i_y, i_z, rdot_y, rdot_z, chi2_y, chi2_z, phi_y, phi_z):
     """The force and moment of the cancelling law ``u = G⁻¹(−K_p e − K_i I + ṙ − χ₂ − φ)``
     (doc/model.md §6); ``χ₂ = 0`` for the ``pi`` mode."""
     a_y = -law[L_KPY] * e_y - law[L_KIY] * i_y + rdot_y - chi2_y - phi_y
@@ -115,8 +113,9 @@ def nominal_prediction(nom, run, x, v_x, dd, dd_next, afs_cmd, mz, force_form, f
         field[0, F_GS, i], field[0, F_DOWN, i] = 0.0, 0.0
         out[O_MOMENT, i] = mz
         out[O_FORCE, i], out[O_ANGLE, i] = (afs_cmd, 0.0) if force_form else (0.0, afs_cmd)
-    x1 = plant_step(nom, (x[0], x[1], x[2], x[3], 0.0, 0.0, 0.0), h, n, dd,
-                    (dd_next - dd) / h, field, 0, out)
+    x1 = plant_step(
+        nom, (x[0], x[1], x[2], x[3], 0.0, 0.0, 0.0), h, n, dd, (dd_next - dd) / h, field, 0, out
+    )
     return x1[0], x1[1]
 
 
@@ -128,8 +127,19 @@ def _mismatch(s, nom, run, m_vy, m_wt, dd, force_form, field, out):
     if s[S_SAMPLED_SET] == 0.0:
         return s[S_MISMATCH], s[S_MISMATCH + 1]
     dd_end = dd if run[U_FIRST_ORDER] != 0.0 else s[o + 5]
-    p0, p1 = nominal_prediction(nom, run, (s[o], s[o + 1], s[o + 2], s[o + 3]), s[o + 4],
-                                s[o + 5], dd_end, s[o + 6], s[o + 7], force_form, field, out)
+    p0, p1 = nominal_prediction(
+        nom,
+        run,
+        (s[o], s[o + 1], s[o + 2], s[o + 3]),
+        s[o + 4],
+        s[o + 5],
+        dd_end,
+        s[o + 6],
+        s[o + 7],
+        force_form,
+        field,
+        out,
+    )
     s[S_MISMATCH], s[S_MISMATCH + 1] = m_vy - p0, m_wt - p1
     return s[S_MISMATCH], s[S_MISMATCH + 1]
 
@@ -153,12 +163,15 @@ def sampled_request(s, nom, q, law, run, m, m_vx, dd, r0, r1, e_y, e_z, field, o
     eps0 = 10.0 if force_form else 1e-5
     eps1 = 10.0
     for _ in range(int(law[L_NEWTON])):
-        f00, f01 = nominal_prediction(nom, run, m, m_vx, dd, dd_next, u0, u1, force_form,
-                                      field, out)
-        fa0, fa1 = nominal_prediction(nom, run, m, m_vx, dd, dd_next, u0 + eps0, u1,
-                                      force_form, field, out)
-        fb0, fb1 = nominal_prediction(nom, run, m, m_vx, dd, dd_next, u0, u1 + eps1,
-                                      force_form, field, out)
+        f00, f01 = nominal_prediction(
+            nom, run, m, m_vx, dd, dd_next, u0, u1, force_form, field, out
+        )
+        fa0, fa1 = nominal_prediction(
+            nom, run, m, m_vx, dd, dd_next, u0 + eps0, u1, force_form, field, out
+        )
+        fb0, fb1 = nominal_prediction(
+            nom, run, m, m_vx, dd, dd_next, u0, u1 + eps1, force_form, field, out
+        )
         j00, j10 = (fa0 - f00) / eps0, (fa1 - f01) / eps0
         j01, j11 = (fb0 - f00) / eps1, (fb1 - f01) / eps1
         det = j00 * j11 - j01 * j10

@@ -91,8 +91,9 @@ def sense(s, true_p, nom, run, t, dd, v_x, ground, sens):
     gs, down, mu = ground[0], ground[1], ground[2]
     x0, x1, x2, x3, x4 = s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3], s[S_X + 4]
     dc, force, mz = s[S_PREV], s[S_PREV + 1], s[S_PREV + 2]
-    a = plant_accelerations(true_p, x0, x1, x2, x3, s[S_DD_END] + dc, force, mz, v_x, mu, gs,
-                            x4, down)
+    a = plant_accelerations(
+        true_p, x0, x1, x2, x3, s[S_DD_END] + dc, force, mz, v_x, mu, gs, x4, down
+    )
     a_y = a[0] + v_x * x1
     if gs != 0.0:
         a_y = a_y - gs * math.sin(down - x4)
@@ -100,11 +101,15 @@ def sense(s, true_p, nom, run, t, dd, v_x, ground, sens):
         return a_y, (dd, v_x, x0, x1, a_y, x2, x3)
     impl_vy = x0 - nom[P_LP] * x1 - nom[P_LFI] * x2 + v_x * x3
     measure(sp, ss, sh, sd, C_IMPL_VY, t, impl_vy)
-    return a_y, (measure(sp, ss, sh, sd, C_ROAD, t, dd), measure(sp, ss, sh, sd, C_VX, t, v_x),
-                 measure(sp, ss, sh, sd, C_VY, t, x0), measure(sp, ss, sh, sd, C_YAW, t, x1),
-                 measure(sp, ss, sh, sd, C_AY, t, a_y),
-                 measure(sp, ss, sh, sd, C_IMPL_YAW, t, x2),
-                 measure(sp, ss, sh, sd, C_HITCH, t, x3))
+    return a_y, (
+        measure(sp, ss, sh, sd, C_ROAD, t, dd),
+        measure(sp, ss, sh, sd, C_VX, t, v_x),
+        measure(sp, ss, sh, sd, C_VY, t, x0),
+        measure(sp, ss, sh, sd, C_YAW, t, x1),
+        measure(sp, ss, sh, sd, C_AY, t, a_y),
+        measure(sp, ss, sh, sd, C_IMPL_YAW, t, x2),
+        measure(sp, ss, sh, sd, C_HITCH, t, x3),
+    )
 
 
 @kernel
@@ -123,8 +128,9 @@ def follow_reference(s, q, run, dd, v_x, field):
     if s[S_LAST_DD_SET] != 0.0:
         h, last = run[U_H], s[S_LAST_DD]
         slope = (dd - last) / h if run[U_FIRST_ORDER] != 0.0 else 0.0
-        s[S_R], s[S_R + 1] = reference_step(q, s[S_R], s[S_R + 1], h, int(run[U_NSUB]), last,
-                                            slope, s[S_VF], field, 0)
+        s[S_R], s[S_R + 1] = reference_step(
+            q, s[S_R], s[S_R + 1], h, int(run[U_NSUB]), last, slope, s[S_VF], field, 0
+        )
     s[S_LAST_DD], s[S_LAST_DD_SET] = dd, 1.0
     rd0, rd1 = reference_derivative(q, s[S_R], s[S_R + 1], dd, s[S_VF])
     return s[S_R], s[S_R + 1], rd0, rd1
@@ -140,11 +146,12 @@ def estimate(s, law, run, e_y, e_z):
             s[S_EST_SET] = 1.0
         else:
             h, imp = run[U_H], law[L_IMPLICIT] != 0.0
-            s[S_CHI], s[S_CHI + 1] = super_twisting(s[S_CHI], s[S_CHI + 1], e_y, s[S_NU], h,
-                                                    law[L_L1Y], law[L_L2Y], imp)
-            s[S_CHI + 2], s[S_CHI + 3] = super_twisting(s[S_CHI + 2], s[S_CHI + 3], e_z,
-                                                        s[S_NU + 1], h, law[L_L1Z],
-                                                        law[L_L2Z], imp)
+            s[S_CHI], s[S_CHI + 1] = super_twisting(
+                s[S_CHI], s[S_CHI + 1], e_y, s[S_NU], h, law[L_L1Y], law[L_L2Y], imp
+            )
+            s[S_CHI + 2], s[S_CHI + 3] = super_twisting(
+                s[S_CHI + 2], s[S_CHI + 3], e_z, s[S_NU + 1], h, law[L_L1Z], law[L_L2Z], imp
+            )
     return s[S_CHI], s[S_CHI + 1], s[S_CHI + 2], s[S_CHI + 3]
 
 
@@ -159,20 +166,24 @@ def command(s, nom, q, law, run, m, r0, r1, rd0, rd1, chi2_y, chi2_z, field, out
     mode = int(law[L_MODE])
     force_form = law[L_FORCE_FORM] != 0.0
     e_y, e_z = m_vy - r0, m_wt - r1
-    phi_y, phi_z, _ = plant_accelerations(nom, m_vy, m_wt, m_wi, m_th, m_dd, 0.0, 0.0, m_vx,
-                                          1.0, 0.0, 0.0, 0.0)
+    phi_y, phi_z, _ = plant_accelerations(
+        nom, m_vy, m_wt, m_wi, m_th, m_dd, 0.0, 0.0, m_vx, 1.0, 0.0, 0.0, 0.0
+    )
     if mode == MODE_NONE:
         force_des, mz_des = 0.0, 0.0
     elif mode == MODE_SAMPLED:
-        force_des, mz_des = sampled_request(s, nom, q, law, run, (m_vy, m_wt, m_wi, m_th), m_vx,
-                                            m_dd, r0, r1, e_y, e_z, field, out)
+        force_des, mz_des = sampled_request(
+            s, nom, q, law, run, (m_vy, m_wt, m_wi, m_th), m_vx, m_dd, r0, r1, e_y, e_z, field, out
+        )
     else:
         c2y, c2z = (chi2_y, chi2_z) if mode == MODE_HOSM else (0.0, 0.0)
-        force_des, mz_des = cancelling_request(law, nom, e_y, e_z, s[S_I], s[S_I + 1], rd0,
-                                               rd1, c2y, c2z, phi_y, phi_z)
+        force_des, mz_des = cancelling_request(
+            law, nom, e_y, e_z, s[S_I], s[S_I + 1], rd0, rd1, c2y, c2z, phi_y, phi_z
+        )
     alpha_d = m_dd - (m_vy + nom[P_LF] * m_wt) / m_vx
-    delta_c, force, mz, saturated = limit(law, alpha_d, force_des, mz_des, s[S_DC], s[S_MZ],
-                                          mode == MODE_SAMPLED and not force_form)
+    delta_c, force, mz, saturated = limit(
+        law, alpha_d, force_des, mz_des, s[S_DC], s[S_MZ], mode == MODE_SAMPLED and not force_form
+    )
     s[S_DC], s[S_MZ] = delta_c, mz
     s[S_AFS_CMD] = force if force_form else delta_c
     if mode != MODE_NONE and not saturated:
@@ -213,11 +224,24 @@ def ground_truth(s, true_p, nom, run, dd, v_x, ground, out, phi_y, phi_z, gu_y, 
     unless the sensors are exact and the law's is that)."""
     x0, x1, x2, x3 = s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3]
     if run[U_SENSORS_IDEAL] == 0.0:
-        phi_y, phi_z, _ = plant_accelerations(nom, x0, x1, x2, x3, dd, 0.0, 0.0, v_x, 1.0,
-                                              0.0, 0.0, 0.0)
-    a = plant_accelerations(true_p, x0, x1, x2, x3, dd + out[O_ANGLE, 0], out[O_FORCE, 0],
-                            out[O_MOMENT, 0], v_x, ground[2], ground[0], s[S_X + 4],
-                            ground[1])
+        phi_y, phi_z, _ = plant_accelerations(
+            nom, x0, x1, x2, x3, dd, 0.0, 0.0, v_x, 1.0, 0.0, 0.0, 0.0
+        )
+    a = plant_accelerations(
+        true_p,
+        x0,
+        x1,
+        x2,
+        x3,
+        dd + out[O_ANGLE, 0],
+        out[O_FORCE, 0],
+        out[O_MOMENT, 0],
+        v_x,
+        ground[2],
+        ground[0],
+        s[S_X + 4],
+        ground[1],
+    )
     return a[0] - phi_y - gu_y, a[1] - phi_z - gu_z
 
 
@@ -228,20 +252,43 @@ def advance_plant(s, true_p, q, run, dd, dd_next, field, j, out):
     h, n = run[U_H], int(run[U_NSUB])
     slope = (dd_next - dd) / h
     if run[U_EXACT_REF] == 0.0:
-        s[S_RT], s[S_RT + 1] = reference_step(q, s[S_RT], s[S_RT + 1], h, n, dd, slope, NAN,
-                                              field, j)
+        s[S_RT], s[S_RT + 1] = reference_step(
+            q, s[S_RT], s[S_RT + 1], h, n, dd, slope, NAN, field, j
+        )
     x = (s[S_X], s[S_X + 1], s[S_X + 2], s[S_X + 3], s[S_X + 4], s[S_X + 5], s[S_X + 6])
     x = plant_step(true_p, x, h, n, dd, slope, field, j, out)
     for i in range(7):
         s[S_X + i] = x[i]
-    s[S_PREV], s[S_PREV + 1], s[S_PREV + 2] = out[O_ANGLE, n - 1], out[O_FORCE, n - 1], \
-        out[O_MOMENT, n - 1]
+    s[S_PREV], s[S_PREV + 1], s[S_PREV + 2] = (
+        out[O_ANGLE, n - 1],
+        out[O_FORCE, n - 1],
+        out[O_MOMENT, n - 1],
+    )
     s[S_DD_END] = dd_next
 
 
 @kernel
-def tick(s, true_p, nom, q, law, run, t, steer_wheel, dd, dd_next, v_x, ground, field, j,
-         sens, row, out, pfield, pout):
+def tick(
+    s,
+    true_p,
+    nom,
+    q,
+    law,
+    run,
+    t,
+    steer_wheel,
+    dd,
+    dd_next,
+    v_x,
+    ground,
+    field,
+    j,
+    sens,
+    row,
+    out,
+    pfield,
+    pout,
+):
     """One control tick of one vehicle (:meth:`.tick.ClosedLoop.tick`): reads and updates
     the state ``s`` and the memories in ``sens`` (sensor parameters, states, histories,
     random draws; actuator parameters, states, dead-time lines), fills ``row`` (the columns
@@ -255,16 +302,54 @@ def tick(s, true_p, nom, q, law, run, t, steer_wheel, dd, dd_next, v_x, ground, 
     r0, r1, rd0, rd1 = follow_reference(s, q, run, m[0], m[1], pfield)
     chi1_y, chi2_y, chi1_z, chi2_z = estimate(s, law, run, m[2] - r0, m[3] - r1)
     delta_c, force, mz, saturated, phi_y, phi_z, gu_y, gu_z = command(
-        s, nom, q, law, run, m, r0, r1, rd0, rd1, chi2_y, chi2_z, pfield, pout)
+        s, nom, q, law, run, m, r0, r1, rd0, rd1, chi2_y, chi2_z, pfield, pout
+    )
     actuators(law, run, sens, delta_c, force, mz, out)
-    delta_y, delta_z = ground_truth(s, true_p, nom, run, dd, v_x, ground, out, phi_y, phi_z,
-                                    gu_y, gu_z)
+    delta_y, delta_z = ground_truth(
+        s, true_p, nom, run, dd, v_x, ground, out, phi_y, phi_z, gu_y, gu_z
+    )
     rt0, rt1 = (r0, r1) if run[U_EXACT_REF] != 0.0 else (s[S_RT], s[S_RT + 1])
-    x = s[S_X:S_X + 7]
-    values = (t, steer_wheel, dd, delta_c, x[0], x[1], x[2], x[3], r0, r1, force, mz, chi1_y,
-              chi2_y, chi1_z, chi2_z, delta_y, delta_z, x[5], x[6], x[4],
-              v_x, m[1], m[2], m[3], m[5], m[6], m[0], m[4], out[O_ANGLE, 0],
-              out[O_MOMENT, 0], ground[3], ground[2], a_y, rt0, rt1, m[2], m[2] - x[0])
+    x = s[S_X : S_X + 7]
+    values = (
+        t,
+        steer_wheel,
+        dd,
+        delta_c,
+        x[0],
+        x[1],
+        x[2],
+        x[3],
+        r0,
+        r1,
+        force,
+        mz,
+        chi1_y,
+        chi2_y,
+        chi1_z,
+        chi2_z,
+        delta_y,
+        delta_z,
+        x[5],
+        x[6],
+        x[4],
+        v_x,
+        m[1],
+        m[2],
+        m[3],
+        m[5],
+        m[6],
+        m[0],
+        m[4],
+        out[O_ANGLE, 0],
+        out[O_MOMENT, 0],
+        ground[3],
+        ground[2],
+        a_y,
+        rt0,
+        rt1,
+        m[2],
+        m[2] - x[0],
+    )
     for i in range(N_COLUMNS):
         row[i] = values[i]
     advance_plant(s, true_p, q, run, dd, dd_next, field, j, out)
@@ -281,8 +366,12 @@ def invalid_row(row, run):
     if not math.isfinite(total):
         return True
     w = run[U_MAX_YAW_RATE]
-    return (abs(row[4]) > run[U_MAX_V_Y] or abs(row[5]) > w or abs(row[6]) > w
-            or abs(row[7]) > run[U_MAX_HITCH])
+    return (
+        abs(row[4]) > run[U_MAX_V_Y]
+        or abs(row[5]) > w
+        or abs(row[6]) > w
+        or abs(row[7]) > run[U_MAX_HITCH]
+    )
 
 
 @kernel
@@ -312,8 +401,7 @@ def accumulate(acc, row, late_from):
 
 
 @kernel
-def advance(s, true_p, nom, q, law, run, t, steer, road, v_x, ground, field, sens, rows, keep,
-            acc):
+def advance(s, true_p, nom, q, law, run, t, steer, road, v_x, ground, field, sens, rows, keep, acc):
     """The ticks of a block of one vehicle (the inputs: one entry per tick; ``steer``,
     ``road``: one more). Fills ``rows`` (when ``keep``) and ``acc``; returns the number of
     valid ticks (the row of the first invalid one is left in ``rows[done]``, or ``rows[0]``
@@ -330,8 +418,27 @@ def advance(s, true_p, nom, q, law, run, t, steer, road, v_x, ground, field, sen
         dd = road[j]
         dd_next = road[j + 1] if first_order else dd
         target = rows[j] if keep else row
-        sat = tick(s, true_p, nom, q, law, run, t[j], steer[j], dd, dd_next, v_x[j],
-                   ground[j], field, j, sens, target, out, pfield, pout)
+        sat = tick(
+            s,
+            true_p,
+            nom,
+            q,
+            law,
+            run,
+            t[j],
+            steer[j],
+            dd,
+            dd_next,
+            v_x[j],
+            ground[j],
+            field,
+            j,
+            sens,
+            target,
+            out,
+            pfield,
+            pout,
+        )
         if invalid_row(target, run):
             if not keep:
                 rows[0, :] = target
@@ -343,8 +450,28 @@ def advance(s, true_p, nom, q, law, run, t, steer, road, v_x, ground, field, sen
 
 
 @parallel_kernel
-def advance_batch(states, plants, nom, q, law, run, t, steer, road, v_x, ground, field, sens,
-                  rows, keep, accs, alive, died, k0, bad):
+def advance_batch(
+    states,
+    plants,
+    nom,
+    q,
+    law,
+    run,
+    t,
+    steer,
+    road,
+    v_x,
+    ground,
+    field,
+    sens,
+    rows,
+    keep,
+    accs,
+    alive,
+    died,
+    k0,
+    bad,
+):
     """:func:`advance` for ``N`` vehicles in parallel (``states``, ``plants``, ``accs`` and
     the sensors' and actuators' memories: one entry per vehicle; ``rows``: ``(N, ticks, 38)``
     when ``keep``, else ``(N, 1, 38)``). A vehicle that turns invalid stops: ``died`` gets
@@ -354,9 +481,24 @@ def advance_batch(states, plants, nom, q, law, run, t, steer, road, v_x, ground,
     ticks = t.shape[0]
     for i in prange(states.shape[0]):
         if alive[i]:
-            done = advance(states[i], plants[i], nom, q, law, run, t, steer, road, v_x, ground,
-                           field, (sp, ss[i], sh[i], sd[i], ap, ast[i], al[i]), rows[i], keep,
-                           accs[i])
+            done = advance(
+                states[i],
+                plants[i],
+                nom,
+                q,
+                law,
+                run,
+                t,
+                steer,
+                road,
+                v_x,
+                ground,
+                field,
+                (sp, ss[i], sh[i], sd[i], ap, ast[i], al[i]),
+                rows[i],
+                keep,
+                accs[i],
+            )
             if done < ticks:
                 alive[i] = False
                 died[i] = k0 + done

@@ -42,8 +42,9 @@ def tire_force(b, c, d, alpha):
 
 
 @kernel
-def plant_accelerations(p, v_y, w_t, w_i, theta, delta_f, afs_force, yaw_moment, v_x,
-                        friction, g_slope, psi, downhill):
+def plant_accelerations(
+    p, v_y, w_t, w_i, theta, delta_f, afs_force, yaw_moment, v_x, friction, g_slope, psi, downhill
+):
     """``(v̇_y, ω̇_t, ω̇_i)`` of the plant ``p`` (:meth:`.plant.PlantModel.accelerations`
     over the flat constants)."""
     lf, lr, lp, lfi, l_i = p[P_LF], p[P_LR], p[P_LP], p[P_LFI], p[P_LI]
@@ -66,9 +67,11 @@ def plant_accelerations(p, v_y, w_t, w_i, theta, delta_f, afs_force, yaw_moment,
         r2 = r2 - lp * f_gi
         r3 = r3 - lfi * f_gi
     n = P_N
-    return (p[n] * r1 + p[n + 1] * r2 + p[n + 2] * r3,
-            p[n + 3] * r1 + p[n + 4] * r2 + p[n + 5] * r3,
-            p[n + 6] * r1 + p[n + 7] * r2 + p[n + 8] * r3)
+    return (
+        p[n] * r1 + p[n + 1] * r2 + p[n + 2] * r3,
+        p[n + 3] * r1 + p[n + 4] * r2 + p[n + 5] * r3,
+        p[n + 6] * r1 + p[n + 7] * r2 + p[n + 8] * r3,
+    )
 
 
 @kernel
@@ -88,8 +91,7 @@ def plant_step(p, x, h, n_sub, delta0, slope, field, j, out):
     half, dt6 = 0.5 * dt, dt / 6.0
     v, wt, wi, th, psi, px, py = x
     for i in range(n_sub):
-        u, g, s, dn = field[j, F_VX, i], field[j, F_MU, i], field[j, F_GS, i], \
-            field[j, F_DOWN, i]
+        u, g, s, dn = field[j, F_VX, i], field[j, F_MU, i], field[j, F_GS, i], field[j, F_DOWN, i]
         f, m = out[O_FORCE, i], out[O_MOMENT, i]
         da = delta0 + slope * (i * dt) + out[O_ANGLE, i]
         db = da + slope * (0.5 * dt)
