@@ -59,8 +59,12 @@ LONGER = (
     '1',
     '--set',
     'scenario.duration_s=2.5',
+    '--engine',
+    'stages',
 )
-"""4 cells of 2 runs, 8 tasks of a second or two: a fault lands while tasks are unfinished."""
+"""4 cells of 2 runs, 8 tasks of a second or two: a fault lands while tasks are unfinished
+(the stage classes, which step in Python, not the compiled kernels, whose tasks of this size
+end in milliseconds, before a fault can land)."""
 
 
 def free_port() -> int:

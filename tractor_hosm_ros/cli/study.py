@@ -18,7 +18,14 @@ from typing import Any
 
 from ..core.errors import ConfigError, ExitCode
 from ..core.resources import DEFAULT_CONFIG, scenario_names
-from .args import BUS_LAWS, CONTROLLERS, int_at_least, override, positive_float
+from .args import (
+    BUS_LAWS,
+    CONTROLLERS,
+    ENGINE_CHOICES,
+    int_at_least,
+    override,
+    positive_float,
+)
 
 HELP = (
     'every study: scenarios x presets x parameters x controllers over seeds and plants, '
@@ -226,8 +233,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     grid.add_argument(
         '--engine',
         default=None,
-        metavar='NAME',
-        help="the core's simulation engine (default: its default); part of every cell's key",
+        choices=ENGINE_CHOICES,
+        help="the core's simulation engine (default: auto, the compiled kernels where they "
+        "cover the run); part of every cell's key",
     )
     run = p.add_argument_group('where it runs')
     run.add_argument(
@@ -362,17 +370,6 @@ def build_spec(args: argparse.Namespace) -> Any:
     return StudySpec(**spec)
 
 
-def _check_engine(engine: str | None) -> None:
-    import inspect
-
-    from ..core.montecarlo import simulate_batch
-
-    if engine is not None and 'engine' not in inspect.signature(simulate_batch).parameters:
-        raise ConfigError(
-            f'--engine {engine}: this core has a single engine (its batch takes no engine)'
-        )
-
-
 def cmd_study(args: argparse.Namespace) -> int:
     from ..analysis.grids import GRIDS
     from ..analysis.study import (
@@ -398,7 +395,6 @@ def cmd_study(args: argparse.Namespace) -> int:
             "scheduler's: give one of them"
         )
     spec = build_spec(args)
-    _check_engine(spec.engine)
     plan = plan_study(spec)  # every scenario, preset and parameter resolved: bad input is 2
     stem = args.grid or 'study'
     store = CellStore(args.cells)
