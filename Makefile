@@ -29,16 +29,19 @@ run: $(STAMP)
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
 	$(BIN)/tractor-hosm paper --out $(OUT)
 
-# The whole suite, after the lint step (CI runs this target). PYTEST_ARGS: e.g.
-# '-m "not ros"' (the fast tier) or '-n 2 --dist loadscope' (two workers, doc/testing.md).
+# The whole suite, after the lint step (CI runs this target), on two pytest workers, each
+# module on one (doc/testing.md). PYTEST_ARGS replaces that: PYTEST_ARGS= runs it serially,
+# PYTEST_ARGS='-m "not ros"' the fast tier serially.
+PYTEST_ARGS ?= -n 2 --dist loadscope
 test: lint
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 # Line coverage of the whole suite, node subprocesses included (pyproject.toml
-# [tool.coverage.run]); the before/after figures in doc/testing.md come from this target.
+# [tool.coverage.run]), serially (COVERAGE_ARGS: pytest options); the before/after figures
+# in doc/testing.md come from this target.
 coverage: $(STAMP)
 	$(BIN)/python -m coverage erase
-	$(BIN)/python -m coverage run -m pytest $(PYTEST_ARGS); status=$$?; \
+	$(BIN)/python -m coverage run -m pytest $(COVERAGE_ARGS); status=$$?; \
 	$(BIN)/python -m coverage combine --quiet && $(BIN)/python -m coverage report; exit $$status
 
 # ruff (lint and format check) and mypy over the whole package, configured in pyproject.toml.
