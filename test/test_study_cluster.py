@@ -49,15 +49,7 @@ SMALL = (
 """4 cells of 2 runs, 8 tasks of a fraction of a second."""
 
 LONGER = (
-    '--scenario',
-    'paper_rtk,mu_drop',
-    '--controller',
-    'none,pi',
-    '--seeds',
-    '2',
-    '--chunk',
-    '1',
-    '--set',
+    *SMALL[:-1],
     'scenario.duration_s=2.5',
     '--engine',
     'stages',
