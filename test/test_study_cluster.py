@@ -158,7 +158,15 @@ def study(
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=new_session,
+        # Ctrl-C as a terminal's shell leaves it: default. The test process may ignore SIGINT
+        # (pytest-xdist's workers do), and an ignored signal is inherited across exec.
+        restore_signals=True,
+        preexec_fn=_default_sigint,
     )
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def finish(proc: subprocess.Popen[str]) -> tuple[int, str, str]:
