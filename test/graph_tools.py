@@ -28,6 +28,25 @@ def _domains_in_use() -> set[str]:
     return used
 
 
+def _domains_bound() -> set[str]:
+    """Domains with a DDS participant in this network namespace, whoever runs it: RTPS binds
+    UDP ports ``7400 + 250 d + ...`` (d the domain; multicast, then two unicast ports per
+    participant), and ``/proc/net/udp`` lists every socket of the namespace, of every user
+    and container sharing it, which ``/proc/PID/environ`` (readable for our own processes
+    only) cannot see."""
+    found = set()
+    for table in ('/proc/net/udp', '/proc/net/udp6'):
+        try:
+            lines = pathlib.Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            port = int(line.split()[1].rsplit(':', 1)[1], 16)
+            if port >= 7400:
+                found.add(str((port - 7400) // 250))
+    return found
+
+
 def _other_workers_domain(domain: int) -> bool:
     """Under pytest-xdist each worker takes the domains ``≡ its index`` modulo the number of
     workers, so two workers never choose the same free domain at the same moment."""
@@ -39,7 +58,7 @@ def _other_workers_domain(domain: int) -> bool:
 
 
 def graph_env() -> dict[str, str]:
-    used = _domains_in_use()
+    used = _domains_in_use() | _domains_bound()
     _DOMAIN[0] += 1
     while (
         str(_DOMAIN[0] % 230) in used

@@ -494,6 +494,9 @@ def test_shadow_mode_reproduces_the_recorded_commands(recorded, tmp_path):
         log=tmp_path / 'rec.log',
     )
     ticks = round(float(DURATION) / 1e-3)
+    from tractor_hosm_ros.launcher.shadow import sensor_readers
+
+    readers = sensor_readers(('reference_node', 'estimator_node', 'controller_node'), 'hosm')
     try:
         out = subprocess.run(
             [
@@ -509,6 +512,8 @@ def test_shadow_mode_reproduces_the_recorded_commands(recorded, tmp_path):
                 'pace_topic:=/afs/steer_angle_cmd',
                 '-p',
                 'pace_period_s:=0.001',
+                '-p',
+                'min_subscribers:=' + ','.join(f'{t}={n}' for t, n in readers.items() if n),
             ],
             env=env,
             capture_output=True,

@@ -310,3 +310,46 @@ def test_sim_node_waits_for_every_reader_of_the_tractor_twist(tmp_path, monkeypa
             assert subscribed - {'/clock'} == absolute(info.subscribes), name
             assert published - {'/parameter_events', '/rosout'} <= absolute(info.publishes), name
     assert launch.tractor_readers() == sum(readers.values()), readers
+
+
+@pytest.mark.parametrize('mode', ['hosm', 'none', 'sampled'])
+def test_shadow_replay_waits_for_every_reader_of_each_sensor_topic(
+    tmp_path, monkeypatch, paper_run, mode
+):
+    """Shadow mode's replay starts once each replayed topic has as many matched readers as
+    its nodes make (``min_subscribers``): one too few counted, and a node matching a moment
+    late misses the first ticks. Each node of the shadow run is built in its own context with
+    the shadow's arguments; nothing is spun."""
+    import rclpy
+
+    from tractor_hosm_ros.launcher.shadow import SENSORS, Shadow, ShadowOptions, sensor_readers
+    from tractor_hosm_ros.nodes.registry import node_class
+
+    env = graph_env()
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    shadow = Shadow(
+        ShadowOptions(
+            paper_run.root / 'bag', out=tmp_path / 'shadow', set=[('controller.mode', mode)]
+        )
+    )
+    counted = dict.fromkeys(SENSORS, 0)
+    for name in shadow.nodes:
+        cmd = shadow.node_command(name)
+        ctx = rclpy.Context()
+        rclpy.init(args=cmd[2:], context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
+        try:
+            node = node_class(name)(context=ctx)
+            for s in node.subscriptions:
+                if s.topic_name in counted:
+                    counted[s.topic_name] += 1
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)
+    assert sensor_readers(shadow.nodes, mode) == counted
+    wanted = dict(item.split('=') for item in _param(shadow.replay_command(), 'min_subscribers'))
+    assert {t: int(n) for t, n in wanted.items()} == {t: n for t, n in counted.items() if n}
+
+
+def _param(cmd: list[str], name: str) -> list[str]:
+    value = next(a.split(':=', 1)[1] for a in cmd if a.startswith(f'{name}:='))
+    return value.split(',')

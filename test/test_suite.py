@@ -161,3 +161,37 @@ def test_markers_select_the_subsets() -> None:
     assert out.returncode == 0, out.stdout + out.stderr
     ids = [line for line in out.stdout.splitlines() if '::' in line]
     assert ids and all(line.startswith('test/core/test_tires.py') for line in ids), ids
+
+
+@pytest.mark.ros
+def test_a_domain_with_a_participant_of_any_process_is_not_chosen() -> None:
+    """A participant whose environment the tests cannot read (another user's, another
+    container's on the same network) still binds its domain's RTPS ports: graph_env skips
+    that domain."""
+    import os
+
+    import graph_tools
+    from graph_tools import wait_for
+
+    taken = graph_tools._domains_bound() | graph_tools._domains_in_use()
+    domain = next(  # one this worker could choose, so that only the port check skips it
+        d
+        for d in range(101, 0, -1)
+        if str(d) not in taken and not graph_tools._other_workers_domain(d)
+    )
+    env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    code = (
+        'import rclpy, sys\n'
+        f'rclpy.init(domain_id={domain})\n'
+        "node = rclpy.create_node('foreign')\n"
+        'sys.stdin.read()\n'
+    )
+    proc = subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE, env=env)
+    try:
+        wait_for(lambda: str(domain) in graph_tools._domains_bound(), 60.0, 'its RTPS ports')
+        graph_tools._DOMAIN[0] = domain - 1  # the next candidate is that domain
+        assert graph_tools.graph_env()['ROS_DOMAIN_ID'] != str(domain)
+    finally:
+        proc.communicate(b'')
+        proc.wait(timeout=30)

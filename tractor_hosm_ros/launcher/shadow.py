@@ -69,6 +69,33 @@ START_TIMEOUT_S = 60.0
 QUIET_TIMEOUT_S = 30.0
 """No new answer for this long (wall) while ticks are missing: the shadow run failed."""
 
+_READS = {
+    'reference_node': (ROAD_WHEEL, TRACTOR_TWIST),
+    'estimator_node': (TRACTOR_TWIST,),
+    'controller_node': (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL),
+}
+"""The replayed topics each node reads with ``timing: tick`` in every mode but
+``predictive`` (the graph test builds each node and compares)."""
+_READS_PREDICTIVE = {
+    **_READS,
+    'estimator_node': (TRACTOR_TWIST, IMPLEMENT_TWIST, HITCH_ANGLE, ROAD_WHEEL),
+}
+"""With ``controller.mode: predictive`` the estimator node is the law's observer."""
+
+
+def sensor_readers(nodes: tuple[str, ...], mode: str) -> dict[str, int]:
+    """``{replayed topic: subscriptions}`` the shadow run's ``nodes`` make on it: the exact
+    count replay_node waits for before its first tick (``min_subscribers``). With one
+    matched reader per topic only, a second reader matching a moment later (a node slower
+    to start on a busy machine) would miss the first ticks, and lockstep would wait for
+    an answer that never comes."""
+    out = dict.fromkeys(SENSORS, 0)
+    reads = _READS_PREDICTIVE if mode == 'predictive' else _READS
+    for node in nodes:
+        for topic in reads[node]:
+            out['/' + topic] += 1
+    return out
+
 
 @dataclass(frozen=True)
 class RecordedRun:
@@ -279,6 +306,11 @@ class Shadow:
                 'pace_period_s': self.recorded.period_s,
                 'pace_window': self.opt.pace_window,
                 'wait_subscribers_s': START_TIMEOUT_S,
+                'min_subscribers': ','.join(
+                    f'{t}={n}'
+                    for t, n in sensor_readers(self.nodes, self.cfg.controller.mode).items()
+                    if n
+                ),
             },
         )
 
@@ -370,7 +402,7 @@ class Shadow:
         wanted = {*COMMANDS, '/' + RUN_CONFIG}
 
         def up() -> bool:
-            self._status(f'starting {", ".join(c.name for c in children)} (about 9 s)')
+            self._status(f'starting {", ".join(c.name for c in children)}')
             return wanted <= monitor.topics
 
         if not wait_until(up, START_TIMEOUT_S, abort=died):
@@ -405,12 +437,14 @@ class Shadow:
             return k >= n
 
         def stuck() -> bool:
+            # Before the first answer the replay may still wait for its readers.
+            quiet_s = QUIET_TIMEOUT_S + (START_TIMEOUT_S if progress['n'] <= 0 else 0.0)
             others = [c for c in children if c is not replay]
             return (
                 self._stop_signal is not None
                 or any(not c.running for c in others)
                 or (replay.proc.poll() not in (None, 0))
-                or time.monotonic() - progress['t'] > QUIET_TIMEOUT_S
+                or time.monotonic() - progress['t'] > quiet_s
             )
 
         if not wait_until(finished, timeout_s=24 * 3600.0, poll_s=0.1, abort=stuck):
@@ -423,7 +457,8 @@ class Shadow:
                 return ExitCode.FAILED
             self.console.error(
                 f'error: {answered()} of {n} ticks answered, none for '
-                f'{QUIET_TIMEOUT_S:g} s; logs in {self.log_dir}'
+                f'{time.monotonic() - progress["t"]:.0f} s; logs in {self.log_dir}'
+                + ''.join(f'\n  {c.name}, its last log lines:\n{c.tail()}' for c in children)
             )
             return ExitCode.FAILED
         self.console.event(

@@ -21,7 +21,11 @@ Pacing (parameter ``pace_topic``):
     whatever the speed of the nodes under test.
 
 Before the first message it waits (up to ``wait_subscribers_s``) until every replayed topic
-has a matched subscription, so a reader that starts with the player loses nothing.
+has a matched subscription, or as many as ``min_subscribers`` names for it
+(``TOPIC=N,...``: the exact count of readers its nodes make, which shadow mode gives), so a
+reader that starts with the player loses nothing. One match per topic is not enough in
+lockstep: a second reader of a topic that matched a moment late would miss the first ticks
+and the tick it waits for would never come.
 
 History depth: a reliable writer forgets an unacknowledged sample once ``depth`` newer ones
 are out, so keeping a whole pass lets a sample the middleware dropped on a busy machine be
@@ -60,6 +64,10 @@ OPTIONS = {
     'pace_period_s': (0.001, 'lockstep: bag time released per answer (the control period)'),
     'pace_window': (20, 'lockstep: answers the player may run ahead'),
     'wait_subscribers_s': (10.0, 'wall time to wait for every topic to have a subscriber'),
+    'min_subscribers': (
+        '',
+        'subscriptions to wait for per topic, TOPIC=N comma separated (others: 1)',
+    ),
     'exit_when_done': (True, 'exit when the bag has been played'),
     'history_depth': (
         0,
@@ -69,6 +77,32 @@ OPTIONS = {
 }
 
 MIN_DEPTH = 1000
+
+
+def parse_min_subscribers(text: str, topics: set[str]) -> dict[str, int]:
+    """``{topic: count}`` of the ``min_subscribers`` option (``/a=2,/b=1``).
+
+    Raises
+    ------
+    ConfigError
+        For an entry without ``=``, a count that is not an integer >= 1, or a topic that is
+        not played.
+    """
+    out: dict[str, int] = {}
+    for item in split_list(text):
+        topic, sep, count = item.partition('=')
+        topic = '/' + topic.strip().lstrip('/')
+        require(bool(sep), 'min_subscribers', f'{item!r}: expected TOPIC=N')
+        require(
+            count.strip().isdigit() and int(count) >= 1,
+            'min_subscribers',
+            f'{item!r}: N must be an integer >= 1',
+        )
+        require(topic in topics, 'min_subscribers', f'{topic} is not played')
+        out[topic] = int(count)
+    return out
+
+
 MAX_DEPTH = 100_000
 
 
@@ -121,6 +155,7 @@ class ReplayNode(GraphNode):
         unknown = include - set(self.info['topics'])
         require(not unknown, 'topics', f'not in the bag: {", ".join(sorted(unknown))}')
         require(bool(self.topics), 'topics', 'nothing left to play')
+        self.min_subscribers = parse_min_subscribers(opt['min_subscribers'], self.topics)
         self.t0_ns = self.info['start_ns'] + int(opt['start_offset_s'] * 1e9)
         self.t_end_ns = (
             self.info['start_ns'] + int(opt['stop_offset_s'] * 1e9)
@@ -245,11 +280,17 @@ class ReplayNode(GraphNode):
                 self.pubs[topic] = self.create_publisher(
                     message_class(kind), topic, self.publisher_qos(topic)
                 )
-        waiting = [t for t, p in self.pubs.items() if p.get_subscription_count() == 0]
+        waiting = [
+            t
+            for t, p in self.pubs.items()
+            if p.get_subscription_count() < self.min_subscribers.get(t, 1)
+        ]
         if waiting and time.monotonic() - self.t_wait < self.opt['wait_subscribers_s']:
             return
         if waiting:
-            self.get_logger().warning(f'no subscriber on {", ".join(waiting)}; playing anyway')
+            self.get_logger().warning(
+                f'fewer subscribers than waited for on {", ".join(waiting)}; playing anyway'
+            )
         self.started = True
         self._open()
 
