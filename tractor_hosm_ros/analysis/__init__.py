@@ -8,6 +8,10 @@ SI otherwise. This package imports no ROS.
 
 Modules: :mod:`.run` (reading and checking a run), :mod:`.geometry`, :mod:`.metrics`,
 :mod:`.style` (plot building blocks), :mod:`.figures`, :mod:`.report`, :mod:`.pipeline`.
+Studies over many runs: :mod:`.study` (the grid, its cells, the ratio and the verdicts),
+:mod:`.study_engine` (the cells on Dask), :mod:`.grids` (the named grids),
+:mod:`.study_figures` (their figures); :mod:`.compare` and :mod:`.slope_bound` behind their
+commands.
 """
 
 from .figures import FIGURES

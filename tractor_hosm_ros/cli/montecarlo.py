@@ -15,7 +15,7 @@ import pathlib
 import sys
 from typing import Any
 
-from ..analysis.studies import MONTECARLO_ROWS as ROWS
+from ..analysis.study_figures import MONTECARLO_ROWS as ROWS
 from ..core.errors import ExitCode
 from .args import (
     BUS_LAWS,
@@ -288,7 +288,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     )
     print(f'JSON: {json_path}')
     if args.png:
-        from ..analysis.studies import plot_montecarlo
+        from ..analysis.study_figures import plot_montecarlo
 
         title = (
             f'{args.samples} perturbed plants, factors uniform in [{lo:.2f}, {hi:.2f}], '

@@ -442,7 +442,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     replaced = write_table(md_path, table + caption, *markers)
     print(f'table: {md_path}{" (between its markers)" if replaced else ""}')
     if not args.no_png:
-        from ..analysis.studies import plot_study
+        from ..analysis.study_figures import plot_study
 
         print(f'figure: {plot_study(pathlib.Path(args.png or f"out/{stem}.png"), result)}')
     return ExitCode.OK

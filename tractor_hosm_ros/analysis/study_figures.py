@@ -1,4 +1,5 @@
-"""Figures of the studies over many runs: the Monte Carlo box plots."""
+"""Figures of the studies over many runs: the Monte Carlo box plots and the study's figure
+(its ratio to no correction per cell)."""
 
 from __future__ import annotations
 
