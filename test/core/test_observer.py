@@ -135,3 +135,38 @@ def test_health_says_whether_the_sensors_match_their_noise_model(paper):
         assert bool(est.healthy[0]) is healthy, est.nis
         if healthy:
             assert 0.5 < est.nis[0] < 2.0
+
+
+def test_behind_a_late_driver_angle_a_younger_sample_is_fused_when_it_is_due(paper):
+    """Driven by a driver's angle 0.02 s late, the filter runs two periods behind the
+    tractor: a yaw-rate sample without latency is two periods younger than the filter's time
+    and is fused two updates later, one as late as the angle at once; without a late angle
+    nothing waits (the filter is on time)."""
+    base = {
+        'controller.period_s': H,
+        **expand('sensors', 'rtk_ins'),
+        'sensors.tractor_yaw_rate.latency_s': 0.0,
+    }
+
+    def reaction(latency: dict[str, float]) -> list[float]:
+        cfg = with_overrides(paper, {**base, **latency})
+        obs, meas = _rest(cfg)
+        turn = dict(meas, tractor_yaw_rate=np.array([0.003]))  # about 2 sigma: not wild
+        seen = []
+        for k in range(5):
+            obs.predict(cfg.scenario.v_x_mps)
+            obs.update(turn if k == 0 else meas, {})
+            seen.append(float(obs.estimate().yaw_rate[0]))
+        assert obs.outliers['tractor_yaw_rate'] == 0
+        return seen
+
+    on_time = reaction({})
+    assert LateralObserver(with_overrides(paper, base)).behind_ticks == 0
+    assert abs(on_time[0]) > 1e-4  # fused at once
+    late = {'sensors.road_wheel_angle.latency_s': 0.02}
+    assert LateralObserver(with_overrides(paper, {**base, **late})).behind_ticks == 2
+    behind = reaction(late)
+    assert behind[0] == behind[1] == 0.0  # waiting
+    assert abs(behind[2]) > 1e-4  # due
+    same_lag = reaction({**late, 'sensors.tractor_yaw_rate.latency_s': 0.02})
+    assert abs(same_lag[0]) > 1e-4  # as late as the angle: on the filter's time

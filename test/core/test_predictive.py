@@ -683,3 +683,29 @@ def test_a_held_driver_angle_is_matched_at_the_middle_of_the_period(monkeypatch)
     monkeypatch.setattr(predictive, 'HELD_MATCH_SHARE', 0.0)  # matched at the step
     bad = ratios(_held_paper_rtk_ideal(15.0))
     assert bad[1] > 1.5, bad
+
+
+@pytest.mark.slow
+def test_a_late_driver_angle_does_no_harm_with_exact_sensors():
+    """``latency_stress`` on config/by_wire.yaml with exact sensors and actuators in place of
+    its own (the do-no-harm grid's cell: the scenario's bus kept, so the driver's angle comes
+    at 50 Hz, 0.02 s late, and the velocities at 10 Hz, 0.1 s late, all without noise): the
+    default law is no worse than no correction on the same bus. Observer and law driven by
+    the late angle on the tractor's time were 1.084 times worse, and with every tractor
+    channel exact 2.3 (measured; doc/study.md)."""
+    from dataclasses import replace
+
+    from tractor_hosm_ros.core.resources import config_path, scenario_path
+    from tractor_hosm_ros.core.scenarios import load_scenario_config, read_scenario
+    from tractor_hosm_ros.core.simulate import simulate
+
+    sc = read_scenario(scenario_path('latency_stress'))
+    sc = replace(sc, presets={**sc.presets, 'sensors': 'ideal', 'actuators': 'ideal'})
+    cfg = load_scenario_config(sc, config_path('by_wire.yaml'))
+    driver = cfg.sensors.road_wheel_angle
+    assert (driver.latency_s, driver.rate_hz, driver.noise_std) == (0.02, 50.0, 0.0)
+    assert cfg.controller.mode == 'predictive' and cfg.actuators.afs.dead_time_s == 0.0
+    law = simulate(cfg).metrics
+    none = simulate(with_overrides(cfg, {'controller.mode': 'none'})).metrics
+    ratio = max(law['rms_e_y_mps'] / none['rms_e_y_mps'], law['rms_e_z_rps'] / none['rms_e_z_rps'])
+    assert ratio <= 1.0, ratio

@@ -92,6 +92,15 @@ R_FLOOR = {
 variance, so the filter's gains stay bounded."""
 
 
+def driver_lag_ticks(cfg: Config) -> int:
+    """Control periods the observer and the predictive law run behind the tractor: the
+    measured driver's angle's latency, rounded to periods as every channel's is. Their models
+    are driven by that angle, so they describe the tractor of that long ago; each measured
+    channel is compared at its own latency minus this one (doc/model.md §11, "What the law
+    assumes about the driver's input"). 0 where the angle comes without latency."""
+    return int(round(cfg.sensors.road_wheel_angle.latency_s / cfg.controller.period_s))
+
+
 def sample_interval_s(rate_hz: float) -> float:
     """Time between a channel's samples (0: sampled at every tick)."""
     return 1.0 / rate_hz if rate_hz > 0.0 else 0.0
@@ -209,15 +218,21 @@ class LateralObserver:
         }
         self.r: dict[str, float] = {}
         self.lag_ticks: dict[str, int] = {}
+        self.behind_ticks = driver_lag_ticks(cfg)
+        """Periods the filter's time is behind the tractor's (:func:`driver_lag_ticks`)."""
         for name in MEASURED:
             c = getattr(cfg.sensors, name)
             var = c.noise_std**2 + c.quantum**2 / 12.0 + c.bias**2
             self.r[name] = max(var, R_FLOOR[name] ** 2)
-            self.lag_ticks[name] = int(round(c.latency_s / self.h_s))
+            # < 0: the sample is younger than the filter's time; it waits that many periods.
+            self.lag_ticks[name] = int(round(c.latency_s / self.h_s)) - self.behind_ticks
         self._p0 = np.diag([1.0, 0.1, 0.1, 0.1, 10.0, 10.0, 10.0, 1.0])
         self._history: deque[dict[str, np.ndarray]] = deque(
             maxlen=max(1, max(self.lag_ticks.values()))
         )
+        self._waiting: dict[str, deque[tuple[np.ndarray, np.ndarray]]] = {
+            name: deque() for name in MEASURED if self.lag_ticks[name] < 0
+        }
         # The posterior estimate of each channel at the last ticks, newest last.
         self._input: tuple[np.ndarray, np.ndarray] = (np.zeros(n), np.zeros(n))
         self._rejected_run = {name: np.zeros(n, dtype=int) for name in MEASURED}
@@ -246,6 +261,8 @@ class LateralObserver:
             self.nis_channel[name] = np.where(mask, 1.0, self.nis_channel[name])
         if mask.all():
             self._history.clear()
+            for queue in self._waiting.values():
+                queue.clear()
 
     def set_input(self, delta_f_rad: Any, yaw_moment_nm: Any) -> None:
         """The front road-wheel angle (driver's measured angle + AFS output) and the yaw
@@ -339,12 +356,19 @@ class LateralObserver:
                 continue
             decay = self._nis_decay[name]
             use = np.broadcast_to(np.asarray(fresh.get(name, True), dtype=bool), (self.n,))
+            z = np.broadcast_to(np.asarray(measured[name], float), (self.n,))
+            lag = self.lag_ticks[name]
+            if lag < 0:
+                # Younger than the filter's time: fused -lag periods later, when it is due.
+                queue = self._waiting[name]
+                queue.append((z.copy(), use.copy()))
+                if len(queue) <= -lag:
+                    continue
+                z, use = queue.popleft()
             if not use.any():
                 continue
-            z = np.broadcast_to(np.asarray(measured[name], float), (self.n,))
             z_hat, h = self._measurement(name)
-            lag = self.lag_ticks[name]
-            if lag and len(self._history) >= lag:
+            if lag > 0 and len(self._history) >= lag:
                 # A channel with latency L measures the state of L periods ago: it is compared
                 # with the estimate of that time (the filter's posterior then).
                 z_hat = self._history[-lag][name]

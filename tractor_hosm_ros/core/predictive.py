@@ -114,8 +114,14 @@ class ActuatorModel:
     """
 
     def __init__(self, cfg: Config, n: int) -> None:
+        from collections import deque
+
+        from .observer import driver_lag_ticks
+
         a, lim, h = cfg.actuators, cfg.controller.limits, cfg.controller.period_s
         zero = np.zeros(n)
+        self.behind = driver_lag_ticks(cfg)
+        self._past: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self.behind + 1)
         self.afs = Actuator(
             a.afs.lag_s,
             a.afs.dead_time_s,
@@ -154,7 +160,25 @@ class ActuatorModel:
             np.asarray(self.afs.substeps(dc, 1)[0]),
             np.asarray(self.rtv.substeps(mz, 1)[0]),
         )
+        self._past.append(self.applied)
         return self.applied
+
+    def applied_behind(self) -> tuple[np.ndarray, np.ndarray]:
+        """What was applied over the period ending :attr:`behind` periods ago (the input of
+        a model that runs that far behind; :attr:`applied` itself when it runs on time)."""
+        if len(self._past) > self.behind:
+            return self._past[-1 - self.behind]
+        zero = np.zeros_like(self.applied[0])
+        return (zero, zero.copy())
+
+    def applied_since_behind(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """What was applied over each of the last :attr:`behind` periods, oldest first (the
+        periods a model that runs behind predicts across before those still to come)."""
+        if not self.behind:
+            return []
+        past = list(self._past)[-self.behind :]
+        zero = np.zeros_like(self.applied[0])
+        return [(zero, zero.copy())] * (self.behind - len(past)) + past
 
     def amend(self, delta_c_rad: Any, yaw_moment_nm: Any) -> tuple[np.ndarray, np.ndarray]:
         """Replace the commands of the last :meth:`push` (what went out on the bus after the
@@ -162,6 +186,7 @@ class ActuatorModel:
         afs, rtv, self.applied, self.command = self._before
         self.afs.restore(afs)
         self.rtv.restore(rtv)
+        self._past.pop()
         return self.push(delta_c_rad, yaw_moment_nm)
 
     def future(self, periods: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -178,6 +203,8 @@ class ActuatorModel:
         self.rtv.retire(mask)
         self.applied = tuple(np.where(mask, 0.0, v) for v in self.applied)  # type: ignore
         self.command = tuple(np.where(mask, 0.0, v) for v in self.command)  # type: ignore
+        for i, (dc, mz) in enumerate(self._past):
+            self._past[i] = (np.where(mask, 0.0, dc), np.where(mask, 0.0, mz))
 
 
 class Request(NamedTuple):
@@ -407,7 +434,8 @@ class PredictiveLaw:
         if self._last is not None:
             dd_l, vx_l = self._last
             dd_l = mean_driver_angle(dd_l, dd, self.first_order)  # as the reference has it
-            dc_a, mz_a = self.actuators.applied
+            # The models run as far behind as the driver's angle that drives them.
+            dc_a, mz_a = self.actuators.applied_behind()
             self._a = self._jacobian(self.x_m, dd_l + dc_a, mz_a, vx_l)
             phi = exponential_euler(self._a, self.h_s)[1]
             self.x_m = self.x_m + np.einsum(
@@ -443,15 +471,18 @@ class PredictiveLaw:
         self.integral = np.where(
             active[:, None], self.integral + self.h_s * e_obs, self.integral * self.release
         )
-        # 4. Predict the model and the reference n_p periods ahead, the driver's angle held.
-        n_p = self.actuators.horizon
+        # 4. Predict the model and the reference n_p periods ahead, the driver's angle held
+        # (and the periods the models run behind more, across what was applied over them).
+        n_p = self.actuators.horizon + self.actuators.behind
         x, rr = self.x_m.copy(), r_now.copy()
         # Held over each period (zero-order hold), the driver's angle steps at the sample and
         # the fast tire modes settle within the period: half a period more, so that the
         # command, held over the period it acts in, is matched at that period's middle
         # (doc/model.md §11, "What the law assumes about the driver's input").
         half = 0.0 if self.first_order else HELD_MATCH_SHARE
-        future = self.actuators.future(n_p + (half > 0.0))
+        future = self.actuators.applied_since_behind() + self.actuators.future(
+            self.actuators.horizon + (half > 0.0)
+        )
         if n_p or half:
             a = (
                 self._a

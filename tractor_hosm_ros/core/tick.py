@@ -191,7 +191,7 @@ class ObserverStage:
         if self._started:
             # The driver's angle over the period, as the plant's hold gives it (ramping from
             # the last sample to this one, or held).
-            dc, mz = self._applied
+            dc, mz = self.actuators.applied_behind()  # the filter's time: the angle's
             delta = mean_driver_angle(
                 np.asarray(self._delta_d, float),
                 np.asarray(measured.road_wheel_angle, float),
@@ -219,7 +219,7 @@ class ObserverStage:
         whose update was skipped: the filter stays on time and its uncertainty grows)."""
         if not self._started:
             return
-        dc, mz = self._applied
+        dc, mz = self.actuators.applied_behind()
         self.observer.set_input(np.asarray(self._delta_d, float) + dc, mz)
         self.observer.predict(self.v_x_mps)
 
