@@ -13,7 +13,9 @@ tire dynamics and corrects only what makes the tractor differ from the ideal one
    ``cfg.actuators``). A second copy ``x_0`` runs with no correction at all. Over each
    period the driver's angle is what the tractor received (``plant.steer_hold``): the mean
    of two samples where it ramps, the earlier sample where each is held, as the reference
-   takes it (:func:`.reference.mean_driver_angle`).
+   takes it (:func:`.reference.mean_driver_angle`). Driven by a late driver's angle, the
+   models and the observer run behind by its latency, and the predictor that much longer
+   (:func:`.observer.driver_lag_ticks`).
 2. **Predictor.** Across the actuators' dead time plus lag ``T_p = T_d + τ`` (a first-order
    lag is a delay of ``τ`` at the frequencies that matter, ``ωτ ≪ 1``): ``x_m`` and the
    reference ``r`` are integrated ``n_p = round(T_p/h)`` periods ahead with the commands
