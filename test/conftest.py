@@ -59,6 +59,14 @@ def pytest_collection_modifyitems(config: Any, items: list[pytest.Item]) -> None
             verdict[module.__name__] = uses_ros(module)
         if verdict[module.__name__] or ROS_FIXTURES & set(getattr(item, 'fixturenames', ())):
             item.add_marker(pytest.mark.ros)
+    # The costliest modules first (their budgets, doc/testing.md), each module's tests in their
+    # order: pytest-xdist's --dist loadscope hands out modules in this order, and the longest
+    # first leaves no long module running alone at the end. Every worker sorts alike.
+    try:
+        cost = budgets(BUDGETS.read_text(encoding='utf-8'))
+    except OSError:
+        return
+    items.sort(key=lambda item: -cost.get(item.nodeid.split('::')[0], 0.0))
 
 
 # --- graph runs shared by several test modules ------------------------------------------------
