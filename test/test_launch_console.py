@@ -531,3 +531,35 @@ def test_a_lockstep_fake_bag_passes_the_check(tmp_path):
     run_ = read_lockstep_bag(_fake_bag(tmp_path / 'ok', 0.0, by_wire=False))
     assert run_.ticks == 10 and run_.period_s == 0.001
     assert run_.commands['/afs/steer_angle_cmd'] == [0.0] * 10
+
+
+def test_by_wire_the_recorder_is_stopped_once_the_nodes_outputs_are_recorded():
+    """The launcher stops the recorder once the counts it watches stop changing. By wire
+    those are the counts of what its own nodes publish: the tractor's bus goes on after they
+    stopped, and watching it too kept every recorded run waiting out the 30 s timeout."""
+    from types import SimpleNamespace
+
+    from tractor_hosm_ros.launcher.run_logger import RecorderMonitor
+
+    def status(commands: int, twists: int) -> SimpleNamespace:
+        values = [
+            SimpleNamespace(key='count /afs/steer_angle_cmd', value=str(commands)),
+            SimpleNamespace(key='count /tractor/twist', value=str(twists)),
+            SimpleNamespace(key='count /diagnostics', value='7'),
+        ]
+        return SimpleNamespace(status=[SimpleNamespace(name='recorder_node: bag', values=values)])
+
+    for watched, changes in ((None, True), ({'/afs/steer_angle_cmd'}, False)):
+        monitor = SimpleNamespace(
+            topics=set(), counts={}, messages=-1, t_change=0.0, watched=watched
+        )
+        RecorderMonitor._on_status(monitor, status(100, 500))  # type: ignore[arg-type]
+        assert monitor.t_change > 0.0  # the first count seen is a change
+        monitor.t_change = 0.0
+        RecorderMonitor._on_status(monitor, status(100, 600))  # only the bus moved on
+        assert (monitor.t_change != 0.0) is changes, watched
+        assert monitor.counts == {
+            '/afs/steer_angle_cmd': 100,
+            '/tractor/twist': 600,
+            '/diagnostics': 7,
+        }

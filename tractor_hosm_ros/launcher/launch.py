@@ -540,7 +540,14 @@ class Launch:
         recorder = [c for c in children if c.name == 'recorder_node']
         stop_all([c for c in children if c not in recorder])
         if recorder and observers.monitor is not None:
-            observers.monitor.wait_quiet(timeout_s=30.0)
+            # A tractor's bus (by wire, no stand-in) goes on: only what the stopped nodes
+            # published tells the recorder has drained; otherwise everything recorded is ours.
+            own = (
+                {self.remapped(t) for ts in self.publishers().values() for t in ts}
+                if self.by_wire and 'sim_node' not in self.nodes
+                else None
+            )
+            observers.monitor.wait_quiet(timeout_s=30.0, topics=own)
         stop_all(recorder)
         for c in recorder:
             if c.proc.returncode != 0:

@@ -86,6 +86,8 @@ class RecorderMonitor(GraphNode):
         self.counts: dict[str, int] = {}
         self.messages = -1
         self.t_change = time.monotonic()
+        self.watched: set[str] | None = None
+        """The topics whose counts tell the recorder is still busy (None: every one)."""
         self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_status, 50)
 
     def _on_status(self, msg: DiagnosticArray) -> None:
@@ -98,16 +100,24 @@ class RecorderMonitor(GraphNode):
             }
             self.topics = set(self.counts)
             # Its own status is recorded too; only the graph's topics tell it is still busy.
+            watched = self.watched
             n = sum(
                 int(v)
                 for k, v in values.items()
-                if k.startswith('count ') and k != f'count {DIAGNOSTICS}'
+                if k.startswith('count ')
+                and k != f'count {DIAGNOSTICS}'
+                and (watched is None or k[len('count ') :] in watched)
             )
             if n != self.messages:
                 self.messages, self.t_change = n, time.monotonic()
 
-    def wait_quiet(self, timeout_s: float, quiet_s: float = 1.0) -> None:
-        """Return once the recorder's message count has not changed for ``quiet_s``."""
+    def wait_quiet(
+        self, timeout_s: float, quiet_s: float = 1.0, topics: set[str] | None = None
+    ) -> None:
+        """Return once the recorder's message count has not changed for ``quiet_s``: of
+        ``topics`` only, if given (by wire a tractor's bus goes on after the nodes stop)."""
+        if topics is not None:
+            self.watched, self.messages, self.t_change = set(topics), -1, time.monotonic()
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and time.monotonic() - self.t_change < quiet_s:
             time.sleep(0.05)
