@@ -39,10 +39,9 @@ from dataclasses import dataclass, field
 
 import tractor_hosm_ros
 from tractor_hosm_ros.launcher.waiting import wait_until
+from tractor_hosm_ros.ros.domains import domains_bound
 
 FIRST_TICK = re.compile(r'^running: first tick ')
-PORTS_PER_DOMAIN = 250  # the DDS port mapping: domain d uses 7400 + 250 d and up
-PORT_BASE = 7400
 
 
 @dataclass
@@ -54,19 +53,6 @@ class Variant:
     record: bool
     start_s: list[float] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
-
-
-def _bound_udp_ports() -> set[int]:
-    ports = set()
-    for name in ('/proc/net/udp', '/proc/net/udp6'):
-        try:
-            lines = pathlib.Path(name).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            local = line.split()[1]
-            ports.add(int(local.rsplit(':', 1)[1], 16))
-    return ports
 
 
 class Domains:
@@ -81,9 +67,7 @@ class Domains:
         for _ in range(len(self.ids)):
             d = self.ids[self.i % len(self.ids)]
             self.i += 1
-            ports = _bound_udp_ports()
-            low = PORT_BASE + PORTS_PER_DOMAIN * d
-            if not any(low <= p < low + PORTS_PER_DOMAIN for p in ports):
+            if d not in domains_bound():
                 return d
         raise SystemExit(f'error: every ROS domain of {self.ids[0]}-{self.ids[-1]} is in use')
 

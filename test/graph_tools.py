@@ -29,22 +29,11 @@ def _domains_in_use() -> set[str]:
 
 
 def _domains_bound() -> set[str]:
-    """Domains with a DDS participant in this network namespace, whoever runs it: RTPS binds
-    UDP ports ``7400 + 250 d + ...`` (d the domain; multicast, then two unicast ports per
-    participant), and ``/proc/net/udp`` lists every socket of the namespace, of every user
-    and container sharing it, which ``/proc/PID/environ`` (readable for our own processes
-    only) cannot see."""
-    found = set()
-    for table in ('/proc/net/udp', '/proc/net/udp6'):
-        try:
-            lines = pathlib.Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            port = int(line.split()[1].rsplit(':', 1)[1], 16)
-            if port >= 7400:
-                found.add(str((port - 7400) // 250))
-    return found
+    """Domains with a DDS participant of any process on this network, whoever runs it
+    (:func:`tractor_hosm_ros.ros.domains.domains_bound`)."""
+    from tractor_hosm_ros.ros.domains import domains_bound
+
+    return {str(d) for d in domains_bound()}
 
 
 def _other_workers_domain(domain: int) -> bool:
