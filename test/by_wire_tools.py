@@ -403,22 +403,38 @@ def assert_mirror_matches_bus(
 
     The three topics are delivered independently: the mirror of the last period can arrive
     before that period's commands do, so the check waits (up to ``timeout_s``) for the
-    commands to catch up; a mirror that differs never matches and fails."""
-    values = [(r.afs_angle_rad, r.yaw_moment_nm) for r in records]
-    n = len(values)
+    commands to catch up; and each topic's reader matched its writer at its own moment, so
+    one topic may hold a command of the first periods the other missed. Each command topic
+    must therefore hold the mirror's values for it as one contiguous run; a mirror that
+    differs never matches and fails."""
+    afs = [r.afs_angle_rad for r in records]
+    rtv = [r.yaw_moment_nm for r in records]
+    n = len(afs)
     assert n, 'no stamped commands'
+
+    def run_of(values: list[float], received: list[float]) -> bool:
+        return any(received[i : i + n] == values for i in range(len(received) - n + 1))
 
     def matched() -> bool:
         with bus.lock:
-            pairs = list(zip([s.value for s in bus.bus.afs], [s.value for s in bus.bus.rtv]))
-        # the records as a contiguous run of the received command pairs
-        return any(pairs[i : i + n] == values for i in range(len(pairs) - n + 1))
+            got_afs = [s.value for s in bus.bus.afs]
+            got_rtv = [s.value for s in bus.bus.rtv]
+        return run_of(afs, got_afs) and run_of(rtv, got_rtv)
 
-    bus.wait_for(
-        matched,
-        timeout_s,
-        'the stamped mirror to equal the commands on afs/steer_angle_cmd, rtv/yaw_moment_cmd',
-    )
+    try:
+        bus.wait_for(
+            matched,
+            timeout_s,
+            'the stamped mirror to equal the commands on afs/steer_angle_cmd, rtv/yaw_moment_cmd',
+        )
+    except AssertionError as err:
+        with bus.lock:
+            got_afs = [s.value for s in bus.bus.afs]
+            got_rtv = [s.value for s in bus.bus.rtv]
+        raise AssertionError(
+            f'{err}: {n} mirrored, {len(got_afs)} on afs (a run: {run_of(afs, got_afs)}), '
+            f'{len(got_rtv)} on rtv (a run: {run_of(rtv, got_rtv)})'
+        ) from None
 
 
 def start_patched_node(

@@ -655,6 +655,37 @@ def test_rate_limits_hold_between_published_commands(tmp_path, limiter):
     assert_no_orphans(env)
 
 
+def test_the_mirror_check_allows_each_topic_its_own_first_command_and_nothing_else():
+    """Each command topic's reader matches its writer at its own moment, so one topic may hold
+    a command of the first periods that the other missed: the check accepts that. A mirror
+    whose values differ from what the topics carried still fails it."""
+    import threading
+    from types import SimpleNamespace
+
+    def fake_bus(afs: list[float], rtv: list[float]) -> SimpleNamespace:
+        def wait_for(condition, _timeout_s, what):
+            if not condition():
+                raise AssertionError(f'timed out waiting for {what}')
+
+        topics = SimpleNamespace(
+            afs=[SimpleNamespace(value=v) for v in afs],
+            rtv=[SimpleNamespace(value=v) for v in rtv],
+        )
+        return SimpleNamespace(lock=threading.Lock(), bus=topics, wait_for=wait_for)
+
+    afs = [0.0, 0.01, 0.02, 0.03]  # rad, one period more than rtv: it matched earlier
+    rtv = [100.0, 200.0, 300.0]  # N m
+    records = [SimpleNamespace(afs_angle_rad=a, yaw_moment_nm=m) for a, m in zip(afs[1:], rtv)]
+    assert_mirror_matches_bus(fake_bus(afs, rtv), records)  # zipped, the topics disagree
+    wrong = [
+        SimpleNamespace(afs_angle_rad=r.afs_angle_rad, yaw_moment_nm=r.yaw_moment_nm)
+        for r in records
+    ]
+    wrong[1].yaw_moment_nm = 250.0
+    with pytest.raises(AssertionError, match=r'on rtv \(a run: False\)'):
+        assert_mirror_matches_bus(fake_bus(afs, rtv), wrong)
+
+
 # --- orderly stop: zero on the bus ----------------------------------------------------------
 
 
