@@ -1,89 +1,37 @@
-"""The predictive model-matching law for a real tractor (``controller.mode: predictive``,
-doc/model.md §11).
+"""The predictive model-matching law for a real tractor (``controller.mode: predictive``).
 
-The paper's law cancels the nominal drift ``φ(x)`` evaluated at the *measured* state. At
-7 km/h ``∂φ_y/∂v_y ≈ −100 s⁻¹``: every centimetre per second of GNSS noise on ``v_y`` becomes a
-metre per second squared of commanded correction, and with a tenth of a second of actuator
-dead time the loop it closes is unstable. This law keeps the tractor's own (stable, fast)
-tire dynamics and corrects only what makes the tractor differ from the ideal one:
+The paper's law cancels the nominal drift at the *measured* state, so sensor noise becomes
+commanded correction and, with actuator dead time, the loop it closes is unstable. This law
+keeps the tractor's own stable tire dynamics and corrects only what makes the tractor
+differ from the ideal one. Per period (doc/model.md §11, **Law**, where each step's reasons
+and measurements are):
 
-1. **Internal model.** The nominal tractor–implement ``x_m`` runs inside the law, driven by
-   the measured driver angle, the filtered speed and the actuators' outputs as the law's own
-   actuator model predicts them (:class:`ActuatorModel`: dead time, lag and dead band of
-   ``cfg.actuators``). A second copy ``x_0`` runs with no correction at all. Over each
-   period the driver's angle is what the tractor received (``plant.steer_hold``): the mean
-   of two samples where it ramps, the earlier sample where each is held, as the reference
-   takes it (:func:`.reference.mean_driver_angle`). Driven by a late driver's angle, the
-   models and the observer run behind by its latency, and the predictor that much longer
-   (:func:`.observer.driver_lag_ticks`).
-2. **Predictor.** Across the actuators' dead time plus lag ``T_p = T_d + τ`` (a first-order
-   lag is a delay of ``τ`` at the frequencies that matter, ``ωτ ≪ 1``): ``x_m`` and the
-   reference ``r`` are integrated ``n_p = round(T_p/h)`` periods ahead with the commands
-   already in flight, the driver's angle held. The integration is the exponential Euler step
-   of :mod:`.observer` (exact on the linearised model, stable at the stiff low speeds).
-   Where the driver's angle is held (``zero_order``) it steps at each sample and the fast
-   tire modes settle within the period: half a period more, so that the command, held over
-   the period it acts in, is matched at that period's middle, not at the step's transient.
-3. **Model matching at the reference state.** The actuator output wanted at ``t + T_p`` is
+1. **Internal models**: the nominal tractor–implement ``x_m`` (corrected) and ``x_0``
+   (uncorrected), driven by the measured driver's angle as the tractor received it
+   (:func:`.reference.mean_driver_angle`), the filtered speed and the actuator outputs of
+   :class:`ActuatorModel`; with a late driver's angle they and the observer run behind by
+   its latency (:func:`.observer.driver_lag_ticks`).
+2. **Predictor**: ``x_m`` and the reference ``r`` integrated over the actuators' dead time
+   plus lag (plus the periods run behind), the driver's angle held, by exponential Euler
+   steps; under a zero-order hold half a period more (:data:`HELD_MATCH_SHARE`).
+3. **Model matching** at the predicted reference state:
 
        u = G⁻¹ ( ṙ_p − φ(r_p, ω_i,p, θ_p) − d̂ − K (x_m,p − r_p) )
 
-   with ``φ`` evaluated at the *reference's* tractor motion and the model's implement: the
-   nominal difference between the tractor with its implement and the ideal tractor, which
-   involves no noisy tractor measurement. ``K = diag(k_y, k_z)`` (default 0) adds damping to
-   the model's own error.
-4. **Disturbance feedback, only when it is significant.** ``d̂`` is the observer's estimate of
-   the lumped uncertainty (:mod:`.observer`), used only beyond ``significance`` of its own
-   standard deviation (the garrote ``d̂ max(0, 1 − (kσ/d̂)²)`` of the low-passed estimate),
-   and only while the observer is healthy. It also enters the internal model, so the
-   prediction includes it — the implement's channel ``d̂_i`` too, treated alike: the lumped
-   uncertainty of the tractor's channels holds the hitch's reaction to what moves the true
-   implement (its share of a side slope's gravity, its wet tires), and a nominal implement
-   behind a tractor so corrected is not in equilibrium with it (on ``side_slope_wet``
-   without ``d̂_i`` the model's implement spins: 270 rad of hitch angle by the end of the
-   run, doc/model.md §11).
-5. **Do no harm.** The whole correction (model matching, disturbance and its trim) is
-   applied with a weight ``w ∈ [0, 1]`` that rises with the tracking error seen either in the
-   uncorrected model (``e_0 = x_0 − r``) or in the observer's estimate of the tractor
-   (``ê = x̂ − r``, low-passed like ``d̂``): ``w = clip(m − 1, 0, 1)`` with ``m`` the largest of
-   ``|e_0,y|``, ``|ê_y|`` over ``engage_error_y_mps`` and ``|e_0,z|``, ``|ê_z|`` over
-   ``engage_error_z_rps``, peak-held and released with ``release_s``. Below those floors the
-   sensors' noise on the driver angle and the speed alone would inject errors of the same
-   order as the ones corrected (doc/study.md), so nothing is applied. The disturbance is not
-   cancelled for its own sake: the lumped uncertainty also holds what the tractor's own tire
-   dynamics reject (after a friction drop at 7 km/h, 0.8 rad/s² of yaw uncertainty leaves
-   4e-4 rad/s of yaw-rate error), and cancelling that anyway tracked 3.3–5.5× worse than no
-   correction (our reading: the tractor then follows the nominal model at the true
-   implement's state).
-6. **Command shaping.** Where an actuator responds faster than ``command_lag_s`` (its lag
-   shorter), the law low-passes its own command to that channel by the difference: the
-   correction then never steps the tractor faster than the sampling, the sensors' noise and
-   the prediction can follow (with instantaneous actuators the unshaped law injects yaw-rate
-   noise that outweighs the correction, doc/study.md). The shaping is not predicted (a lag
-   of a few periods, ``ωτ ≪ 1``). Whatever the lag, both commands are relaxed over at least
-   ``relaxation_s``: the request depends, through the prediction, on the commands last
-   sent, and near the tire's peak (or a slip limit of 7 set on the observed slip) by more
-   than one for one, so unrelaxed it alternates every period (doc/model.md §11, item 8).
-7. **The front tire on the rising side of its curve.** Two limits, each the slip at which
-   the tire gives a share of its peak force; that slip follows from the tire's shape
-   (``B``, ``C``), not from its grip ``D``, so it holds on wet ground, where the nominal
-   model's slip is not the tractor's and a front tire steered past its peak slides
-   (doc/model.md §11, item 9). The *backstop*: the AFS angle the law asks for (before the
-   relaxation of 6) may not take the front slip at the observer's estimate of the tractor
-   now (``v̂_y``, ``ω̂_t``, the measured driver angle) beyond the slip of
-   ``1 − front_grip_backstop``. The *plan*: the allocation's range for the angle keeps the
-   slip predicted for when the command acts — the internal model's at the predicted state,
-   plus the observer's offset from the model low-passed over ``slip_offset_filter_s`` —
-   below the slip of ``1 − front_grip_reserve`` (and within the backstop). Planned at the
-   observed slip, the loop through the tractor and the actuators' delay cycled at 1.6 Hz on
-   a wet slope.
+4. **Disturbance feedback** ``d̂`` from the observer (:mod:`.observer`), low-passed, used
+   only beyond ``significance`` of its standard deviation and while the observer is healthy
+   (the implement's channel ``d̂_i`` alike).
+5. **Do no harm**: the whole correction weighted by ``w ∈ [0, 1]``, rising with the
+   tracking error of ``x_0`` or of the observer's estimate above the floors
+   ``engage_error_y_mps`` / ``engage_error_z_rps``; nothing is applied below them.
+6. **Command shaping**: commands to an actuator faster than ``command_lag_s`` low-passed
+   by the difference, and both relaxed over at least ``relaxation_s``.
+7. **The front tire on the rising side of its curve**: the plan keeps the predicted front
+   slip below the slip of ``1 − front_grip_reserve``, a backstop keeps the observed one
+   below that of ``1 − front_grip_backstop``.
 
-Everything is evaluated at the measured speed (filtered, :class:`.reference.SpeedFilter`) at
-every tick: the models, ``G``, the predictor and the reference are scheduled on ``v_x``. The
-speed range the law is validated for is enforced by the safety gate (``safety.min_speed_mps``
-and ``safety.max_speed_mps``).
-
-Values are numpy arrays of shape ``(N,)`` (one vehicle: ``N = 1``).
+Everything is scheduled on the measured (filtered) speed; the gate enforces the validated
+speed range. Values are numpy arrays of shape ``(N,)`` (one vehicle: ``N = 1``).
 """
 
 from __future__ import annotations
