@@ -28,11 +28,11 @@ linearised model and stable however stiff it is (at 7 km/h the nominal model has
 ``F = e^{A h}``. Each channel that took a new sample (its own rate; dropouts) updates the
 estimate with its noise variance from the sensor parameters (``σ² + q²/12 + b²``, the bias
 counted as noise); a channel with latency ``L`` is compared with the filter's estimate of that
-channel ``L`` ago (``L − L_δ`` ago when the driver's angle is ``L_δ`` late and the filter runs
-that far behind, :func:`driver_lag_ticks`). An innovation beyond ``outlier_sigma`` standard deviations is rejected (a
-wild sample must not move the estimate), and the normalised innovation squared, averaged
-over ``health_window_s``, tells whether the sensors behave as their noise model says
-(:attr:`ObserverEstimate.healthy`).
+channel ``L`` ago (``L − L_δ`` ago when the driver's angle is ``L_δ`` late and the filter
+runs that far behind, :func:`driver_lag_ticks`). An innovation beyond ``outlier_sigma``
+standard deviations is rejected (a wild sample must not move the estimate), and the
+normalised innovation squared, averaged over ``health_window_s``, tells whether the sensors
+behave as their noise model says (:attr:`ObserverEstimate.healthy`).
 
 All values are numpy arrays of shape ``(N,)`` (one vehicle: ``N = 1``), the same code for a
 single run and a batch; matrices are ``(N, k, k)``.
