@@ -23,6 +23,7 @@ from tractor_hosm_ros.analysis.study import plan_study, run_study, study_documen
 from tractor_hosm_ros.analysis.study_engine import (
     THREAD_VARIABLES,
     CellStore,
+    SchedulerError,
     single_threaded_environment,
     start_local_cluster,
 )
@@ -313,3 +314,49 @@ def test_local_workers_are_single_threaded_processes() -> None:
     finally:
         client.close()
         cluster.close()
+
+
+@pytest.mark.parametrize('where', ['wait', 'result', 'exception'])
+def test_a_connection_closed_with_the_scheduler_is_the_lost_scheduler_error(
+    monkeypatch: pytest.MonkeyPatch, where: str
+) -> None:
+    """The scheduler gone, distributed raises its CommClosedError (an OSError) from the wait,
+    or from fetching a finished cell's result or a failed one's error, depending on when it
+    went: each is the one-line lost-scheduler error (exit 1, finished cells kept), never a
+    traceback."""
+    import distributed
+    from distributed.comm.core import CommClosedError
+
+    from tractor_hosm_ros.analysis import study_engine
+
+    closed = CommClosedError('in <TCP (closed) ConnectionPool.gather>: Stream is closed')
+
+    class Future:
+        status = 'error' if where == 'exception' else 'finished'
+
+        def result(self) -> Any:
+            raise closed
+
+        def exception(self) -> Any:
+            raise closed
+
+    class Client:
+        status = 'running'
+        scheduler = type('Scheduler', (), {'address': 'tcp://127.0.0.1:8786'})()
+
+        def submit(self, *_args: Any, **_kwargs: Any) -> Future:
+            return Future()
+
+        def cancel(self, _futures: Any) -> None:
+            pass
+
+    def wait(futures: list[Any], **_kwargs: Any) -> tuple[set[Any], set[Any]]:
+        if where == 'wait':
+            raise closed
+        return set(futures), set()
+
+    monkeypatch.setattr(distributed, 'wait', wait)
+    with pytest.raises(SchedulerError, match='lost the Dask scheduler at tcp://127.0.0.1:8786'):
+        study_engine._run_on_cluster(
+            Client(), {'cell': object()}, lambda *_: None, [], lambda: None
+        )

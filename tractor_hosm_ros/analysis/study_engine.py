@@ -378,7 +378,7 @@ def _run_on_cluster(
                 done, _ = wait(list(pending), timeout=0.5, return_when='FIRST_COMPLETED')
             except TimeoutError:
                 done = set()
-            except CancelledError:
+            except (CancelledError, OSError):  # OSError: distributed's CommClosedError
                 raise lost() from None
             if client.status != 'running':
                 lost_since = lost_since or time.monotonic()
@@ -392,7 +392,10 @@ def _run_on_cluster(
                 pending.discard(fut)
                 key = futures[fut]
                 if fut.status == 'finished':
-                    chunk = fut.result()
+                    try:
+                        chunk = fut.result()
+                    except (CancelledError, OSError):  # its result went with the scheduler
+                        raise lost() from None
                     if chunk.source != source_digest():
                         failures.append(
                             'a worker runs other package sources than this '
@@ -402,7 +405,10 @@ def _run_on_cluster(
                     else:
                         arrived(key, chunk)
                 else:
-                    err = fut.exception()
+                    try:
+                        err = fut.exception()
+                    except (CancelledError, OSError):
+                        raise lost() from None
                     failures.append(f'{type(err).__name__}: {err}'.splitlines()[0])
                     report()
     finally:
