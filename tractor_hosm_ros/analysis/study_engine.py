@@ -437,7 +437,10 @@ def single_threaded_environment() -> dict[str, str]:
 
 def start_local_cluster(workers: int) -> tuple[Any, Any]:
     """A :class:`distributed.LocalCluster` of ``workers`` single-threaded worker processes and
-    a client of it; no dashboard, quiet logs."""
+    a client of it; no dashboard, and the workers' logs only for what is critical: a cell
+    that fails comes back through its future and the study reports it, while a worker that
+    loses the scheduler while the cluster closes (its heartbeat a moment too late) logged a
+    traceback at ERROR under a successful study."""
     import logging
 
     import dask
@@ -461,7 +464,7 @@ def start_local_cluster(workers: int) -> tuple[Any, Any]:
                 threads_per_worker=1,
                 processes=True,
                 dashboard_address=':0',
-                silence_logs=logging.ERROR,
+                silence_logs=logging.CRITICAL,
                 host='127.0.0.1',
                 env=env,
             )
