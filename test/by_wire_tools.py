@@ -28,23 +28,15 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, TwistStamped, Vector3Stamped
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 
-BUS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-# Observers keep every command (keep-all): a rate check needs each consecutive pair.
-RECORD_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_ALL,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+from tractor_hosm_ros.ros.qos import COMMAND_QOS, LIVE_QOS
+
+# The fake tractor's bus writers: reliable, volatile, the last 10 kept (the controller's
+# command writers' profile). Observers keep every command: a rate check needs each pair.
+BUS_QOS = COMMAND_QOS
+RECORD_QOS = LIVE_QOS
 # Inputs with the tractor at rest relative to a steady left turn of the driver: the law has
 # an error to correct, so the commands sit away from zero (at the limits) while engaged.
 GOOD = {

@@ -246,19 +246,7 @@ class Controller:
             self.i_z = where(saturated, self.i_z, self.i_z + h * e_z)
         if mode == 'sampled':
             self._last = (m, delta_d_rad, self.afs_cmd, mz)
-        gu_y, gu_z = self.nominal.input_effect(force, mz)
-        return Command(
-            delta_c,
-            force,
-            mz,
-            e_y,
-            e_z,
-            phi_y + gu_y - r_dot[0],
-            phi_z + gu_z - r_dot[1],
-            saturated,
-            phi_y,
-            phi_z,
-        )
+        return self._command(delta_c, force, mz, e_y, e_z, phi_y, phi_z, r_dot, saturated)
 
     def _predictive(
         self,
@@ -299,6 +287,22 @@ class Controller:
         law.commit(delta_c, mz)
         self.afs_cmd = delta_c
         self.engagement = req.engagement if batched else float(req.engagement[0])
+        return self._command(delta_c, force, mz, e_y, e_z, phi_y, phi_z, r_dot, saturated)
+
+    def _command(
+        self,
+        delta_c: Any,
+        force: Any,
+        mz: Any,
+        e_y: Any,
+        e_z: Any,
+        phi_y: Any,
+        phi_z: Any,
+        r_dot: Any,
+        saturated: Any,
+    ) -> Command:
+        """The tick's :class:`Command`, with the nominal error rate ``φ + G u − ṙ`` of the
+        limited commands (what the estimator integrates)."""
         gu_y, gu_z = self.nominal.input_effect(force, mz)
         return Command(
             delta_c,

@@ -23,20 +23,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ..core.rows import seconds_of
 from ..core.topics import DIAGNOSTICS
 from ..ros.node import GraphNode
-from ..ros.qos import OBSERVER_QOS
+from ..ros.qos import LIVE_QOS, OBSERVER_QOS
 from .gate_report import GateReport, GateSnapshot, TrackingReport
 
 GATE_STATUS_NAME = 'controller_node: safety gate'
 """``DiagnosticStatus.name`` of the gate's status (nodes/by_wire.py)."""
 
-# Reliable and volatile, every message kept: matches the controller's reliable volatile
-# publishers (a transient-local request would not match them).
-LIVE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_ALL,
-    depth=1000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
 # The controller's by-wire evaluation outputs are best-effort (a reliable reader would not
 # match them).
 BEST_EFFORT_QOS = QoSProfile(

@@ -40,6 +40,15 @@ COMMAND_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+# Observers that check every message of reliable, volatile writers (the launcher's by-wire
+# monitors, a test's fake tractor): every message kept, volatile so that it matches them (a
+# transient-local request would not).
+LIVE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_ALL,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 # The run's configuration, latched: a recorder or a late reader always gets it once.
 CONFIG_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
